@@ -1,0 +1,57 @@
+"""The ``mission`` command line: one subcommand per module in :mod:`mission.commands`.
+
+Each command module exposes ``register(subparsers)``, which adds its parser and sets
+``func(args) -> int`` as the handler. Expected failures (a malformed scenario, a refused
+upload) are raised as :class:`CommandError` or :class:`~mission.scenario.ScenarioError` and
+printed as one line on stderr, exit code 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from mission import __version__
+from mission.scenario import ScenarioError
+
+COMMAND_MODULES = ("mission.commands.scenarios",)
+
+EXIT_USAGE = 2
+
+
+class CommandError(Exception):
+    """An expected failure of a command; the message is shown to the user as is."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_USAGE) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mission",
+        description="Plan multi-UAV missions over terrain with HHO-PD and fly them with BINN avoidance.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ScenarioError as exc:
+        print(f"mission: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except CommandError as exc:
+        print(f"mission: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("mission: interrupted", file=sys.stderr)
+        return 130

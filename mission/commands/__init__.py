@@ -1,0 +1,1 @@
+"""Subcommands of the ``mission`` CLI, one module each (see :mod:`mission.cli`)."""
