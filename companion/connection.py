@@ -1,0 +1,492 @@
+"""The MAVLink connection: an async context manager over one or more links.
+
+::
+
+    async with MavlinkConnection(["udpin://0.0.0.0:14540", "tcpout://127.0.0.1:5760"]) as conn:
+        vehicle = await conn.wait_vehicle(timeout_s=10)
+        items = await conn.run(MissionDownload(conn.addressing(vehicle)), vehicle)
+
+While open, the connection sends a HEARTBEAT every ``heartbeat_period_s`` (1 s) as a companion
+computer (``MAV_TYPE_ONBOARD_CONTROLLER``, ``MAV_AUTOPILOT_INVALID``, component
+``MAV_COMP_ID_ONBOARD_COMPUTER``), discovers vehicles by their autopilot HEARTBEATs (several
+systems per link, several links), routes messages for a vehicle to the link and peer it was last
+heard on, and declares a vehicle lost after ``link_timeout_s`` (3 s) without a HEARTBEAT (and
+regained at the next one); both are events on :meth:`MavlinkConnection.events` and visible as
+``Vehicle.connected``.
+
+Every received byte goes through a pymavlink codec per peer; garbage, bad CRCs, truncated and
+unknown frames are counted in :attr:`MavlinkConnection.stats` and never raise. Message streams
+(:meth:`MavlinkConnection.messages`) are bounded and drop their oldest message when a consumer
+falls behind (see :mod:`companion.streams`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from companion.dialect import Message, mavlink, new_codec, reset_parser
+from companion.protocols.base import Addressing, Machine
+from companion.streams import MessageStream
+from companion.tlog import TlogWriter
+from companion.transports import Backoff, PeerKey, Transport, make_transport
+from companion.urls import Endpoint, parse_url
+from companion.vehicle import Vehicle
+
+T = TypeVar("T")
+
+DEFAULT_SOURCE_SYSTEM = 245
+"""Our MAVLink system id by default: MAVSDK's ground-station id, unused by autopilots."""
+
+
+class NoVehicleError(TimeoutError):
+    """No (matching) vehicle was heard within the wait."""
+
+
+@dataclass
+class LinkStats:
+    """Receive-side counters of a connection."""
+
+    packets_in: int = 0
+    bad_packets: int = 0
+    """Frames with a bad CRC, bad header or garbage runs (pymavlink ``BAD_DATA``)."""
+    unknown_messages: int = 0
+    """Well-formed frames of message ids our dialect does not know."""
+    truncated_frames: int = 0
+    """Partial frames left at the end of a UDP datagram (dropped)."""
+    parse_errors: int = 0
+    """Exceptions from the codec (the peer's parser state is reset)."""
+    packets_out: int = 0
+    own_echoes: int = 0
+    """Our own packets received back (e.g. through a broadcast loop), ignored."""
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """Something that happened to a vehicle or a link.
+
+    ``kind``: ``"discovered"``, ``"lost"``, ``"regained"`` (with ``sysid``), ``"link_up"``,
+    ``"link_down"`` (with ``url``). ``time_s`` is on the connection's clock.
+    """
+
+    kind: str
+    time_s: float
+    sysid: int | None = None
+    url: str = ""
+    detail: str = ""
+
+
+@dataclass
+class _Subscription:
+    stream: MessageStream[Message]
+    types: frozenset[str] | None
+    sysid: int | None
+
+    def matches(self, msg: Message, kind: str) -> bool:
+        if self.sysid is not None and msg.get_srcSystem() != self.sysid:
+            return False
+        return self.types is None or kind in self.types
+
+
+class MavlinkConnection:
+    """MAVLink over one or more links (see the module docstring). Keyword-only options:
+
+    - ``source_system`` / ``source_component``: our ids (default 245 / 191).
+    - ``heartbeat_period_s`` (1.0), ``link_timeout_s`` (3.0).
+    - ``queue_size``: default bound of message streams (1000).
+    - ``backoff``: reconnect delays of TCP clients and serial ports; ``rng`` draws their jitter.
+    - ``clock``: monotonic seconds (default ``time.monotonic``).
+    - ``tlog_dir``: if set, every vehicle's traffic is logged to ``vehicle-<sysid>.tlog`` there.
+    """
+
+    def __init__(
+        self,
+        urls: str | Sequence[str],
+        *,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+        heartbeat_period_s: float = 1.0,
+        link_timeout_s: float = 3.0,
+        queue_size: int = 1000,
+        backoff: Backoff | None = None,
+        rng: np.random.Generator | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        tlog_dir: str | Path | None = None,
+    ) -> None:
+        url_list = [urls] if isinstance(urls, str) else list(urls)
+        if not url_list:
+            raise ValueError("urls must name at least one link")
+        self.endpoints: list[Endpoint] = [parse_url(u) for u in url_list]
+        if not 1 <= source_system <= 255:
+            raise ValueError(f"source_system must be in 1..255, got {source_system}")
+        if not 0 <= source_component <= 255:
+            raise ValueError(f"source_component must be in 0..255, got {source_component}")
+        if heartbeat_period_s <= 0:
+            raise ValueError(f"heartbeat_period_s must be positive, got {heartbeat_period_s}")
+        if link_timeout_s <= 0:
+            raise ValueError(f"link_timeout_s must be positive, got {link_timeout_s}")
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be at least 1, got {queue_size}")
+        self.source_system = source_system
+        self.source_component = source_component
+        self.heartbeat_period_s = heartbeat_period_s
+        self.link_timeout_s = link_timeout_s
+        self.queue_size = queue_size
+        self.backoff = backoff or Backoff()
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.clock = clock
+        self.tlog_dir = Path(tlog_dir) if tlog_dir is not None else None
+        self.stats = LinkStats()
+        self.vehicles: dict[int, Vehicle] = {}
+        self.transports: list[Transport] = []
+        self._codec_out = new_codec(source_system, source_component)
+        self._parsers: dict[tuple[int, PeerKey], Any] = {}
+        self._subs: list[_Subscription] = []
+        self._event_streams: list[MessageStream[LinkEvent]] = []
+        self._tlogs: dict[int, TlogWriter] = {}
+        self._tasks: list[asyncio.Task] = []
+        self._vehicle_seen = asyncio.Event()
+        self._open = False
+        self._closed = False
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    async def __aenter__(self) -> MavlinkConnection:
+        try:
+            for endpoint in self.endpoints:
+                transport = make_transport(endpoint, self, backoff=self.backoff, rng=self.rng)
+                self.transports.append(transport)
+                await transport.open()
+        except BaseException:
+            await self._close_transports()
+            raise
+        self._open = True
+        loop = asyncio.get_running_loop()
+        self._tasks = [
+            loop.create_task(self._heartbeat_loop(), name="mavlink heartbeat"),
+            loop.create_task(self._watchdog_loop(), name="mavlink link watchdog"),
+        ]
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Stop heartbeats, close every link, end every stream, flush tlogs."""
+        self._open = False
+        self._closed = True
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks = []
+        await self._close_transports()
+        for sub in list(self._subs):
+            sub.stream.close()
+        for stream in list(self._event_streams):
+            stream.close()
+        for writer in self._tlogs.values():
+            writer.close()
+
+    async def _close_transports(self) -> None:
+        for transport in self.transports:
+            with contextlib.suppress(Exception):
+                await transport.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    def local_address(self, index: int = 0) -> tuple[str, int] | None:
+        """Bound address of the ``index``-th link when it listens (``udpin``/``tcpin``)."""
+        return self.transports[index].local_address
+
+    # -- Sink interface (called by transports) -------------------------------------------------
+
+    def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
+        key = (id(transport), peer)
+        codec = self._parsers.get(key)
+        if codec is None:
+            codec = self._parsers[key] = new_codec(self.source_system, self.source_component)
+        try:
+            msgs = codec.parse_buffer(data) or []
+        except Exception:
+            self.stats.parse_errors += 1
+            reset_parser(codec)
+            msgs = []
+        if datagram and codec.buf_len():
+            reset_parser(codec)
+            self.stats.truncated_frames += 1
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                self.stats.bad_packets += 1
+            elif kind.startswith("UNKNOWN_"):
+                self.stats.unknown_messages += 1
+            else:
+                self._dispatch(msg, kind, transport, peer)
+
+    def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None:
+        self._parsers.pop((id(transport), peer), None)
+
+    def on_transport_state(self, transport: Transport, up: bool, detail: str) -> None:
+        self._emit(
+            LinkEvent(
+                "link_up" if up else "link_down", self.clock(), url=transport.name, detail=detail
+            )
+        )
+
+    # -- receive path --------------------------------------------------------------------------
+
+    def _dispatch(self, msg: Message, kind: str, transport: Transport, peer: PeerKey) -> None:
+        sysid = msg.get_srcSystem()
+        if sysid == self.source_system and msg.get_srcComponent() == self.source_component:
+            self.stats.own_echoes += 1
+            return
+        self.stats.packets_in += 1
+        now = self.clock()
+        vehicle = self.vehicles.get(sysid)
+        if (
+            vehicle is None
+            and kind == "HEARTBEAT"
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        ):
+            vehicle = self._discover(msg, now)
+        if vehicle is not None:
+            vehicle.route = (transport, peer)
+            if vehicle.update(msg, now) and not vehicle.connected:
+                vehicle.connected = True
+                self._emit(LinkEvent("regained", now, sysid=sysid))
+            writer = self._tlogs.get(sysid)
+            if writer is not None:
+                writer.write(msg.get_msgbuf())
+        for sub in self._subs:
+            if sub.matches(msg, kind):
+                sub.stream.put(msg)
+
+    def _discover(self, heartbeat: Message, now: float) -> Vehicle:
+        vehicle = Vehicle(heartbeat, now)
+        self.vehicles[vehicle.sysid] = vehicle
+        if self.tlog_dir is not None and vehicle.sysid not in self._tlogs:
+            self.open_tlog(vehicle.sysid, self.tlog_dir / f"vehicle-{vehicle.sysid}.tlog")
+        self._vehicle_seen.set()
+        self._emit(LinkEvent("discovered", now, sysid=vehicle.sysid, detail=vehicle.autopilot_name))
+        return vehicle
+
+    def _emit(self, event: LinkEvent) -> None:
+        for stream in self._event_streams:
+            stream.put(event)
+
+    # -- background tasks ----------------------------------------------------------------------
+
+    def heartbeat_message(self) -> Message:
+        """The HEARTBEAT we send: an active onboard controller, no autopilot."""
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            3,
+        )
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self.send(self.heartbeat_message())
+            await asyncio.sleep(self.heartbeat_period_s)
+
+    async def _watchdog_loop(self) -> None:
+        period = min(0.1, self.link_timeout_s / 10.0)
+        while True:
+            await asyncio.sleep(period)
+            self.check_links()
+
+    def check_links(self) -> list[int]:
+        """Mark vehicles without a HEARTBEAT for ``link_timeout_s`` as lost; returns their ids."""
+        now = self.clock()
+        lost = []
+        for vehicle in self.vehicles.values():
+            if vehicle.connected and now - vehicle.last_heartbeat_s > self.link_timeout_s:
+                vehicle.connected = False
+                lost.append(vehicle.sysid)
+                self._emit(
+                    LinkEvent("lost", now, sysid=vehicle.sysid,
+                              detail=f"no HEARTBEAT for {now - vehicle.last_heartbeat_s:.1f} s")
+                )  # fmt: skip
+        return lost
+
+    # -- send path -----------------------------------------------------------------------------
+
+    def pack(self, msg: Message) -> bytes:
+        """``msg`` as a MAVLink 2 packet from our ids (advances our sequence number)."""
+        buf = msg.pack(self._codec_out)
+        self._codec_out.seq = (self._codec_out.seq + 1) % 256
+        return bytes(buf)
+
+    def send(self, msg: Message, vehicle: Vehicle | int | None = None) -> None:
+        """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
+        on, or to every peer of every link when ``vehicle`` is None or not routable yet."""
+        data = self.pack(msg)
+        self.stats.packets_out += 1
+        target = self.vehicles.get(vehicle) if isinstance(vehicle, int) else vehicle
+        if target is not None and target.route is not None:
+            transport, peer = target.route
+            transport.send(data, peer)  # type: ignore[attr-defined]
+            writer = self._tlogs.get(target.sysid)
+            if writer is not None:
+                writer.write(data)
+            return
+        for transport in self.transports:
+            transport.send(data, None)
+        for writer in self._tlogs.values():
+            writer.write(data)
+
+    def send_all(self, msgs: Iterable[Message], vehicle: Vehicle | int | None = None) -> None:
+        for msg in msgs:
+            self.send(msg, vehicle)
+
+    # -- tlogs ---------------------------------------------------------------------------------
+
+    def open_tlog(self, sysid: int, path: str | Path) -> TlogWriter:
+        """Log every packet from and to ``sysid`` (and our broadcasts) to a ``.tlog`` at ``path``."""
+        old = self._tlogs.pop(sysid, None)
+        if old is not None:
+            old.close()
+        writer = self._tlogs[sysid] = TlogWriter(path)
+        return writer
+
+    def close_tlog(self, sysid: int) -> None:
+        writer = self._tlogs.pop(sysid, None)
+        if writer is not None:
+            writer.close()
+
+    # -- streams and waits ---------------------------------------------------------------------
+
+    def messages(
+        self,
+        types: Iterable[str] | str | None = None,
+        *,
+        sysid: int | None = None,
+        maxsize: int | None = None,
+        idle_timeout_s: float | None = None,
+    ) -> MessageStream[Message]:
+        """A stream of received messages of ``types`` (all when None) from ``sysid`` (any when
+        None). Close it (or use ``with``) when done."""
+        type_set = (
+            None if types is None else frozenset([types] if isinstance(types, str) else types)
+        )
+        sub_ref: list[_Subscription] = []
+
+        def unsubscribe(_stream: MessageStream[Message]) -> None:
+            if sub_ref and sub_ref[0] in self._subs:
+                self._subs.remove(sub_ref[0])
+
+        stream: MessageStream[Message] = MessageStream(
+            maxsize=maxsize or self.queue_size, idle_timeout_s=idle_timeout_s, on_close=unsubscribe
+        )
+        sub = _Subscription(stream, type_set, sysid)
+        sub_ref.append(sub)
+        self._subs.append(sub)
+        if self._closed:
+            stream.close()
+        return stream
+
+    def events(self, *, maxsize: int = 100) -> MessageStream[LinkEvent]:
+        """A stream of :class:`LinkEvent` (discovery, loss, link up/down)."""
+
+        def unsubscribe(stream: MessageStream[LinkEvent]) -> None:
+            if stream in self._event_streams:
+                self._event_streams.remove(stream)
+
+        stream: MessageStream[LinkEvent] = MessageStream(maxsize=maxsize, on_close=unsubscribe)
+        self._event_streams.append(stream)
+        return stream
+
+    def link_summary(self) -> str:
+        """One line per link: URL, up/down and the last error (for error messages)."""
+        parts = []
+        for t in self.transports:
+            state = "up" if t.up else "down"
+            err = f" ({t.stats.last_error})" if t.stats.last_error else ""
+            parts.append(f"{t.name}: {state}{err}, {t.stats.bytes_in} bytes in")
+        return "; ".join(parts)
+
+    async def wait_vehicle(self, sysid: int | None = None, *, timeout_s: float) -> Vehicle:
+        """The vehicle ``sysid`` (or the first one heard) once connected; raises
+        :class:`NoVehicleError` after ``timeout_s``."""
+        deadline = self.clock() + timeout_s
+        while True:
+            for v in self.vehicles.values():
+                if (sysid is None or v.sysid == sysid) and v.connected:
+                    return v
+            remaining = deadline - self.clock()
+            if remaining <= 0:
+                which = f"vehicle {sysid}" if sysid is not None else "any vehicle"
+                heard = ", ".join(str(s) for s in sorted(self.vehicles)) or "none"
+                raise NoVehicleError(
+                    f"no HEARTBEAT from {which} within {timeout_s:g} s (vehicles heard: {heard}; "
+                    f"{self.link_summary()})"
+                )
+            self._vehicle_seen.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(min(remaining, 0.1)):
+                    await self._vehicle_seen.wait()
+
+    async def wait_vehicles(self, sysids: Iterable[int], *, timeout_s: float) -> list[Vehicle]:
+        """All vehicles in ``sysids``, each within the same overall ``timeout_s``."""
+        deadline = self.clock() + timeout_s
+        out = []
+        for s in sysids:
+            out.append(await self.wait_vehicle(s, timeout_s=max(1e-3, deadline - self.clock())))
+        return out
+
+    async def wait_message(
+        self,
+        types: Iterable[str] | str,
+        *,
+        sysid: int | None = None,
+        predicate: Callable[[Message], bool] | None = None,
+        timeout_s: float,
+    ) -> Message:
+        """The next received message of ``types`` from ``sysid`` satisfying ``predicate``;
+        ``TimeoutError`` after ``timeout_s``."""
+        with self.messages(types, sysid=sysid) as stream:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    msg = await stream.get(None)
+                    if predicate is None or predicate(msg):
+                        return msg
+
+    # -- protocol machines ---------------------------------------------------------------------
+
+    def addressing(self, vehicle: Vehicle) -> Addressing:
+        """Our ids and ``vehicle``'s, for protocol machines."""
+        return vehicle.addressing(self.source_system, self.source_component)
+
+    async def run(self, machine: Machine[T], vehicle: Vehicle) -> T:
+        """Drive ``machine`` against ``vehicle`` on this connection's clock until it is done;
+        returns its outcome or raises its typed error. Every wait is bounded by the machine's
+        deadline."""
+        with self.messages(sysid=vehicle.sysid, maxsize=max(self.queue_size, 10000)) as stream:
+            self.send_all(machine.start(self.clock()), vehicle)
+            while not machine.done:
+                deadline = machine.deadline
+                if deadline is None:
+                    raise RuntimeError(f"{type(machine).__name__} is running without a deadline")
+                msg = await stream.get_or_none(max(0.0, deadline - self.clock()))
+                now = self.clock()
+                out: list[Message] = []
+                if msg is not None and machine.wants(msg):
+                    out += machine.handle(msg, now)
+                if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                    out += machine.poll(now)
+                self.send_all(out, vehicle)
+        return machine.outcome()

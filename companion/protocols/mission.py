@@ -1,0 +1,416 @@
+"""The MAVLink mission protocol, client side: upload, download and clear.
+
+Timeouts and retries follow the MAVLink mission protocol's recommendations (default timeout
+1.5 s, mission items 250 ms) except ``retries``: the protocol recommends at most 5; we default
+to 10 because on a link losing 20 % of packets each way a request/answer round trip fails 36 %
+of the time, and 5 retries would lose a 30-item download about 6 % of the time (0.36**6 per item).
+Link loss is detected by heartbeats, so extra retries cost little.
+
+Upload (``MISSION_COUNT`` -> vehicle requests each item -> ``MISSION_ACK``):
+- ``MISSION_COUNT`` is resent every ``timeout_s`` until the first request (``retries`` times).
+- Requests are answered with ``MISSION_ITEM_INT`` whether they are ``MISSION_REQUEST_INT`` or the
+  legacy ``MISSION_REQUEST`` (as the protocol says and ArduPilot accepts). Duplicate and
+  out-of-order requests are answered with the item asked for: the vehicle drives the transfer.
+- After sending an item we wait ``timeout_s`` for the next request or the final ack; on timeout we
+  resend the last item sent (PX4 answers a repeated last item with a fresh ACCEPTED ack when its
+  first ack was lost). ``retries`` consecutive timeouts without progress fail the upload.
+- A ``MISSION_ACK`` with an error at any point fails it with :class:`MissionTransferError`
+  carrying the :class:`MavMissionResult`; the vehicle keeps its old mission.
+Download (``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> we request each item -> we ack):
+- the list request is resent every ``timeout_s``; each item request every ``item_timeout_s``;
+  ``retries`` consecutive timeouts fail.
+- items for another sequence number than the one requested (duplicates, out of order) are
+  dropped and the expected one is requested again.
+- legacy ``MISSION_ITEM`` answers are accepted and converted.
+Clear: ``MISSION_CLEAR_ALL`` resent every ``timeout_s`` until a ``MISSION_ACK``.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+
+from companion.dialect import Message, mavlink
+from companion.items import MissionItem
+from companion.protocols.base import Addressing, Machine, ProtocolError
+
+DEFAULT_TIMEOUT_S = 1.5
+DEFAULT_ITEM_TIMEOUT_S = 0.25
+DEFAULT_RETRIES = 10
+
+
+class MavMissionResult(enum.IntEnum):
+    """``MAV_MISSION_RESULT``: the ``type`` of a ``MISSION_ACK``."""
+
+    ACCEPTED = 0
+    ERROR = 1
+    UNSUPPORTED_FRAME = 2
+    UNSUPPORTED = 3
+    NO_SPACE = 4
+    INVALID = 5
+    INVALID_PARAM1 = 6
+    INVALID_PARAM2 = 7
+    INVALID_PARAM3 = 8
+    INVALID_PARAM4 = 9
+    INVALID_PARAM5_X = 10
+    INVALID_PARAM6_Y = 11
+    INVALID_PARAM7 = 12
+    INVALID_SEQUENCE = 13
+    DENIED = 14
+    OPERATION_CANCELLED = 15
+
+    @classmethod
+    def of(cls, value: int) -> MavMissionResult | int:
+        try:
+            return cls(value)
+        except ValueError:
+            return value
+
+
+class MissionTransferError(ProtocolError):
+    """A mission upload, download or clear failed.
+
+    ``result`` is the vehicle's :class:`MavMissionResult` when it refused, ``None`` when the
+    transfer timed out (then ``timed_out`` is True) or broke the protocol.
+    """
+
+    def __init__(
+        self,
+        operation: str,
+        detail: str,
+        *,
+        result: MavMissionResult | int | None = None,
+        timed_out: bool = False,
+    ) -> None:
+        self.operation = operation
+        self.result = result
+        self.timed_out = timed_out
+        if result is not None:
+            name = result.name if isinstance(result, MavMissionResult) else str(result)
+            text = f"mission {operation} refused by the vehicle: MAV_MISSION_{name}"
+            if detail:
+                text += f" ({detail})"
+        else:
+            text = f"mission {operation} failed: {detail}"
+        super().__init__(text)
+
+
+class _MissionMachine(Machine[object]):
+    operation = ""
+
+    def __init__(
+        self,
+        addr: Addressing,
+        *,
+        mission_type: int,
+        timeout_s: float,
+        item_timeout_s: float,
+        retries: int,
+    ) -> None:
+        super().__init__()
+        if timeout_s <= 0 or item_timeout_s <= 0:
+            raise ValueError("timeout_s and item_timeout_s must be positive")
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.addr = addr
+        self.mission_type = mission_type
+        self.timeout_s = timeout_s
+        self.item_timeout_s = item_timeout_s
+        self.retries = retries
+        self.retries_done = 0
+        """Consecutive timeouts without progress so far."""
+        self.resends = 0
+        """Total messages resent after a timeout."""
+
+    def _ours(self, msg: Message) -> bool:
+        """From the target, addressed to us, about our mission type."""
+        return (
+            self.addr.addressed_to_us(msg) and getattr(msg, "mission_type", 0) == self.mission_type
+        )
+
+    def _ack(self, result: int) -> Message:
+        return mavlink.MAVLink_mission_ack_message(
+            self.addr.target_system, self.addr.target_component, result, self.mission_type
+        )
+
+    def _timeout(self, detail: str) -> list[Message]:
+        return self._fail(MissionTransferError(self.operation, detail, timed_out=True))
+
+    def _refused(self, result: int, detail: str = "") -> list[Message]:
+        return self._fail(
+            MissionTransferError(self.operation, detail, result=MavMissionResult.of(result))
+        )
+
+    def _retry(self, now: float, wait_s: float, what: str) -> bool:
+        """Account for one timeout; False (and the machine failed) when retries are used up."""
+        if self.retries_done >= self.retries:
+            self._timeout(f"no {what} after {self.retries_done + 1} attempts {wait_s:g} s apart")
+            return False
+        self.retries_done += 1
+        self.resends += 1
+        self.deadline = now + wait_s
+        return True
+
+
+class MissionUpload(_MissionMachine):
+    """Uploads ``items`` (item i gets ``seq`` i; the first is marked current)."""
+
+    operation = "upload"
+    message_types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
+
+    def __init__(
+        self,
+        items: Sequence[MissionItem],
+        addr: Addressing,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        item_timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        super().__init__(addr, mission_type=mission_type, timeout_s=timeout_s,
+                         item_timeout_s=item_timeout_s, retries=retries)  # fmt: skip
+        self.items = list(items)
+        if len(self.items) > 65535:
+            raise ValueError(f"at most 65535 mission items, got {len(self.items)}")
+        self.requested: set[int] = set()
+        """Sequence numbers the vehicle has asked for so far."""
+        self._last_sent: int | None = None
+        self.stall_timeout_s = timeout_s * (retries + 1)
+        """Longest time without a request for a new item before the upload fails, however
+        often the vehicle repeats its requests."""
+        self._stall_deadline = 0.0
+
+    def _count(self) -> Message:
+        return mavlink.MAVLink_mission_count_message(
+            self.addr.target_system, self.addr.target_component, len(self.items), self.mission_type
+        )
+
+    def _item(self, seq: int) -> Message:
+        self._last_sent = seq
+        return self.items[seq].to_message(
+            seq,
+            target_system=self.addr.target_system,
+            target_component=self.addr.target_component,
+            current=seq == 0,
+            mission_type=self.mission_type,
+        )
+
+    def start(self, now: float) -> list[Message]:
+        self.deadline = now + self.timeout_s
+        self._stall_deadline = now + self.stall_timeout_s
+        return [self._count()]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or not self._ours(msg):
+            return []
+        kind = msg.get_type()
+        if kind == "MISSION_ACK":
+            if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                return self._refused(msg.type)
+            if len(self.requested) == len(self.items):
+                return self._finish(len(self.items))
+            # An ACCEPTED ack before all items were requested is a stale ack of an earlier
+            # transaction (or a confused peer): ignore it; timeouts bound the wait.
+            return []
+        seq = msg.seq
+        if not 0 <= seq < len(self.items):
+            return self._fail(
+                MissionTransferError(
+                    "upload", f"vehicle requested item {seq} of a {len(self.items)}-item mission"
+                )
+            )
+        if seq not in self.requested:
+            self.requested.add(seq)
+            self.retries_done = 0
+            self._stall_deadline = now + self.stall_timeout_s
+        self.deadline = min(now + self.timeout_s, self._stall_deadline)
+        return [self._item(seq)]
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self._last_sent is not None and now >= self._stall_deadline:
+            return self._timeout(
+                f"no request for a new item for {self.stall_timeout_s:g} s "
+                f"({len(self.requested)} of {len(self.items)} items requested)"
+            )
+        if self._last_sent is None:
+            if not self._retry(now, self.timeout_s, "MISSION_REQUEST after MISSION_COUNT"):
+                return []
+            return [self._count()]
+        if not self._retry(now, self.timeout_s, f"request or ack after item {self._last_sent}"):
+            return []
+        self.deadline = min(self.deadline, self._stall_deadline)
+        return [self._item(self._last_sent)]
+
+
+class MissionDownload(_MissionMachine):
+    """Downloads the vehicle's mission; the outcome is the list of :class:`MissionItem`."""
+
+    operation = "download"
+    message_types = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"})
+
+    def __init__(
+        self,
+        addr: Addressing,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        item_timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        super().__init__(addr, mission_type=mission_type, timeout_s=timeout_s,
+                         item_timeout_s=item_timeout_s, retries=retries)  # fmt: skip
+        self.count: int | None = None
+        self.items: list[MissionItem] = []
+        self.current_seq: int | None = None
+        """The item the vehicle flagged as current, if any."""
+        self.dropped_items = 0
+        """Items received for a sequence number other than the one requested."""
+
+    def _request_list(self) -> Message:
+        return mavlink.MAVLink_mission_request_list_message(
+            self.addr.target_system, self.addr.target_component, self.mission_type
+        )
+
+    def _request(self, seq: int) -> Message:
+        return mavlink.MAVLink_mission_request_int_message(
+            self.addr.target_system, self.addr.target_component, seq, self.mission_type
+        )
+
+    def start(self, now: float) -> list[Message]:
+        self.deadline = now + self.timeout_s
+        return [self._request_list()]
+
+    def _next(self, now: float) -> list[Message]:
+        assert self.count is not None
+        if len(self.items) == self.count:
+            self._finish(list(self.items))
+            return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
+        self.deadline = now + self.item_timeout_s
+        return [self._request(len(self.items))]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or not self._ours(msg):
+            return []
+        kind = msg.get_type()
+        if kind == "MISSION_ACK":
+            if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                return self._refused(msg.type)
+            return []
+        if kind == "MISSION_COUNT":
+            if self.count is not None:
+                return []  # a duplicate answer to a resent list request
+            self.count = msg.count
+            self.retries_done = 0
+            return self._next(now)
+        if self.count is None:
+            return []
+        if msg.seq != len(self.items):
+            self.dropped_items += 1
+            return []  # the expected item is re-requested when its timeout expires
+        self.items.append(MissionItem.from_message(msg))
+        if msg.current:
+            self.current_seq = msg.seq
+        self.retries_done = 0
+        return self._next(now)
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self.count is None:
+            if not self._retry(now, self.timeout_s, "MISSION_COUNT after MISSION_REQUEST_LIST"):
+                return []
+            return [self._request_list()]
+        seq = len(self.items)
+        if not self._retry(now, self.item_timeout_s, f"MISSION_ITEM_INT {seq}"):
+            return []
+        return [self._request(seq)]
+
+
+class MissionClear(_MissionMachine):
+    """Clears the vehicle's mission (``MISSION_CLEAR_ALL`` until ``MISSION_ACK``)."""
+
+    operation = "clear"
+    message_types = frozenset({"MISSION_ACK"})
+
+    def __init__(
+        self,
+        addr: Addressing,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        super().__init__(addr, mission_type=mission_type, timeout_s=timeout_s,
+                         item_timeout_s=timeout_s, retries=retries)  # fmt: skip
+
+    def _clear(self) -> Message:
+        return mavlink.MAVLink_mission_clear_all_message(
+            self.addr.target_system, self.addr.target_component, self.mission_type
+        )
+
+    def start(self, now: float) -> list[Message]:
+        self.deadline = now + self.timeout_s
+        return [self._clear()]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or not self._ours(msg) or msg.get_type() != "MISSION_ACK":
+            return []
+        if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            return self._refused(msg.type)
+        return self._finish(None)
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if not self._retry(now, self.timeout_s, "MISSION_ACK after MISSION_CLEAR_ALL"):
+            return []
+        return [self._clear()]
+
+
+class SetCurrentItem(_MissionMachine):
+    """Makes ``seq`` the current mission item (``MISSION_SET_CURRENT``, confirmed by a
+    ``MISSION_CURRENT`` showing it; resent every ``timeout_s``). PX4 and ArduPilot both
+    implement this message; the newer ``MAV_CMD_DO_SET_MISSION_CURRENT`` is not everywhere yet."""
+
+    operation = "set current item"
+    message_types = frozenset({"MISSION_CURRENT"})
+
+    def __init__(
+        self,
+        seq: int,
+        addr: Addressing,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        super().__init__(addr, mission_type=mavlink.MAV_MISSION_TYPE_MISSION, timeout_s=timeout_s,
+                         item_timeout_s=timeout_s, retries=retries)  # fmt: skip
+        if not 0 <= seq <= 65535:
+            raise ValueError(f"seq must be a uint16, got {seq}")
+        self.seq = seq
+
+    def _set(self) -> Message:
+        return mavlink.MAVLink_mission_set_current_message(
+            self.addr.target_system, self.addr.target_component, self.seq
+        )
+
+    def start(self, now: float) -> list[Message]:
+        self.deadline = now + self.timeout_s
+        return [self._set()]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or not self.addr.from_target(msg) or msg.get_type() != "MISSION_CURRENT":
+            return []
+        if msg.seq == self.seq:
+            return self._finish(self.seq)
+        return []
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if not self._retry(now, self.timeout_s, f"MISSION_CURRENT showing item {self.seq}"):
+            return []
+        return [self._set()]

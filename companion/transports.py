@@ -1,0 +1,569 @@
+"""Byte transports under a MAVLink connection: UDP in/out, TCP in/out, serial.
+
+Each transport moves raw bytes between asyncio and its :class:`Sink` (the connection), which
+owns framing and parsing. A transport knows its *peers* (UDP source addresses, TCP clients,
+the one serial device) so that replies go where a vehicle was heard from. No transport ever
+blocks the event loop: sends that cannot be queued (a TCP peer that stopped reading, a full
+serial buffer) are dropped and counted.
+
+TCP clients (``tcpout``) and serial ports reconnect after a failure with exponential backoff
+and jitter: the n-th consecutive failure waits ``min(backoff_max_s, backoff_min_s * 2**n)``
+times a random factor in [0.5, 1) drawn from the transport's ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import os
+import socket
+import termios
+import tty
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from companion.urls import Endpoint, LinkUrlError
+
+PeerKey = Hashable
+MAX_TCP_WRITE_BUFFER = 1 << 20
+"""Bytes queued to one TCP peer beyond which further packets to it are dropped."""
+
+
+class LinkOpenError(OSError):
+    """A link could not be opened at all (e.g. the UDP/TCP port is already in use)."""
+
+
+class Sink(Protocol):
+    """Where a transport delivers bytes and state changes (implemented by the connection)."""
+
+    def on_bytes(
+        self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool
+    ) -> None: ...
+
+    def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None: ...
+
+    def on_transport_state(self, transport: Transport, up: bool, detail: str) -> None: ...
+
+
+@dataclass
+class TransportStats:
+    """Counters of one transport."""
+
+    bytes_in: int = 0
+    bytes_out: int = 0
+    packets_out: int = 0
+    send_dropped: int = 0
+    send_errors: int = 0
+    reconnects: int = 0
+    last_error: str = ""
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Backoff:
+    """Reconnect delays: ``min(max_s, min_s * 2**attempt) * U[0.5, 1)``."""
+
+    min_s: float = 0.5
+    max_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.min_s <= 0:
+            raise ValueError(f"backoff min_s must be positive, got {self.min_s}")
+        if self.max_s < self.min_s:
+            raise ValueError(f"backoff max_s must be >= min_s, got {self.max_s} < {self.min_s}")
+
+    def delay(self, attempt: int, rng: np.random.Generator) -> float:
+        base = min(self.max_s, self.min_s * 2.0 ** min(attempt, 30))
+        return base * float(rng.uniform(0.5, 1.0))
+
+
+class Transport:
+    """Base class: one endpoint's sockets. Subclasses implement :meth:`open` and :meth:`send`."""
+
+    def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
+        self.endpoint = endpoint
+        self.sink = sink
+        self.stats = TransportStats()
+        self.up = False
+        self._closing = False
+
+    @property
+    def name(self) -> str:
+        return self.endpoint.url
+
+    @property
+    def peers(self) -> list[PeerKey]:
+        raise NotImplementedError
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port) of a listening transport, else ``None``."""
+        return None
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        """Send ``data`` to ``peer`` (``None``: to every known peer)."""
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        self._closing = True
+
+    def _set_state(self, up: bool, detail: str) -> None:
+        if not up:
+            self.stats.last_error = detail
+        if up != self.up:
+            self.up = up
+            self.sink.on_transport_state(self, up, detail)
+
+
+def _resolve_bind(endpoint: Endpoint) -> tuple[str, int]:
+    return (endpoint.host, endpoint.port)
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: _UdpBase) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        self.owner._received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable and the like: the peer is not there (yet); keep going.
+        self.owner.stats.send_errors += 1
+        self.owner.stats.last_error = str(exc)
+
+
+class _UdpBase(Transport):
+    _transport: asyncio.DatagramTransport | None = None
+
+    def _received(self, data: bytes, addr: tuple) -> None:
+        self.stats.bytes_in += len(data)
+        peer = (addr[0], addr[1])
+        self._note_peer(peer)
+        self.sink.on_bytes(self, peer, data, True)
+
+    def _note_peer(self, peer: tuple[str, int]) -> None:
+        pass
+
+    def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
+        if self._transport is None or self._transport.is_closing():
+            self.stats.send_dropped += 1
+            return
+        try:
+            if addr is None:
+                self._transport.sendto(data)
+            else:
+                self._transport.sendto(data, addr)
+        except OSError as exc:
+            self.stats.send_errors += 1
+            self.stats.last_error = str(exc)
+            return
+        self.stats.bytes_out += len(data)
+        self.stats.packets_out += 1
+
+    async def close(self) -> None:
+        await super().close()
+        if self._transport is not None:
+            self._transport.close()
+        self._set_state(False, "closed")
+
+
+class UdpInTransport(_UdpBase):
+    """Binds ``host:port`` and replies to every address it has heard from."""
+
+    def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
+        super().__init__(endpoint, sink)
+        self._peers: dict[tuple[str, int], None] = {}
+
+    @property
+    def peers(self) -> list[PeerKey]:
+        return list(self._peers)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._transport is None:
+            return None
+        host, port = self._transport.get_extra_info("sockname")[:2]
+        return (host, port)
+
+    def _note_peer(self, peer: tuple[str, int]) -> None:
+        self._peers[peer] = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        family = socket.AF_INET6 if ":" in self.endpoint.host else socket.AF_INET
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), local_addr=_resolve_bind(self.endpoint), family=family
+            )
+        except OSError as exc:
+            raise LinkOpenError(
+                f"{self.name}: cannot bind UDP port: {exc.strerror or exc}"
+            ) from None
+        self._set_state(True, "bound")
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        targets = list(self._peers) if peer is None else [peer]
+        for addr in targets:
+            self._sendto(data, addr)  # type: ignore[arg-type]
+
+
+class UdpOutTransport(_UdpBase):
+    """Sends to ``host:port`` from an ephemeral port and reads the replies."""
+
+    @property
+    def peers(self) -> list[PeerKey]:
+        return [(self.endpoint.host, self.endpoint.port)]
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), remote_addr=(self.endpoint.host, self.endpoint.port)
+            )
+        except OSError as exc:
+            raise LinkOpenError(
+                f"{self.name}: cannot open UDP socket: {exc.strerror or exc}"
+            ) from None
+        self._set_state(True, "open")
+
+    def _received(self, data: bytes, addr: tuple) -> None:
+        # A connected UDP socket only receives from its remote; key every datagram to it.
+        self.stats.bytes_in += len(data)
+        self.sink.on_bytes(self, self.peers[0], data, True)
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        self._sendto(data, None)
+
+
+class _StreamProtocol(asyncio.Protocol):
+    """One TCP connection; ``key`` identifies it as a peer."""
+
+    def __init__(self, owner: _TcpOwner, key: PeerKey | None = None) -> None:
+        self.owner = owner
+        self.transport: asyncio.Transport | None = None
+        self.closed = asyncio.Event()
+        self.key: PeerKey = key if key is not None else id(self)
+        self._fixed_key = key is not None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        peername = transport.get_extra_info("peername")
+        if peername and not self._fixed_key:
+            self.key = ("tcp", peername[0], peername[1])
+        self.owner._peer_up(self)
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.stats.bytes_in += len(data)
+        self.owner.sink.on_bytes(self.owner, self.key, data, False)  # type: ignore[arg-type]
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed.set()
+        self.owner._peer_down(self, exc)
+
+    def write(self, data: bytes, stats: TransportStats) -> None:
+        t = self.transport
+        if t is None or t.is_closing() or t.get_write_buffer_size() > MAX_TCP_WRITE_BUFFER:
+            stats.send_dropped += 1
+            return
+        t.write(data)
+        stats.bytes_out += len(data)
+        stats.packets_out += 1
+
+
+class _TcpOwner(Transport):
+    def _peer_up(self, proto: _StreamProtocol) -> None:
+        raise NotImplementedError
+
+    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+        raise NotImplementedError
+
+
+class TcpInTransport(_TcpOwner):
+    """Listens on ``host:port``; every accepted client is a peer."""
+
+    def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
+        super().__init__(endpoint, sink)
+        self._server: asyncio.Server | None = None
+        self._clients: dict[PeerKey, _StreamProtocol] = {}
+
+    @property
+    def peers(self) -> list[PeerKey]:
+        return list(self._clients)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._server is None or not self._server.sockets:
+            return None
+        host, port = self._server.sockets[0].getsockname()[:2]
+        return (host, port)
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._server = await loop.create_server(
+                lambda: _StreamProtocol(self), self.endpoint.host, self.endpoint.port
+            )
+        except OSError as exc:
+            raise LinkOpenError(f"{self.name}: cannot listen: {exc.strerror or exc}") from None
+        self._set_state(True, "listening")
+
+    def _peer_up(self, proto: _StreamProtocol) -> None:
+        self._clients[proto.key] = proto
+
+    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+        self._clients.pop(proto.key, None)
+        self.sink.on_peer_closed(self, proto.key)
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        targets = list(self._clients.values()) if peer is None else [self._clients.get(peer)]
+        for proto in targets:
+            if proto is None:
+                self.stats.send_dropped += 1
+            else:
+                proto.write(data, self.stats)
+
+    async def close(self) -> None:
+        await super().close()
+        for proto in list(self._clients.values()):
+            if proto.transport is not None:
+                proto.transport.close()
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(1.0):
+                    await self._server.wait_closed()
+        self._set_state(False, "closed")
+
+
+class _Reconnecting(Transport):
+    """A single-peer transport that reconnects with backoff + jitter after failures."""
+
+    PEER: PeerKey = "remote"
+
+    def __init__(
+        self, endpoint: Endpoint, sink: Sink, *, backoff: Backoff, rng: np.random.Generator
+    ) -> None:
+        super().__init__(endpoint, sink)
+        self.backoff = backoff
+        self.rng = rng
+        self._task: asyncio.Task | None = None
+        self._connected = asyncio.Event()
+
+    @property
+    def peers(self) -> list[PeerKey]:
+        return [self.PEER] if self.up else []
+
+    async def open(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(
+            self._run(), name=f"reconnect {self.name}"
+        )
+
+    async def wait_connected(self, timeout_s: float) -> bool:
+        """True once connected, False after ``timeout_s`` seconds."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._connected.wait()
+        except TimeoutError:
+            return False
+        return True
+
+    async def _connect_once(self) -> asyncio.Event:
+        """Connect; return an event set when the connection is lost."""
+        raise NotImplementedError
+
+    async def _run(self) -> None:
+        attempt = 0
+        while not self._closing:
+            try:
+                lost = await self._connect_once()
+            except (OSError, LinkUrlError) as exc:
+                self._set_state(False, f"connect failed: {getattr(exc, 'strerror', None) or exc}")
+            else:
+                attempt = 0
+                self._connected.set()
+                self._set_state(True, "connected")
+                await lost.wait()
+                self._connected.clear()
+                self.sink.on_peer_closed(self, self.PEER)
+                self._set_state(False, "connection lost")
+                if self._closing:
+                    return
+            self.stats.reconnects += 1
+            await asyncio.sleep(self.backoff.delay(attempt, self.rng))
+            attempt += 1
+
+    async def close(self) -> None:
+        await super().close()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+        self._set_state(False, "closed")
+
+
+class TcpOutTransport(_Reconnecting, _TcpOwner):
+    """Connects to ``host:port`` and reconnects whenever the connection drops."""
+
+    def __init__(self, endpoint: Endpoint, sink: Sink, **kw) -> None:
+        super().__init__(endpoint, sink, **kw)
+        self._proto: _StreamProtocol | None = None
+
+    async def _connect_once(self) -> asyncio.Event:
+        loop = asyncio.get_running_loop()
+        async with asyncio.timeout(5.0):
+            _, proto = await loop.create_connection(
+                lambda: _StreamProtocol(self, self.PEER), self.endpoint.host, self.endpoint.port
+            )
+        self._proto = proto
+        return proto.closed
+
+    def _peer_up(self, proto: _StreamProtocol) -> None:
+        pass
+
+    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+        if exc is not None:
+            self.stats.last_error = str(exc)
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        if self._proto is None or not self.up:
+            self.stats.send_dropped += 1
+            return
+        self._proto.write(data, self.stats)
+
+    async def close(self) -> None:
+        if self._proto is not None and self._proto.transport is not None:
+            self._proto.transport.close()
+        await super().close()
+
+
+def baud_constant(baud: int) -> int:
+    """The termios speed constant for ``baud`` (raises :class:`LinkUrlError` if unsupported)."""
+    const = getattr(termios, f"B{baud}", None)
+    if const is None:
+        raise LinkUrlError(f"unsupported serial baud rate {baud}")
+    return const
+
+
+class SerialTransport(_Reconnecting):
+    """A serial device in raw mode at the URL's baud rate, read with the event loop's
+    ``add_reader`` (stdlib ``termios``; no pyserial needed on POSIX). Reopens the device with
+    backoff when it disappears (USB unplugged, pty closed)."""
+
+    READ_SIZE = 4096
+    MAX_PENDING = 1 << 16
+
+    def __init__(self, endpoint: Endpoint, sink: Sink, **kw) -> None:
+        super().__init__(endpoint, sink, **kw)
+        self._fd: int | None = None
+        self._pending = bytearray()
+        self._lost: asyncio.Event | None = None
+        self._speed = baud_constant(endpoint.baud)
+
+    async def _connect_once(self) -> asyncio.Event:
+        fd = os.open(self.endpoint.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            attrs[4] = attrs[5] = self._speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, OSError) as exc:
+            os.close(fd)
+            raise OSError(
+                errno.ENOTTY, f"{self.endpoint.path} is not a usable tty: {exc}"
+            ) from None
+        self._fd = fd
+        self._pending.clear()
+        self._lost = asyncio.Event()
+        asyncio.get_running_loop().add_reader(fd, self._readable)
+        return self._lost
+
+    def _drop_fd(self, detail: str) -> None:
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        loop = asyncio.get_running_loop()
+        loop.remove_reader(fd)
+        loop.remove_writer(fd)
+        with contextlib.suppress(OSError):
+            os.close(fd)
+        self.stats.last_error = detail
+        if self._lost is not None:
+            self._lost.set()
+
+    def _readable(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            data = os.read(self._fd, self.READ_SIZE)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self._drop_fd(f"read failed: {exc}")
+            return
+        if not data:
+            self._drop_fd("device closed")
+            return
+        self.stats.bytes_in += len(data)
+        self.sink.on_bytes(self, self.PEER, data, False)
+
+    def _flush(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            n = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            self._drop_fd(f"write failed: {exc}")
+            return
+        del self._pending[:n]
+        loop = asyncio.get_running_loop()
+        if self._pending:
+            loop.add_writer(self._fd, self._flush)
+        else:
+            loop.remove_writer(self._fd)
+
+    def send(self, data: bytes, peer: PeerKey | None) -> None:
+        if self._fd is None:
+            self.stats.send_dropped += 1
+            return
+        if len(self._pending) + len(data) > self.MAX_PENDING:
+            self.stats.send_dropped += 1
+            return
+        self._pending += data
+        self.stats.bytes_out += len(data)
+        self.stats.packets_out += 1
+        self._flush()
+
+    async def close(self) -> None:
+        self._closing = True
+        if self._fd is not None:
+            self._drop_fd("closed")
+        await super().close()
+
+
+def make_transport(
+    endpoint: Endpoint, sink: Sink, *, backoff: Backoff, rng: np.random.Generator
+) -> Transport:
+    """The transport for ``endpoint``'s kind."""
+    if endpoint.kind == "udpin":
+        return UdpInTransport(endpoint, sink)
+    if endpoint.kind == "udpout":
+        return UdpOutTransport(endpoint, sink)
+    if endpoint.kind == "tcpin":
+        return TcpInTransport(endpoint, sink)
+    if endpoint.kind == "tcpout":
+        return TcpOutTransport(endpoint, sink, backoff=backoff, rng=rng)
+    return SerialTransport(endpoint, sink, backoff=backoff, rng=rng)

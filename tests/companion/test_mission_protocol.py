@@ -1,0 +1,410 @@
+"""Mission upload, download, clear and set-current state machines with a fake clock: happy
+paths, retries, timeouts, duplicates and out-of-order messages, refusals, and a lossy-link
+simulation against a PX4-like server."""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from companion.items import MissionItem
+from companion.protocols.base import Addressing
+from companion.protocols.mission import (
+    MavMissionResult,
+    MissionClear,
+    MissionDownload,
+    MissionTransferError,
+    MissionUpload,
+    SetCurrentItem,
+)
+from tests.companion.mission_server import MissionServer
+from tests.companion.wire import (
+    OWN,
+    from_vehicle,
+    mission_ack,
+    request_int,
+    request_legacy,
+    through_wire,
+)
+
+ADDR = Addressing(*OWN, 1, 1)
+REL = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+
+def items(n: int) -> list[MissionItem]:
+    out = [MissionItem(mav2.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 0, math.nan, 473977420, 85455940, 10.0)]
+    out += [
+        MissionItem(
+            mav2.MAV_CMD_NAV_WAYPOINT,
+            REL,
+            0,
+            0,
+            0,
+            math.nan,
+            473977420 + 100 * k,
+            85455940 + 50 * k,
+            10.0 + 0.25 * k,
+        )
+        for k in range(1, n)
+    ]
+    return out
+
+
+def item_msg(item: MissionItem, seq: int, *, current: bool = False):
+    return from_vehicle(
+        item.to_message(seq, target_system=OWN[0], target_component=OWN[1], current=current)
+    )
+
+
+def count_msg(n: int):
+    return from_vehicle(mav2.MAVLink_mission_count_message(*OWN, n, 0))
+
+
+# -- upload ----------------------------------------------------------------------------------
+
+
+def test_upload_happy_path_marks_first_item_current():
+    mission = items(3)
+    up = MissionUpload(mission, ADDR)
+    (count,) = up.start(0.0)
+    assert count.get_type() == "MISSION_COUNT" and count.count == 3
+    sent = []
+    for seq in range(3):
+        (msg,) = up.handle(request_int(seq), 0.01 * seq)
+        sent.append(msg)
+    assert [m.seq for m in sent] == [0, 1, 2]
+    assert [m.current for m in sent] == [1, 0, 0]
+    assert [MissionItem.from_message(m) for m in sent] == mission
+    assert up.handle(mission_ack(0), 0.1) == []
+    assert up.outcome() == 3
+
+
+def test_upload_answers_legacy_mission_request_with_item_int():
+    up = MissionUpload(items(2), ADDR)
+    up.start(0.0)
+    (a,) = up.handle(request_legacy(0), 0.0)
+    (b,) = up.handle(request_legacy(1), 0.0)
+    assert a.get_type() == b.get_type() == "MISSION_ITEM_INT"
+    up.handle(mission_ack(0), 0.0)
+    assert up.outcome() == 2
+
+
+def test_upload_answers_duplicate_and_out_of_order_requests():
+    mission = items(4)
+    up = MissionUpload(mission, ADDR)
+    up.start(0.0)
+    seqs = [0, 0, 2, 1, 1, 2, 3, 3]
+    answered = [up.handle(request_int(s), 0.01)[0].seq for s in seqs]
+    assert answered == seqs
+    up.handle(mission_ack(0), 0.1)
+    assert up.outcome() == 4
+
+
+def test_upload_resends_count_until_first_request():
+    up = MissionUpload(items(2), ADDR, timeout_s=1.5, retries=3)
+    up.start(0.0)
+    assert up.poll(1.0) == []
+    (again,) = up.poll(1.5)
+    assert again.get_type() == "MISSION_COUNT"
+    assert up.deadline == pytest.approx(3.0)
+    up.handle(request_int(0), 3.1)
+    assert up.resends == 1
+
+
+def test_upload_times_out_when_the_vehicle_never_requests():
+    up = MissionUpload(items(2), ADDR, timeout_s=1.5, retries=2)
+    up.start(0.0)
+    sends = 1
+    while not up.done:
+        sends += len(up.poll(up.deadline))
+    assert sends == 3
+    with pytest.raises(MissionTransferError) as err:
+        up.outcome()
+    assert err.value.timed_out and err.value.result is None
+    assert "no MISSION_REQUEST after MISSION_COUNT after 3 attempts" in str(err.value)
+
+
+def test_upload_resends_last_item_when_final_ack_is_lost():
+    mission = items(2)
+    up = MissionUpload(mission, ADDR, timeout_s=1.5)
+    up.start(0.0)
+    up.handle(request_int(0), 0.1)
+    up.handle(request_int(1), 0.2)
+    (resent,) = up.poll(1.7)  # the ACK never came
+    assert resent.get_type() == "MISSION_ITEM_INT" and resent.seq == 1
+    up.handle(mission_ack(0), 1.8)  # PX4 re-acks a repeated last item
+    assert up.outcome() == 2
+
+
+@pytest.mark.parametrize(
+    "result",
+    [MavMissionResult.NO_SPACE, MavMissionResult.INVALID_PARAM5_X, MavMissionResult.DENIED],
+)
+def test_refused_upload_is_a_typed_error_with_the_result(result):
+    up = MissionUpload(items(3), ADDR)
+    up.start(0.0)
+    up.handle(request_int(0), 0.1)
+    up.handle(mission_ack(int(result)), 0.2)
+    with pytest.raises(MissionTransferError) as err:
+        up.outcome()
+    assert err.value.result == result and not err.value.timed_out
+    assert f"MAV_MISSION_{result.name}" in str(err.value)
+
+
+def test_upload_ignores_stale_accepted_ack_and_foreign_messages():
+    up = MissionUpload(items(2), ADDR)
+    up.start(0.0)
+    up.handle(mission_ack(0), 0.05)  # before any request: stale
+    up.handle(request_int(0, to=(99, 191)), 0.05)  # for another GCS
+    up.handle(request_int(0, sysid=2), 0.05)  # from another vehicle
+    fence = from_vehicle(
+        mav2.MAVLink_mission_request_int_message(*OWN, 0, mav2.MAV_MISSION_TYPE_FENCE)
+    )
+    assert up.handle(fence, 0.05) == []
+    assert not up.done and up.requested == set()
+    up.handle(request_int(0), 0.1)
+    up.handle(request_int(1), 0.1)
+    up.handle(mission_ack(0), 0.2)
+    assert up.outcome() == 2
+
+
+def test_upload_fails_on_a_request_beyond_the_mission():
+    up = MissionUpload(items(2), ADDR)
+    up.start(0.0)
+    up.handle(request_int(5), 0.1)
+    with pytest.raises(MissionTransferError, match="requested item 5 of a 2-item mission"):
+        up.outcome()
+
+
+def test_upload_stalls_out_when_the_vehicle_repeats_the_same_request_forever():
+    up = MissionUpload(items(3), ADDR, timeout_s=1.5, retries=2)
+    up.start(0.0)
+    t = 0.0
+    while not up.done and t < 60:
+        t += 0.25
+        up.handle(request_int(1), t)
+        up.poll(t)
+    assert up.done and t <= up.stall_timeout_s + 0.5
+    with pytest.raises(MissionTransferError, match="no request for a new item"):
+        up.outcome()
+
+
+def test_empty_upload_completes_on_ack():
+    up = MissionUpload([], ADDR)
+    (count,) = up.start(0.0)
+    assert count.count == 0
+    up.handle(mission_ack(0), 0.1)
+    assert up.outcome() == 0
+
+
+# -- download --------------------------------------------------------------------------------
+
+
+def test_download_happy_path_acks_at_the_end():
+    mission = items(3)
+    dl = MissionDownload(ADDR)
+    (req,) = dl.start(0.0)
+    assert req.get_type() == "MISSION_REQUEST_LIST"
+    (r0,) = dl.handle(count_msg(3), 0.1)
+    assert r0.get_type() == "MISSION_REQUEST_INT" and r0.seq == 0
+    (r1,) = dl.handle(item_msg(mission[0], 0, current=True), 0.2)
+    (r2,) = dl.handle(item_msg(mission[1], 1), 0.3)
+    assert (r1.seq, r2.seq) == (1, 2)
+    (final,) = dl.handle(item_msg(mission[2], 2), 0.4)
+    assert final.get_type() == "MISSION_ACK" and final.type == 0
+    assert dl.outcome() == mission and dl.current_seq == 0
+
+
+def test_download_rerequests_a_lost_item_and_drops_out_of_order_ones():
+    mission = items(3)
+    dl = MissionDownload(ADDR, item_timeout_s=0.25)
+    dl.start(0.0)
+    dl.handle(count_msg(3), 0.0)
+    dl.handle(item_msg(mission[0], 0), 0.01)
+    assert dl.handle(item_msg(mission[2], 2), 0.02) == []  # out of order: dropped
+    assert dl.handle(item_msg(mission[0], 0), 0.03) == []  # duplicate: dropped
+    assert dl.dropped_items == 2
+    (again,) = dl.poll(0.26)
+    assert again.get_type() == "MISSION_REQUEST_INT" and again.seq == 1
+    dl.handle(item_msg(mission[1], 1), 0.3)
+    dl.handle(item_msg(mission[2], 2), 0.31)
+    assert dl.outcome() == mission
+
+
+def test_download_resends_request_list_and_ignores_duplicate_counts():
+    dl = MissionDownload(ADDR, timeout_s=1.5)
+    dl.start(0.0)
+    (again,) = dl.poll(1.5)
+    assert again.get_type() == "MISSION_REQUEST_LIST"
+    dl.handle(count_msg(1), 1.6)
+    assert dl.handle(count_msg(1), 1.6) == []  # answer to the resend
+    (ack,) = dl.handle(item_msg(items(1)[0], 0), 1.7)
+    assert ack.get_type() == "MISSION_ACK"
+
+
+def test_download_accepts_legacy_float_mission_item():
+    dl = MissionDownload(ADDR)
+    dl.start(0.0)
+    dl.handle(count_msg(1), 0.0)
+    legacy = from_vehicle(
+        mav2.MAVLink_mission_item_message(
+            *OWN,
+            0,
+            mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            16,
+            0,
+            1,
+            0,
+            0,
+            0,
+            0,
+            47.397742,
+            8.545594,
+            20.0,
+            0,
+        )
+    )
+    dl.handle(legacy, 0.1)
+    (item,) = dl.outcome()
+    assert item.frame == REL and item.z == 20.0
+    # float32 degrees resolve about 4e-6 deg at this latitude: why MISSION_ITEM is deprecated
+    assert abs(item.x - 473977420) <= 40 and abs(item.y - 85455940) <= 40
+
+
+def test_download_of_an_empty_mission():
+    dl = MissionDownload(ADDR)
+    dl.start(0.0)
+    (ack,) = dl.handle(count_msg(0), 0.1)
+    assert ack.get_type() == "MISSION_ACK" and dl.outcome() == []
+
+
+def test_download_times_out_after_retries_on_one_item():
+    dl = MissionDownload(ADDR, item_timeout_s=0.25, retries=4)
+    dl.start(0.0)
+    dl.handle(count_msg(2), 0.0)
+    requests = 1
+    while not dl.done:
+        requests += len(dl.poll(dl.deadline))
+    assert requests == 5
+    with pytest.raises(MissionTransferError, match="no MISSION_ITEM_INT 0 after 5 attempts") as err:
+        dl.outcome()
+    assert err.value.timed_out
+
+
+def test_download_error_ack_is_a_typed_error():
+    dl = MissionDownload(ADDR)
+    dl.start(0.0)
+    dl.handle(count_msg(2), 0.0)
+    dl.handle(mission_ack(int(MavMissionResult.INVALID_SEQUENCE)), 0.1)
+    with pytest.raises(MissionTransferError) as err:
+        dl.outcome()
+    assert err.value.result == MavMissionResult.INVALID_SEQUENCE
+
+
+# -- clear and set current -------------------------------------------------------------------
+
+
+def test_clear_retries_then_succeeds_or_reports_refusal():
+    cl = MissionClear(ADDR, timeout_s=1.5)
+    (m,) = cl.start(0.0)
+    assert m.get_type() == "MISSION_CLEAR_ALL"
+    (again,) = cl.poll(1.5)
+    assert again.get_type() == "MISSION_CLEAR_ALL"
+    cl.handle(mission_ack(0), 1.6)
+    assert cl.done and not cl.failed
+
+    refused = MissionClear(ADDR)
+    refused.start(0.0)
+    refused.handle(mission_ack(int(MavMissionResult.DENIED)), 0.1)
+    with pytest.raises(MissionTransferError) as err:
+        refused.outcome()
+    assert err.value.result == MavMissionResult.DENIED and err.value.operation == "clear"
+
+
+def test_set_current_item_waits_for_mission_current():
+    sc = SetCurrentItem(4, ADDR, timeout_s=1.0)
+    (m,) = sc.start(0.0)
+    assert m.get_type() == "MISSION_SET_CURRENT" and m.seq == 4
+    sc.handle(from_vehicle(mav2.MAVLink_mission_current_message(2)), 0.1)  # still the old item
+    assert not sc.done
+    (again,) = sc.poll(1.0)
+    assert again.seq == 4
+    sc.handle(from_vehicle(mav2.MAVLink_mission_current_message(4)), 1.1)
+    assert sc.outcome() == 4
+
+
+# -- lossy link simulation -------------------------------------------------------------------
+
+
+def simulate(
+    machine,
+    server: MissionServer,
+    rng: np.random.Generator,
+    *,
+    loss: float,
+    latency_s: float = 0.005,
+    limit_s: float = 300.0,
+):
+    """Run ``machine`` against ``server`` with independent random loss each way (fake time)."""
+    events: list = []
+    order = 0
+
+    def transmit(msgs, to: str, t: float) -> None:
+        nonlocal order
+        for m in msgs:
+            if rng.random() >= loss:
+                wire = through_wire(m) if to == "server" else m
+                heapq.heappush(events, (t + latency_s, order, to, wire))
+                order += 1
+
+    transmit(machine.start(0.0), "server", 0.0)
+    now = 0.0
+    while not machine.done:
+        candidates = [t for t in (machine.deadline, server.deadline) if t is not None]
+        if events:
+            candidates.append(events[0][0])
+        now = min(candidates)
+        assert now < limit_s, "simulation did not finish"
+        while events and events[0][0] <= now:
+            _, _, to, msg = heapq.heappop(events)
+            if to == "server":
+                transmit(server.on(msg, now), "client", now)
+            elif not machine.done and machine.wants(msg):
+                transmit(machine.handle(msg, now), "server", now)
+        if machine.deadline is not None and now >= machine.deadline:
+            transmit(machine.poll(now), "server", now)
+        if server.deadline is not None and now >= server.deadline:
+            transmit(server.poll(now), "client", now)
+    return now
+
+
+def test_upload_then_download_through_20_percent_loss_both_ways():
+    mission = items(30)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        server = MissionServer()
+        up = MissionUpload(mission, ADDR)
+        simulate(up, server, rng, loss=0.2)
+        assert up.outcome() == 30, f"seed {seed}"
+        dl = MissionDownload(ADDR)
+        simulate(dl, server, rng, loss=0.2)
+        assert dl.outcome() == mission, f"seed {seed}"
+
+
+def test_refused_upload_keeps_the_old_mission_in_the_simulation():
+    old = items(3)
+    server = MissionServer()
+    simulate(MissionUpload(old, ADDR), server, np.random.default_rng(1), loss=0.0)
+    server.refuse = mav2.MAV_MISSION_NO_SPACE
+    up = MissionUpload(items(8), ADDR)
+    simulate(up, server, np.random.default_rng(2), loss=0.0)
+    with pytest.raises(MissionTransferError) as err:
+        up.outcome()
+    assert err.value.result == MavMissionResult.NO_SPACE
+    dl = MissionDownload(ADDR)
+    simulate(dl, server, np.random.default_rng(3), loss=0.0)
+    assert dl.outcome() == old
