@@ -88,6 +88,11 @@ class MissionItem:
         for name in ("param1", "param2", "param3", "param4", "z"):
             object.__setattr__(self, name, f32(float(getattr(self, name))))
         object.__setattr__(self, "autocontinue", bool(self.autocontinue))
+        if self.frame in GLOBAL_INT_FRAMES:
+            if not -900_000_000 <= self.x <= 900_000_000:
+                raise ValueError(f"x: latitude {self.x / 1e7:g} deg outside [-90, 90]")
+            if not -1_800_000_000 <= self.y <= 1_800_000_000:
+                raise ValueError(f"y: longitude {self.y / 1e7:g} deg outside [-180, 180]")
 
     @property
     def params(self) -> tuple[float, float, float, float]:

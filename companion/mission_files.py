@@ -5,6 +5,8 @@ detection of those and of ``plan.json`` by content.
 items are ``SimpleItem`` objects with ``command``, ``frame``, ``autoContinue``, ``doJumpId`` and
 ``params`` (seven values, ``null`` for NaN; params 5 and 6 are latitude/longitude in degrees
 for every frame except ``MAV_FRAME_MISSION``, as MAVSDK's importer reads them);
+global frames are written as QGroundControl writes them, in their float form (0, 3, 10), and
+read back as the ``_INT`` frames (5, 6, 11) that ``MISSION_ITEM_INT`` carries;
 ``mission.plannedHomePosition`` is [lat, lon, alt AMSL]. We write empty ``geoFence`` and
 ``rallyPoints`` sections so QGroundControl and MAVSDK accept the file; ``ComplexItem`` (surveys)
 cannot be read.
@@ -26,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.dialect import mavlink
-from companion.items import GeoPoint, Mission, MissionItem
+from companion.items import LEGACY_TO_INT_FRAME, GeoPoint, Mission, MissionItem
 from companion.plan_file import MissionFileError, PlanFile, plan_from_dict
 
 WPL_HEADER = "QGC WPL 110"
@@ -34,6 +36,19 @@ QGC_FIRMWARE = {mavlink.MAV_AUTOPILOT_PX4: 12, mavlink.MAV_AUTOPILOT_ARDUPILOTME
 QGC_VEHICLE_QUADROTOR = 2
 WAYPOINT_SUFFIXES = (".waypoints", ".txt")
 PLAN_SUFFIXES = (".plan",)
+
+
+INT_TO_LEGACY_FRAME = {v: k for k, v in LEGACY_TO_INT_FRAME.items()}
+
+
+def _frame_in(frame: int) -> int:
+    """File frame -> item frame: QGroundControl files use the float global frames (0, 3, 10)
+    for what goes on the wire as their ``_INT`` twins (5, 6, 11)."""
+    return LEGACY_TO_INT_FRAME.get(frame, frame)
+
+
+def _frame_out(frame: int) -> int:
+    return INT_TO_LEGACY_FRAME.get(frame, frame)
 
 
 def _scaled_coordinate(frame: int) -> bool:
@@ -82,7 +97,7 @@ def parse_mission_text(text: str, *, origin: str) -> PlanFile | Mission:
             raise MissionFileError(f"{origin}: not valid JSON: {exc}") from None
         if isinstance(data, Mapping) and data.get("fileType") == "Plan":
             return qgc_plan_from_dict(data, origin=origin)
-        if isinstance(data, Mapping) and "uavs" in data and "scenario" in data:
+        if isinstance(data, Mapping) and "uavs" in data:
             return plan_from_dict(data, origin=origin)
         raise MissionFileError(
             f'{origin}: JSON that is neither a QGroundControl plan ("fileType": "Plan") nor a '
@@ -165,7 +180,7 @@ def qgc_plan_from_dict(data: Mapping[str, Any], *, origin: str = "<plan>") -> Mi
             _number(v, f"{where}.params[{k}]", origin, allow_null=True)
             for k, v in enumerate(params)
         ]
-        frame = _integer(it["frame"], f"{where}.frame", origin)
+        frame = _frame_in(_integer(it["frame"], f"{where}.frame", origin))
         command = _integer(it["command"], f"{where}.command", origin)
         x = 0 if math.isnan(p[4]) else _coord_in(p[4], frame)
         y = 0 if math.isnan(p[5]) else _coord_in(p[5], frame)
@@ -197,7 +212,7 @@ def qgc_plan_dict(
                 "autoContinue": it.autocontinue,
                 "command": it.command,
                 "doJumpId": i + 1,
-                "frame": it.frame,
+                "frame": _frame_out(it.frame),
                 "params": [
                     _float_out(it.param1),
                     _float_out(it.param2),
@@ -271,6 +286,7 @@ def parse_waypoints(text: str, *, origin: str = "<waypoints>") -> Mission:
             except ValueError as exc:
                 raise MissionFileError(f"{origin}: {where} (home): {exc}") from None
             continue
+        frame = _frame_in(frame)
         x = 0 if math.isnan(values[4]) else _coord_in(values[4], frame)
         y = 0 if math.isnan(values[5]) else _coord_in(values[5], frame)
         try:
@@ -329,7 +345,7 @@ def waypoints_text(mission: Mission) -> str:
         fields = [
             str(i),
             "0",
-            str(it.frame),
+            str(_frame_out(it.frame)),
             str(it.command),
             *(_num_text(p) for p in it.params),
             *xy,

@@ -119,8 +119,6 @@ class Chain(Machine[list[Any]]):
         self._index = -1
         self._current: Machine[Any] | None = None
         self._outcomes: list[Any] = []
-        types: set[str] = set()
-        self._types = types
 
     @property
     def step(self) -> Machine[Any] | None:

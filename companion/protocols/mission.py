@@ -329,11 +329,33 @@ class MissionDownload(_MissionMachine):
         return [self._request(seq)]
 
 
-class MissionClear(_MissionMachine):
+class _Resending(_MissionMachine):
+    """One request resent every ``timeout_s`` until a reply settles it (``retries`` times)."""
+
+    awaiting = ""
+    """What the reply is, for the timeout message."""
+
+    def _request(self) -> Message:
+        raise NotImplementedError
+
+    def start(self, now: float) -> list[Message]:
+        self.deadline = now + self.timeout_s
+        return [self._request()]
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if not self._retry(now, self.timeout_s, self.awaiting):
+            return []
+        return [self._request()]
+
+
+class MissionClear(_Resending):
     """Clears the vehicle's mission (``MISSION_CLEAR_ALL`` until ``MISSION_ACK``)."""
 
     operation = "clear"
     message_types = frozenset({"MISSION_ACK"})
+    awaiting = "MISSION_ACK after MISSION_CLEAR_ALL"
 
     def __init__(
         self,
@@ -346,14 +368,10 @@ class MissionClear(_MissionMachine):
         super().__init__(addr, mission_type=mission_type, timeout_s=timeout_s,
                          item_timeout_s=timeout_s, retries=retries)  # fmt: skip
 
-    def _clear(self) -> Message:
+    def _request(self) -> Message:
         return mavlink.MAVLink_mission_clear_all_message(
             self.addr.target_system, self.addr.target_component, self.mission_type
         )
-
-    def start(self, now: float) -> list[Message]:
-        self.deadline = now + self.timeout_s
-        return [self._clear()]
 
     def handle(self, msg: Message, now: float) -> list[Message]:
         if self.done or not self._ours(msg) or msg.get_type() != "MISSION_ACK":
@@ -362,15 +380,8 @@ class MissionClear(_MissionMachine):
             return self._refused(msg.type)
         return self._finish(None)
 
-    def poll(self, now: float) -> list[Message]:
-        if self.done or self.deadline is None or now < self.deadline:
-            return []
-        if not self._retry(now, self.timeout_s, "MISSION_ACK after MISSION_CLEAR_ALL"):
-            return []
-        return [self._clear()]
 
-
-class SetCurrentItem(_MissionMachine):
+class SetCurrentItem(_Resending):
     """Makes ``seq`` the current mission item (``MISSION_SET_CURRENT``, confirmed by a
     ``MISSION_CURRENT`` showing it; resent every ``timeout_s``). PX4 and ArduPilot both
     implement this message; the newer ``MAV_CMD_DO_SET_MISSION_CURRENT`` is not everywhere yet."""
@@ -391,15 +402,12 @@ class SetCurrentItem(_MissionMachine):
         if not 0 <= seq <= 65535:
             raise ValueError(f"seq must be a uint16, got {seq}")
         self.seq = seq
+        self.awaiting = f"MISSION_CURRENT showing item {seq}"
 
-    def _set(self) -> Message:
+    def _request(self) -> Message:
         return mavlink.MAVLink_mission_set_current_message(
             self.addr.target_system, self.addr.target_component, self.seq
         )
-
-    def start(self, now: float) -> list[Message]:
-        self.deadline = now + self.timeout_s
-        return [self._set()]
 
     def handle(self, msg: Message, now: float) -> list[Message]:
         if self.done or not self.addr.from_target(msg) or msg.get_type() != "MISSION_CURRENT":
@@ -407,10 +415,3 @@ class SetCurrentItem(_MissionMachine):
         if msg.seq == self.seq:
             return self._finish(self.seq)
         return []
-
-    def poll(self, now: float) -> list[Message]:
-        if self.done or self.deadline is None or now < self.deadline:
-            return []
-        if not self._retry(now, self.timeout_s, f"MISSION_CURRENT showing item {self.seq}"):
-            return []
-        return [self._set()]

@@ -1,0 +1,364 @@
+"""The MAVLink connection over real sockets on 127.0.0.1 against independent peers (a pymavlink
+peer thread with plain sockets, raw asyncio sockets with pymavlink-packed frames, a pty)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from companion.connection import MavlinkConnection, NoVehicleError
+from companion.items import MissionItem
+from companion.protocols.command import Command, CommandSender
+from companion.protocols.mission import (
+    MavMissionResult,
+    MissionDownload,
+    MissionTransferError,
+    MissionUpload,
+)
+from companion.transports import Backoff, LinkOpenError
+from companion.urls import LinkUrlError
+from tests.companion.peer import VehiclePeer
+
+LOCAL = "udpin://127.0.0.1:0"
+
+
+def run(coro, timeout_s: float = 20.0):
+    async def bounded():
+        async with asyncio.timeout(timeout_s):
+            return await coro
+
+    return asyncio.run(bounded())
+
+
+async def next_event(events, kind: str, timeout_s: float = 5.0):
+    async with asyncio.timeout(timeout_s):
+        async for ev in events:
+            if ev.kind == kind:
+                return ev
+    raise AssertionError(f"no {kind} event")
+
+
+def test_discovers_a_vehicle_and_sends_companion_heartbeats():
+    async def main():
+        async with MavlinkConnection(LOCAL, heartbeat_period_s=0.1) as conn:
+            with VehiclePeer(conn.local_address()[1]) as peer:
+                v = await conn.wait_vehicle(timeout_s=5)
+                assert (v.sysid, v.compid, v.autopilot) == (1, 1, mav2.MAV_AUTOPILOT_PX4)
+                assert v.connected and v.autopilot_name == "PX4"
+                await asyncio.to_thread(peer.wait_for, "HEARTBEAT", 3)
+                hb = peer.received_of("HEARTBEAT")[-1]
+                assert (hb.type, hb.autopilot) == (
+                    mav2.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mav2.MAV_AUTOPILOT_INVALID,
+                )
+                assert (hb.get_srcSystem(), hb.get_srcComponent()) == (
+                    245,
+                    mav2.MAV_COMP_ID_ONBOARD_COMPUTER,
+                )
+                assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
+
+    run(main())
+
+
+def test_several_systems_on_one_link_are_separate_vehicles():
+    async def main():
+        async with MavlinkConnection(LOCAL) as conn:
+            events = conn.events()
+            with VehiclePeer(conn.local_address()[1], sysids=(1, 2, 3)):
+                vehicles = await conn.wait_vehicles([1, 2, 3], timeout_s=5)
+                assert [v.sysid for v in vehicles] == [1, 2, 3]
+                found = {(await next_event(events, "discovered")).sysid for _ in range(3)}
+                assert found == {1, 2, 3}
+                for v in vehicles[1:]:
+                    ack = await conn.run(
+                        CommandSender(
+                            Command.long(mav2.MAV_CMD_COMPONENT_ARM_DISARM, 1), conn.addressing(v)
+                        ),
+                        v,
+                    )
+                    assert ack.sends == 1
+
+    run(main())
+
+
+def test_several_links_at_once_route_to_the_right_peer():
+    async def main():
+        async with MavlinkConnection([LOCAL, LOCAL]) as conn:
+            with (
+                VehiclePeer(conn.local_address(0)[1], sysids=(1,)) as p1,
+                VehiclePeer(conn.local_address(1)[1], sysids=(2,)) as p2,
+            ):
+                v1, v2 = await conn.wait_vehicles([1, 2], timeout_s=5)
+                assert v1.route[0] is conn.transports[0] and v2.route[0] is conn.transports[1]
+                await conn.run(
+                    CommandSender(Command.long(mav2.MAV_CMD_NAV_LAND), conn.addressing(v2)), v2
+                )
+                cmds1 = p1.received_of("COMMAND_LONG")
+                cmds2 = p2.received_of("COMMAND_LONG")
+                assert cmds1 == [] and [c.target_system for c in cmds2] == [2]
+
+    run(main())
+
+
+def test_hostile_input_is_counted_and_never_breaks_the_link():
+    rng = np.random.default_rng(5)
+
+    async def main():
+        async with MavlinkConnection(LOCAL) as conn:
+            with VehiclePeer(conn.local_address()[1]) as peer:
+                await conn.wait_vehicle(timeout_s=5)
+                stream = conn.messages("SYSTEM_TIME", sysid=1)
+                good = peer.packed(mav2.MAVLink_system_time_message(0, 4242))
+                bad_crc = bytearray(good)
+                bad_crc[-2] ^= 0xFF
+                unknown = bytearray(peer.packed(mav2.MAVLink_system_time_message(0, 1)))
+                unknown[7:10] = b"\x39\x30\x00"  # message id 12345: not in the dialect
+                for _ in range(30):
+                    peer.send_raw(
+                        rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+                    )
+                peer.send_raw(bytes(bad_crc))
+                peer.send_raw(good[:9])  # truncated
+                peer.send_raw(bytes(unknown))
+                peer.send_raw(b"no markers here, just text" + good)  # garbage then a valid frame
+                msg = await stream.get(5.0)
+                assert msg.time_boot_ms == 4242
+                await asyncio.sleep(0.2)
+                s = conn.stats
+                assert s.bad_packets >= 2 and s.truncated_frames >= 1 and s.unknown_messages >= 1
+                # the link still works after all that
+                v = conn.vehicles[1]
+                await conn.run(
+                    CommandSender(Command.long(mav2.MAV_CMD_NAV_LAND), conn.addressing(v)), v
+                )
+
+    run(main())
+
+
+def test_link_loss_is_detected_and_recovery_surfaced():
+    async def main():
+        async with MavlinkConnection(LOCAL, link_timeout_s=0.5) as conn:
+            events = conn.events()
+            with VehiclePeer(conn.local_address()[1], heartbeat_period_s=0.1) as peer:
+                v = await conn.wait_vehicle(timeout_s=5)
+                peer.state.heartbeats = False
+                lost = await next_event(events, "lost")
+                assert lost.sysid == 1 and "no HEARTBEAT" in lost.detail and not v.connected
+                with pytest.raises(NoVehicleError):
+                    await conn.wait_vehicle(1, timeout_s=0.05)
+                peer.state.heartbeats = True
+                back = await next_event(events, "regained")
+                assert back.sysid == 1 and v.connected
+
+    run(main())
+
+
+def test_message_streams_are_bounded_and_keep_the_newest():
+    async def main():
+        async with MavlinkConnection(LOCAL) as conn:
+            with VehiclePeer(conn.local_address()[1]) as peer:
+                await conn.wait_vehicle(timeout_s=5)
+                stream = conn.messages(["SYSTEM_TIME"], sysid=1, maxsize=5)
+                for i in range(50):
+                    peer.send(mav2.MAVLink_system_time_message(0, i))
+                async with asyncio.timeout(5):
+                    while stream.received < 50:
+                        await asyncio.sleep(0.01)
+                assert len(stream) == 5 and stream.dropped == 45
+                assert [stream.get_nowait().time_boot_ms for _ in range(5)] == [45, 46, 47, 48, 49]
+                stream.close()
+                assert stream not in [s.stream for s in conn._subs]
+        assert stream.closed
+
+    run(main())
+
+
+def _hb_frame(sysid: int = 1) -> bytes:
+    codec = mav2.MAVLink(None, sysid, 1)
+    return bytes(
+        mav2.MAVLink_heartbeat_message(2, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 3, 3).pack(codec)
+    )
+
+
+def test_tcp_client_reconnects_with_backoff():
+    async def main():
+        accepted = []
+
+        async def vehicle(reader, writer):
+            accepted.append(writer)
+            writer.write(_hb_frame())
+            await writer.drain()
+            if len(accepted) == 1:
+                await asyncio.sleep(0.1)
+                writer.close()  # drop the first connection
+                return
+            while not reader.at_eof():
+                data = await reader.read(4096)
+                if not data:
+                    break
+
+        server = await asyncio.start_server(vehicle, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        async with (
+            server,
+            MavlinkConnection(
+                f"tcpout://127.0.0.1:{port}",
+                backoff=Backoff(0.05, 0.2),
+                rng=np.random.default_rng(0),
+            ) as conn,
+        ):
+            events = conn.events()
+            v = await conn.wait_vehicle(timeout_s=5)
+            assert v.autopilot == mav2.MAV_AUTOPILOT_ARDUPILOTMEGA and v.mode == "GUIDED"
+            await next_event(events, "link_down")
+            await next_event(events, "link_up")
+            assert len(accepted) >= 2 and conn.transports[0].stats.reconnects >= 1
+
+    run(main())
+
+
+def test_backoff_grows_with_jitter_and_is_capped():
+    b = Backoff(0.5, 4.0)
+    rng = np.random.default_rng(1)
+    delays = [b.delay(n, rng) for n in range(8)]
+    caps = [min(4.0, 0.5 * 2**n) for n in range(8)]
+    assert all(0.5 * c <= d < c for d, c in zip(delays, caps, strict=True))
+    assert len(set(delays)) == 8
+    with pytest.raises(ValueError, match="max_s"):
+        Backoff(2.0, 1.0)
+
+
+def test_tcp_server_accepts_a_vehicle_and_answers_it():
+    async def main():
+        async with MavlinkConnection("tcpin://127.0.0.1:0", heartbeat_period_s=0.1) as conn:
+            reader, writer = await asyncio.open_connection("127.0.0.1", conn.local_address()[1])
+            writer.write(_hb_frame(7))
+            v = await conn.wait_vehicle(7, timeout_s=5)
+            assert v.sysid == 7
+            parser = mav2.MAVLink(None)
+            got = []
+            async with asyncio.timeout(5):
+                while not any(m.get_type() == "HEARTBEAT" for m in got):
+                    got += parser.parse_buffer(await reader.read(1024)) or []
+            writer.close()
+
+    run(main())
+
+
+def test_udpout_reaches_a_listening_vehicle():
+    import socket
+
+    async def main():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        loop = asyncio.get_running_loop()
+        async with MavlinkConnection(
+            f"udpout://127.0.0.1:{sock.getsockname()[1]}", heartbeat_period_s=0.1
+        ) as conn:
+            data, addr = await asyncio.wait_for(loop.sock_recvfrom(sock, 2048), 5)
+            assert mav2.MAVLink(None).parse_buffer(data)[0].get_type() == "HEARTBEAT"
+            await loop.sock_sendto(sock, _hb_frame(3), addr)
+            assert (await conn.wait_vehicle(3, timeout_s=5)).sysid == 3
+        sock.close()
+
+    run(main())
+
+
+def test_serial_link_over_a_pty():
+    async def main():
+        master, slave = os.openpty()
+        path = os.ttyname(slave)
+        try:
+            async with MavlinkConnection(
+                f"serial://{path}:57600", heartbeat_period_s=0.1, backoff=Backoff(0.05, 0.1)
+            ) as conn:
+                events = conn.events()
+                await next_event(events, "link_up")
+                os.write(master, _hb_frame(4))
+                v = await conn.wait_vehicle(4, timeout_s=5)
+                assert v.sysid == 4
+                loop = asyncio.get_running_loop()
+                data = await asyncio.wait_for(loop.run_in_executor(None, os.read, master, 1024), 5)
+                assert mav2.MAVLink(None).parse_buffer(data)[0].get_type() == "HEARTBEAT"
+                os.close(master)
+                master = -1
+                await next_event(events, "link_down")
+        finally:
+            os.close(slave)
+            if master >= 0:
+                os.close(master)
+
+    run(main())
+
+
+def test_tlog_is_readable_by_mavlogdump(tmp_path):
+    async def main():
+        async with MavlinkConnection(LOCAL, heartbeat_period_s=0.1, tlog_dir=tmp_path) as conn:
+            with VehiclePeer(conn.local_address()[1]) as peer:
+                await conn.wait_vehicle(timeout_s=5)
+                peer.send(mav2.MAVLink_system_time_message(0, 777))
+                await conn.wait_message("SYSTEM_TIME", sysid=1, timeout_s=5)
+                await asyncio.sleep(0.3)
+
+    run(main())
+    tlog = tmp_path / "vehicle-1.tlog"
+    assert tlog.stat().st_size > 0
+    tool = Path(sys.executable).parent / "mavlogdump.py"
+    out = subprocess.run(
+        [sys.executable, str(tool), "--types", "HEARTBEAT,SYSTEM_TIME", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "SYSTEM_TIME {time_unix_usec : 0, time_boot_ms : 777}" in out.stdout  # received
+    assert "HEARTBEAT {type : 18, autopilot : 8," in out.stdout  # ours, sent
+    assert "HEARTBEAT {type : 2, autopilot : 12," in out.stdout  # the vehicle's
+
+
+def test_mission_round_trip_and_refusal_over_udp():
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [
+        MissionItem(16, rel, 0, 0, 0, float("nan"), 473977420 + 10 * k, 85455940, 10.0 + k)
+        for k in range(12)
+    ]
+
+    async def main():
+        async with MavlinkConnection(LOCAL) as conn:
+            with VehiclePeer(conn.local_address()[1]) as peer:
+                v = await conn.wait_vehicle(timeout_s=5)
+                addr = conn.addressing(v)
+                assert await conn.run(MissionUpload(mission, addr), v) == 12
+                assert await conn.run(MissionDownload(addr), v) == mission
+                peer.state.refuse_upload = mav2.MAV_MISSION_NO_SPACE
+                with pytest.raises(MissionTransferError) as err:
+                    await conn.run(MissionUpload(mission[:3], addr), v)
+                assert err.value.result == MavMissionResult.NO_SPACE
+                peer.state.refuse_upload = None
+                assert await conn.run(MissionDownload(addr), v) == mission  # the old mission stays
+
+    run(main())
+
+
+def test_bad_urls_and_busy_ports_fail_clearly():
+    with pytest.raises(LinkUrlError, match="unknown scheme 'ftp'"):
+        MavlinkConnection("ftp://x:1")
+    with pytest.raises(ValueError, match="link_timeout_s"):
+        MavlinkConnection(LOCAL, link_timeout_s=0)
+
+    async def main():
+        async with MavlinkConnection("tcpin://127.0.0.1:0") as first:
+            port = first.local_address()[1]
+            with pytest.raises(LinkOpenError, match="cannot listen"):
+                async with MavlinkConnection(f"tcpin://127.0.0.1:{port}"):
+                    pass
+
+    run(main())
