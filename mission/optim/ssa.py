@@ -1,0 +1,150 @@
+"""Sparrow search algorithm (Xue & Shen 2020), vectorized.
+
+Each iteration sorts the sparrows by cost (rank ``i = 1`` is the best) and splits them into
+producers (the best ``round(PD n)``, at least 1), scroungers (the rest) and, drawn uniformly at
+random from all of them, ``round(SD n)`` scouters that are aware of danger. Following the
+published formulas (Xue & Shen 2020, Eq. 3-5):
+
+* producers (Eq. 3), with one alarm value ``R2 ~ U[0, 1)`` per iteration:
+  ``X exp(-i / (alpha T))`` if ``R2 < ST`` (``alpha ~ U(0, 1]`` per sparrow), else
+  ``X + Q L`` (``Q ~ N(0, 1)`` per sparrow, ``L`` a row of ones);
+* scroungers (Eq. 4): ``Q exp((X_worst - X) / i^2)`` if ``i > n/2``, else
+  ``X_P + |X - X_P| A+ L`` where ``A`` is a row of random +-1, ``A+ = A^T (A A^T)^-1``, so that
+  every dimension moves by the same ``sum_j A_j |X_j - X_P_j| / D``; ``X_P`` is the best position
+  the producers reached in this iteration;
+* scouters (Eq. 5): ``X_best + beta |X - X_best|`` (``beta ~ N(0, 1)`` per dimension) if the
+  sparrow is not the best, else ``X + K |X - X_worst| / ((f - f_worst) + eps)``
+  (``K ~ U[-1, 1]``, ``eps = 1e-50``).
+
+Conventions fixed here:
+
+* As in the authors' published code, every sparrow moves from its own best position and a new
+  position replaces it only when it costs less (greedy); ``X`` above is that best position and
+  ``X_worst`` / ``X_best`` are the worst / best of them (``X_worst`` taken after the producers'
+  update, as in the code). ``T`` is the horizon, ``t`` is not used.
+* A scouter makes only its scouter move in that iteration (the code moves it twice, first as a
+  producer or scrounger); so every iteration evaluates exactly n rows: the producers in one
+  call, then the scroungers and scouters in a second call.
+* Every position is clipped to the bounds before it is evaluated.
+* The producer move ``X exp(-i/(alpha T))`` and the far scrounger move ``Q exp(...)`` pull
+  towards the origin of the coordinates, a known bias of SSA that favours test functions whose
+  optimum is at 0; the contract tests use shifted functions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from mission.optim.base import Optimizer, Run, Swarm
+
+_EPS = 1e-50
+# Columns of the per-sparrow uniform draw of one iteration.
+_ALPHA, _K, _SCOUT_KEY = range(3)
+
+
+@dataclass(frozen=True)
+class SSAParams:
+    """Hyper-parameters of SSA.
+
+    Attributes:
+        producer_fraction: PD, share of producers in (0, 1); default 0.2.
+        scout_fraction: SD, share of scouters in [0, 1); default 0.1.
+        safety_threshold: ST in [0.5, 1]; default 0.8.
+    """
+
+    producer_fraction: float = 0.2
+    scout_fraction: float = 0.1
+    safety_threshold: float = 0.8
+
+    def __post_init__(self) -> None:
+        for name in ("producer_fraction", "scout_fraction", "safety_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        if not 0 < self.producer_fraction < 1:
+            raise ValueError(f"producer_fraction must be in (0, 1), got {self.producer_fraction}")
+        if not 0 <= self.scout_fraction < 1:
+            raise ValueError(f"scout_fraction must be in [0, 1), got {self.scout_fraction}")
+        if not 0.5 <= self.safety_threshold <= 1:
+            raise ValueError(f"safety_threshold must be in [0.5, 1], got {self.safety_threshold}")
+
+
+class SSA(Optimizer):
+    """Sparrow search algorithm, Xue & Shen 2020 (see the module docstring)."""
+
+    name: ClassVar[str] = "ssa"
+    Params: ClassVar[type] = SSAParams
+
+    def _start(self, run: Run, positions: np.ndarray, costs: np.ndarray) -> Swarm:
+        return Swarm(positions, costs)
+
+    def _step(self, state: Swarm, run: Run) -> None:
+        p = self._params
+        rng = run.rng
+        n, d = state.positions.shape
+        order = np.argsort(state.costs, kind="stable")
+        x = state.positions[order]  # rank order: row i has rank i + 1
+        f = state.costs[order]
+        r = rng.random((n, 3))
+        normal = rng.standard_normal((n, d + 1))  # column 0: Q per sparrow, rest: beta
+        n_prod = max(1, round(p.producer_fraction * n))
+        n_scout = round(p.scout_fraction * n)
+        scout = np.zeros(n, dtype=bool)
+        if n_scout:
+            scout[np.argpartition(r[:, _SCOUT_KEY], n_scout - 1)[:n_scout]] = True
+        rank = np.arange(1, n + 1, dtype=float)
+
+        producers = ~scout
+        producers[n_prod:] = False
+        if producers.any():
+            if rng.random() < p.safety_threshold:
+                alpha = 1.0 - r[producers, _ALPHA]  # in (0, 1]
+                moved = x[producers] * np.exp(-rank[producers] / (alpha * run.T))[:, None]
+            else:
+                moved = x[producers] + normal[producers, :1]
+            run.clip(moved)
+            f_moved = run.evaluate(moved)
+            x_p = moved[int(f_moved.argmin())].copy()
+            self._accept(x, f, producers, moved, f_moved)
+        else:
+            x_p = run.best_x
+        worst = int(f.argmax())
+        x_worst, f_worst = x[worst].copy(), f[worst]
+
+        rest = ~producers
+        new = np.empty_like(x)
+        far = rank > n / 2
+        new[far] = normal[far, :1] * np.exp((x_worst - x[far]) / (rank[far, None] ** 2))
+        near = ~far
+        signs = rng.integers(0, 2, size=(int(near.sum()), d)) * 2.0 - 1.0
+        shift = (signs * np.abs(x[near] - x_p)).sum(axis=1, keepdims=True) / d
+        new[near] = x_p + shift
+        if n_scout:
+            best, f_best = run.best_x, run.best_cost
+            xs, fs = x[scout], f[scout]
+            away = xs - x_worst
+            den = (fs - f_worst + _EPS)[:, None]
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                step = (2.0 * r[scout, _K, None] - 1.0) * np.abs(away) / den
+            step = np.where(np.isfinite(step), step, 0.0)
+            is_best = (fs <= f_best)[:, None]
+            new[scout] = np.where(is_best, xs + step, best + normal[scout, 1:] * np.abs(xs - best))
+        moved = run.clip(new[rest])
+        self._accept(x, f, rest, moved, run.evaluate(moved))
+        state.positions, state.costs = x, f
+
+    @staticmethod
+    def _accept(
+        x: np.ndarray, f: np.ndarray, rows: np.ndarray, moved: np.ndarray, f_moved: np.ndarray
+    ) -> None:
+        """Greedy: rows of ``x``/``f`` selected by mask ``rows`` take the moves that cost less."""
+        idx = np.flatnonzero(rows)
+        better = f_moved < f[idx]
+        x[idx[better]] = moved[better]
+        f[idx[better]] = f_moved[better]
