@@ -204,11 +204,11 @@ class Run:
                 f"objective returned an array of shape {costs.shape} for a batch of {n} rows; "
                 f"expected shape ({n},)"
             )
-        nan = np.isnan(costs)
-        if nan.any():
-            costs = np.where(nan, np.inf, costs)
+        i = int(costs.argmin())  # argmin stops at the first NaN
+        if costs[i] != costs[i]:
+            costs = np.where(np.isnan(costs), np.inf, costs)
+            i = int(costs.argmin())
         self.evaluations += n
-        i = int(costs.argmin())
         if costs[i] < self.best_cost:
             self.best_cost = float(costs[i])
             self.best_x = positions[i].copy()

@@ -56,7 +56,7 @@ def hho_energy(e0: np.ndarray | float, t: float, T: float) -> np.ndarray | float
         t: 0-based iteration index, ``0 <= t <= T``.
         T: iteration horizon, ``T > 0``.
     """
-    return 2.0 * e0 * (1.0 - t / T)
+    return (2.0 * (1.0 - t / T)) * e0
 
 
 def hho_pd_energy(e0: np.ndarray | float, t: float, T: float, k: int = 6) -> np.ndarray | float:
@@ -66,7 +66,7 @@ def hho_pd_energy(e0: np.ndarray | float, t: float, T: float, k: int = 6) -> np.
     ``t = T``; its zeros lie at ``t/T = (2m + 1) / (4k + 1)``, ``m = 0 .. 2k``, and its period in
     ``t/T`` is ``4 / (4k + 1)``. ``|E| <= 2 |E0| (1 - t/T)``.
     """
-    return hho_energy(e0, t, T) * math.cos((2 * k + 0.5) * math.pi * t / T)
+    return (2.0 * (1.0 - t / T) * math.cos((2 * k + 0.5) * math.pi * t / T)) * e0
 
 
 @functools.lru_cache(maxsize=16)
@@ -82,7 +82,8 @@ def levy_flight(
 ) -> np.ndarray:
     """Levy flight steps of Eq. 20: ``scale * u sigma / |v|^(1/beta)``, u, v ~ N(0, 1)."""
     u, v = rng.standard_normal((2, *shape))
-    return (scale * levy_sigma(beta)) * u / np.abs(v) ** (1.0 / beta)
+    root = np.cbrt(v * v) if beta == 1.5 else np.abs(v) ** (1.0 / beta)  # cbrt: 3x faster
+    return (scale * levy_sigma(beta)) * u / root
 
 
 @dataclass(frozen=True)
@@ -135,7 +136,7 @@ class HHOPDParams(HHOParams):
             raise ValueError(f"k must be an integer >= 0, got {self.k!r}")
 
 
-# Columns of the per-hawk uniform draw of one iteration.
+# Rows of the per-hawk uniform draw of one iteration.
 _E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
 
 
@@ -157,90 +158,95 @@ class HHO(Optimizer):
         return Swarm(positions, costs)
 
     def _step(self, state: Swarm, run: Run) -> None:
+        p = self._params
         x, fx = state.positions, state.costs
         n = x.shape[0]
         prey = run.best_x
-        r = run.rng.random((n, 9))
-        energy = self.energy(2.0 * r[:, _E0] - 1.0, run.t, run.T)
+        r = run.rng.random((9, n, 1))  # per-hawk scalars as (n, 1) columns
+        energy = self.energy(2.0 * r[_E0] - 1.0, run.t, run.T)
         abs_e = np.abs(energy)
         explore = abs_e >= 1.0
-        exploit = ~explore
-        soft = abs_e >= 0.5
-        dives = exploit & (r[:, _ESCAPE] < 0.5)
-        mean = x.mean(axis=0)
-
-        p = self._params
-        moved = np.empty_like(x)
-        if explore.any():
-            moved[explore] = self._explore(x, r, mean, prey, run)[explore]
-        if exploit.any():
-            # Eq. 15, 18, 19 and 22 share the form base - E |jump * prey - ref|.
-            no_dive = ~dives
-            soft_siege = (soft & no_dive)[:, None]
-            hard_siege = (~soft & no_dive)[:, None]
-            hard_dive = (~soft & dives)[:, None]
-            jump = np.where(hard_siege[:, 0], 1.0, 2.0 * (1.0 - r[:, _R5]))[:, None]
-            ref = np.where(hard_dive, mean, x)
-            base = np.where(soft_siege, prey - x, prey)
-            siege = base - energy[:, None] * np.abs(jump * prey - ref)
-            moved[exploit] = siege[exploit]
-        run.clip(moved)
-
-        n_dives = int(np.count_nonzero(dives))
-        if n_dives == 0:
-            f_moved = run.evaluate(moved)
-            if p.greedy:
-                self._keep_better(moved, f_moved, x, fx, ~dives)
-            state.positions, state.costs = moved, f_moved
-            return
-        y = moved[dives]
-        z = run.clip(
-            y
-            + run.rng.random(y.shape)
-            * levy_flight(run.rng, y.shape, beta=p.levy_beta, scale=p.levy_scale)
-        )
-        if p.dives == "stacked":
-            both = run.evaluate(np.concatenate([moved, z]))
-            f_moved, f_z_all = both[:n], both[n:]
+        n_explore = np.count_nonzero(explore)
+        mean = x.sum(axis=0) * (1.0 / n)
+        if n_explore == n:
+            moved = self._explore(x, r, mean, prey, run)
+            div_idx = np.empty(0, dtype=np.intp)
         else:
+            moved = self._siege(x, r, energy, abs_e, mean, prey)
+            if n_explore:
+                moved = np.where(explore, self._explore(x, r, mean, prey, run), moved)
+            div_idx = np.flatnonzero(~explore & (r[_ESCAPE] < 0.5))
+        run.clip(moved)
+        if div_idx.size == 0:
             f_moved = run.evaluate(moved)
-
-        f_old = fx[dives]
-        y_better = f_moved[dives] < f_old
-        new_x, new_f = moved, f_moved.copy()
-        # A diving hawk whose Y failed tries Z; if Z fails too it keeps its position.
-        failed = ~y_better
-        div_idx = np.flatnonzero(dives)
-        if failed.any():
-            f_z = f_z_all[failed] if p.dives == "stacked" else run.evaluate(z[failed])
-            z_better = f_z < f_old[failed]
-            fail_idx = div_idx[failed]
-            new_x[fail_idx] = np.where(z_better[:, None], z[failed], x[fail_idx])
-            new_f[fail_idx] = np.where(z_better, f_z, f_old[failed])
+        else:
+            y = moved[div_idx]
+            z = run.rng.random(y.shape)
+            z *= levy_flight(run.rng, y.shape, beta=p.levy_beta, scale=p.levy_scale)
+            z += y
+            run.clip(z)
+            if p.dives == "stacked":
+                both = run.evaluate(np.concatenate([moved, z]))
+                f_moved, f_z = both[:n], both[n:]
+            else:
+                f_moved = run.evaluate(moved)
+            # A diving hawk whose Y failed tries Z; if Z fails too it keeps its position.
+            f_old = fx[div_idx]
+            y_failed = f_moved[div_idx] >= f_old
+            if y_failed.any():
+                failed = div_idx[y_failed]
+                z, f_old = z[y_failed], f_old[y_failed]
+                f_z = f_z[y_failed] if p.dives == "stacked" else run.evaluate(z)
+                z_better = f_z < f_old
+                moved[failed] = np.where(z_better[:, None], z, x[failed])
+                f_moved[failed] = np.where(z_better, f_z, f_old)
         if p.greedy:
-            self._keep_better(new_x, new_f, x, fx, ~dives)
-        state.positions, state.costs = new_x, new_f
+            worse = f_moved >= fx
+            worse[div_idx] = False  # the dives were greedy already
+            moved[worse] = x[worse]
+            f_moved[worse] = fx[worse]
+        state.positions, state.costs = moved, f_moved
 
     @staticmethod
-    def _keep_better(
-        new_x: np.ndarray, new_f: np.ndarray, x: np.ndarray, fx: np.ndarray, rows: np.ndarray
-    ) -> None:
-        """Greedy variant: in ``rows``, revert the moves that did not lower the cost."""
-        worse = rows & ~(new_f < fx)
-        new_x[worse] = x[worse]
-        new_f[worse] = fx[worse]
+    def _siege(
+        x: np.ndarray,
+        r: np.ndarray,
+        energy: np.ndarray,
+        abs_e: np.ndarray,
+        mean: np.ndarray,
+        prey: np.ndarray,
+    ) -> np.ndarray:
+        """Eq. 15, 18, 19 (Y) and 22 (Y) for every hawk (the caller keeps the exploiting rows).
+
+        All four share the form ``base - E |jump X_prey - ref|``: soft siege ``base = X_prey - X``,
+        else ``base = X_prey``; hard siege ``jump = 1``, else ``J``; hard dive ``ref = X_m``,
+        else ``ref = X``. ``r`` holds the per-hawk draws as ``(9, n, 1)``, ``energy`` and
+        ``abs_e`` are ``(n, 1)``.
+        """
+        soft = abs_e >= 0.5
+        dive = r[_ESCAPE] < 0.5
+        jump = 2.0 - 2.0 * r[_R5]
+        jump[~(soft | dive)] = 1.0
+        hard_dive = dive & ~soft
+        ref = np.where(hard_dive, mean, x) if np.count_nonzero(hard_dive) else x
+        pull = jump * prey
+        pull -= ref
+        np.abs(pull, out=pull)
+        pull *= energy
+        base = np.where(soft & ~dive, prey - x, prey)
+        base -= pull
+        return base
 
     @staticmethod
     def _explore(
         x: np.ndarray, r: np.ndarray, mean: np.ndarray, prey: np.ndarray, run: Run
     ) -> np.ndarray:
-        """Eq. 13 for every hawk (the caller keeps the exploring rows)."""
+        """Eq. 13 for every hawk (the caller keeps the exploring rows); ``r`` is ``(9, n, 1)``."""
         n = x.shape[0]
-        pick = np.minimum((r[:, _PICK] * n).astype(np.intp), n - 1)
-        x_rand = x[pick]
-        perch_rand = x_rand - r[:, _R1, None] * np.abs(x_rand - 2.0 * r[:, _R2, None] * x)
-        perch_family = (prey - mean) - r[:, _R3, None] * (run.lower + r[:, _R4, None] * run.span)
-        return np.where(r[:, _Q, None] >= 0.5, perch_rand, perch_family)
+        x_rand = x[np.minimum((r[_PICK, :, 0] * n).astype(np.intp), n - 1)]
+        perch_rand = x_rand - r[_R1] * np.abs(x_rand - 2.0 * r[_R2] * x)
+        perch_family = (prey - mean) - r[_R3] * (run.lower + r[_R4] * run.span)
+        return np.where(r[_Q] >= 0.5, perch_rand, perch_family)
 
 
 class HHOPD(HHO):
