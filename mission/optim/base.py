@@ -246,6 +246,8 @@ def _initial_population(
             )
         if not np.all(np.isfinite(given)) or np.any(given < lower) or np.any(given > upper):
             raise ValueError("initial positions must be finite and within [lower, upper]")
+    if given.shape[0] == population:
+        return given.copy()
     fresh = lower + rng.random((population - given.shape[0], d)) * (upper - lower)
     return np.concatenate([given, fresh]) if given.shape[0] else fresh
 

@@ -48,25 +48,27 @@ from mission.optim.base import Optimizer, Run, Swarm
 DIVE_MODES = ("sequential", "stacked")
 
 
-def hho_energy(e0: np.ndarray | float, t: float, T: float) -> np.ndarray | float:
+def hho_energy(e0: np.ndarray | float, t: np.ndarray | float, T: float) -> np.ndarray | float:
     """Prey escape energy of HHO, Eq. 11: ``E = 2 E0 (1 - t/T)``.
 
     Args:
         e0: initial energy ``E0`` in ``[-1, 1]`` (Eq. 12), scalar or array.
-        t: 0-based iteration index, ``0 <= t <= T``.
+        t: 0-based iteration index, ``0 <= t <= T`` (scalar, or an array broadcast with e0).
         T: iteration horizon, ``T > 0``.
     """
     return (2.0 * (1.0 - t / T)) * e0
 
 
-def hho_pd_energy(e0: np.ndarray | float, t: float, T: float, k: int = 6) -> np.ndarray | float:
+def hho_pd_energy(
+    e0: np.ndarray | float, t: np.ndarray | float, T: float, k: int = 6
+) -> np.ndarray | float:
     """Prey escape energy with periodic decline (HHO-PD), Eq. 23.
 
     ``E = 2 E0 (1 - t/T) cos((2k + 1/2) pi t/T)``. The cosine factor is 1 at ``t = 0`` and 0 at
     ``t = T``; its zeros lie at ``t/T = (2m + 1) / (4k + 1)``, ``m = 0 .. 2k``, and its period in
     ``t/T`` is ``4 / (4k + 1)``. ``|E| <= 2 |E0| (1 - t/T)``.
     """
-    return (2.0 * (1.0 - t / T) * math.cos((2 * k + 0.5) * math.pi * t / T)) * e0
+    return (2.0 * (1.0 - t / T) * np.cos((2 * k + 0.5) * np.pi * t / T)) * e0
 
 
 @functools.lru_cache(maxsize=16)
