@@ -27,11 +27,14 @@ escape energy by Eq. 23. Conventions fixed here (also in ``docs/optimizers.md``)
   prey as they were at the start of the iteration. The prey is the best position evaluated so
   far, read once per iteration; it never gets worse.
 * Evaluations: each iteration evaluates the P moved hawks (diving hawks' rows being their
-  ``Y``) in one call, then ``Z`` of the divers whose ``Y`` failed in a second call
-  (``dives="sequential"``, the paper's semantics and fewest evaluations), or ``Z`` of all
-  divers stacked into the first call (``dives="stacked"``, one call per iteration, more rows).
-  The accepted positions are the same in both modes for a given prey; the best-so-far may
-  differ because stacked mode also evaluates Z rows that sequential mode skips.
+  ``Y``) in one call, then draws and evaluates ``Z`` only for the divers whose ``Y`` failed,
+  in a second call (``dives="sequential"``, the paper's semantics and fewest evaluations); or
+  it draws ``Z`` for all divers and stacks them into the first call (``dives="stacked"``, one
+  call per iteration, more rows). The acceptance rule is the same in both modes; the runs
+  differ because they draw different random numbers and stacked mode's extra Z rows also
+  count for the best-so-far.
+* Random draws per iteration, in this order: a ``(9, P, 1)`` uniform array (rows E0, q, r1,
+  r2, r3, r4, escape, r5, pick), then for the Z rows S (uniform) and the Levy u, v (normal).
 """
 
 from __future__ import annotations
@@ -182,32 +185,36 @@ class HHO(Optimizer):
         if div_idx.size == 0:
             f_moved = run.evaluate(moved)
         else:
-            y = moved[div_idx]
-            z = run.rng.random(y.shape)
-            z *= levy_flight(run.rng, y.shape, beta=p.levy_beta, scale=p.levy_scale)
-            z += y
-            run.clip(z)
+            # A diving hawk whose Y did not beat its cost tries Z; if Z fails too, it stays.
             if p.dives == "stacked":
+                z = self._rapid_dive(moved[div_idx], run)
                 both = run.evaluate(np.concatenate([moved, z]))
                 f_moved, f_z = both[:n], both[n:]
+                y_failed = f_moved[div_idx] >= fx[div_idx]
+                failed, z, f_z = div_idx[y_failed], z[y_failed], f_z[y_failed]
             else:
                 f_moved = run.evaluate(moved)
-            # A diving hawk whose Y failed tries Z; if Z fails too it keeps its position.
-            f_old = fx[div_idx]
-            y_failed = f_moved[div_idx] >= f_old
-            if y_failed.any():
-                failed = div_idx[y_failed]
-                z, f_old = z[y_failed], f_old[y_failed]
-                f_z = f_z[y_failed] if p.dives == "stacked" else run.evaluate(z)
-                z_better = f_z < f_old
+                failed = div_idx[f_moved[div_idx] >= fx[div_idx]]
+                z = self._rapid_dive(moved[failed], run)
+                f_z = run.evaluate(z)
+            if failed.size:
+                z_better = f_z < fx[failed]
                 moved[failed] = np.where(z_better[:, None], z, x[failed])
-                f_moved[failed] = np.where(z_better, f_z, f_old)
+                f_moved[failed] = np.where(z_better, f_z, fx[failed])
         if p.greedy:
             worse = f_moved >= fx
             worse[div_idx] = False  # the dives were greedy already
             moved[worse] = x[worse]
             f_moved[worse] = fx[worse]
         state.positions, state.costs = moved, f_moved
+
+    def _rapid_dive(self, y: np.ndarray, run: Run) -> np.ndarray:
+        """Z = Y + S * LF(D) of Eq. 19 and 22 for the rows ``y``, clipped to the bounds."""
+        p = self._params
+        z = run.rng.random(y.shape)
+        z *= levy_flight(run.rng, y.shape, beta=p.levy_beta, scale=p.levy_scale)
+        z += y
+        return run.clip(z)
 
     @staticmethod
     def _siege(

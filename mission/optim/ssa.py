@@ -42,7 +42,7 @@ import numpy as np
 from mission.optim.base import Optimizer, Run, Swarm
 
 _EPS = 1e-50
-# Columns of the per-sparrow uniform draw of one iteration.
+# Rows of the per-sparrow uniform draw of one iteration.
 _ALPHA, _K, _SCOUT_KEY = range(3)
 
 
@@ -91,60 +91,74 @@ class SSA(Optimizer):
         order = np.argsort(state.costs, kind="stable")
         x = state.positions[order]  # rank order: row i has rank i + 1
         f = state.costs[order]
-        r = rng.random((n, 3))
-        normal = rng.standard_normal((n, d + 1))  # column 0: Q per sparrow, rest: beta
+        u = rng.random((3, n))
+        q = rng.standard_normal(n)
         n_prod = max(1, round(p.producer_fraction * n))
         n_scout = round(p.scout_fraction * n)
         scout = np.zeros(n, dtype=bool)
         if n_scout:
-            scout[np.argpartition(r[:, _SCOUT_KEY], n_scout - 1)[:n_scout]] = True
-        rank = np.arange(1, n + 1, dtype=float)
+            scout[np.argpartition(u[_SCOUT_KEY], n_scout - 1)[:n_scout]] = True
 
-        producers = ~scout
-        producers[n_prod:] = False
-        if producers.any():
+        prod = np.flatnonzero(~scout[:n_prod])
+        if prod.size:
             if rng.random() < p.safety_threshold:
-                alpha = 1.0 - r[producers, _ALPHA]  # in (0, 1]
-                moved = x[producers] * np.exp(-rank[producers] / (alpha * run.T))[:, None]
+                alpha = 1.0 - u[_ALPHA, prod]  # in (0, 1]
+                moved = x[prod] * np.exp(-(prod + 1.0) / (alpha * run.T))[:, None]
             else:
-                moved = x[producers] + normal[producers, :1]
+                moved = x[prod] + q[prod, None]
             run.clip(moved)
             f_moved = run.evaluate(moved)
             x_p = moved[int(f_moved.argmin())].copy()
-            self._accept(x, f, producers, moved, f_moved)
+            self._accept(x, f, prod, moved, f_moved)
         else:
             x_p = run.best_x
         worst = int(f.argmax())
         x_worst, f_worst = x[worst].copy(), f[worst]
 
-        rest = ~producers
-        new = np.empty_like(x)
-        far = rank > n / 2
-        new[far] = normal[far, :1] * np.exp((x_worst - x[far]) / (rank[far, None] ** 2))
-        near = ~far
-        signs = rng.integers(0, 2, size=(int(near.sum()), d)) * 2.0 - 1.0
-        shift = (signs * np.abs(x[near] - x_p)).sum(axis=1, keepdims=True) / d
-        new[near] = x_p + shift
+        rest = np.flatnonzero(~scout)[prod.size :]  # scroungers, in rank order
+        far = rest[rest + 1 > n / 2]
+        near = rest[rest + 1 <= n / 2]
+        to_move = np.concatenate([far, near, np.flatnonzero(scout)])
+        moved = np.empty((to_move.size, d))
+        moved[: far.size] = q[far, None] * np.exp((x_worst - x[far]) / ((far + 1.0) ** 2)[:, None])
+        if near.size:
+            gap = np.abs(x[near] - x_p)
+            gap[rng.random(gap.shape) < 0.5] *= -1.0  # A: random +-1 per dimension
+            moved[far.size : far.size + near.size] = x_p + gap.sum(axis=1, keepdims=True) / d
         if n_scout:
-            best, f_best = run.best_x, run.best_cost
-            xs, fs = x[scout], f[scout]
-            away = xs - x_worst
-            den = (fs - f_worst + _EPS)[:, None]
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                step = (2.0 * r[scout, _K, None] - 1.0) * np.abs(away) / den
-            step = np.where(np.isfinite(step), step, 0.0)
-            is_best = (fs <= f_best)[:, None]
-            new[scout] = np.where(is_best, xs + step, best + normal[scout, 1:] * np.abs(xs - best))
-        moved = run.clip(new[rest])
-        self._accept(x, f, rest, moved, run.evaluate(moved))
+            moved[far.size + near.size :] = self._scout(
+                x[scout], f[scout], x_worst, f_worst, run, u[_K, scout]
+            )
+        run.clip(moved)
+        self._accept(x, f, to_move, moved, run.evaluate(moved))
         state.positions, state.costs = x, f
 
     @staticmethod
+    def _scout(
+        xs: np.ndarray,
+        fs: np.ndarray,
+        x_worst: np.ndarray,
+        f_worst: float,
+        run: Run,
+        k_draw: np.ndarray,
+    ) -> np.ndarray:
+        """Eq. 5 for the scouters ``xs`` (costs ``fs``); ``k_draw`` ~ U[0, 1) gives K."""
+        best = run.best_x
+        moved = best + run.rng.standard_normal(xs.shape) * np.abs(xs - best)
+        at_best = fs <= run.best_cost
+        if at_best.any() and np.isfinite(f_worst):
+            k = 2.0 * k_draw[at_best] - 1.0
+            den = fs[at_best] - f_worst + _EPS
+            moved[at_best] = xs[at_best] + (k / den)[:, None] * np.abs(xs[at_best] - x_worst)
+        elif at_best.any():
+            moved[at_best] = xs[at_best]  # no finite worst cost to scale the step by
+        return moved
+
+    @staticmethod
     def _accept(
-        x: np.ndarray, f: np.ndarray, rows: np.ndarray, moved: np.ndarray, f_moved: np.ndarray
+        x: np.ndarray, f: np.ndarray, idx: np.ndarray, moved: np.ndarray, f_moved: np.ndarray
     ) -> None:
-        """Greedy: rows of ``x``/``f`` selected by mask ``rows`` take the moves that cost less."""
-        idx = np.flatnonzero(rows)
+        """Greedy: rows ``idx`` of ``x``/``f`` take the moves that cost less."""
         better = f_moved < f[idx]
         x[idx[better]] = moved[better]
         f[idx[better]] = f_moved[better]

@@ -83,12 +83,12 @@ class ForcedEnergy(HHO):
         return self.forced.reshape(e0.shape)
 
 
-def reference_moves(x, fx, prey, lower, upper, r, energy, rng):
+def reference_moves(x, fx, prey, lower, upper, r, energy, rng, cost):
     """One HHO iteration hawk by hawk, straight from Eq. 13, 15, 18, 19 and 22.
 
     ``r`` holds the same per-hawk draws (E0, q, r1 .. r4, escape, r5, pick) as the optimizer
     takes; ``rng`` continues after them, for the dives' S and Levy steps. Returns the rows of
-    the first objective call and, per hawk, the branch taken.
+    the first objective call, per hawk the branch taken, the divers that try Z and their Z.
     """
     n, d = x.shape
     mean = x.mean(axis=0)
@@ -116,9 +116,11 @@ def reference_moves(x, fx, prey, lower, upper, r, energy, rng):
             dives.append(i)
         rows[i] = np.clip(row, lower, upper)
         branch.append(name)
-    s = rng.random((len(dives), d))
-    z = np.clip(rows[dives] + s * levy_flight(rng, (len(dives), d)), lower, upper)
-    return rows, branch, dives, z
+    # Z only for the divers whose Y does not beat their current cost (sequential dives).
+    failed = [i for i in dives if not cost(rows[i]) < fx[i]]
+    s = rng.random((len(failed), d))
+    z = np.clip(rows[failed] + s * levy_flight(rng, (len(failed), d)), lower, upper)
+    return rows, branch, failed, z
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -147,7 +149,8 @@ def test_vectorized_step_takes_the_branch_of_each_hawks_energy(seed):
     prey = x[int(fx.argmin())]
     rng = np.random.default_rng(seed)
     r = rng.random((9, n, 1))[..., 0]
-    rows, branch, dives, z = reference_moves(x, fx, prey, lower, upper, r, forced, rng)
+    cost = lambda row: float(((row - centre) ** 2).sum())  # noqa: E731
+    rows, branch, failed, z = reference_moves(x, fx, prey, lower, upper, r, forced, rng, cost)
     assert np.array_equal(batches[0], x)  # the initial population
     assert np.allclose(batches[1], rows, rtol=0, atol=1e-12)
     assert {b for e, b in zip(forced, branch, strict=True) if abs(e) >= 1} <= {
@@ -162,16 +165,11 @@ def test_vectorized_step_takes_the_branch_of_each_hawks_energy(seed):
     )
     assert all(b.startswith("hard") for e, b in zip(forced, branch, strict=True) if abs(e) < 0.5)
     # Second call: Z exactly for the divers whose Y did not beat their current cost.
-    y_failed = [k for k, i in enumerate(dives) if not fx_of(rows[i], centre) < fx[i]]
-    if y_failed:
+    if failed:
         assert len(batches) == 3
-        assert np.allclose(batches[2], z[y_failed], rtol=0, atol=1e-12)
+        assert np.allclose(batches[2], z, rtol=0, atol=1e-12)
     else:
         assert len(batches) == 2
-
-
-def fx_of(row, centre):
-    return float(((row - centre) ** 2).sum())
 
 
 def test_high_energy_only_explores_and_never_dives():
