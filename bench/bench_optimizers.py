@@ -7,8 +7,15 @@ objective and budget (same population and iterations), with the ratio of median 
 mean final costs. All figures come from one process run, so ratios are comparable even on a
 noisy machine.
 
+With ``--convergence`` it prints instead the median and worst final cost over 7 seeds of
+every algorithm on sphere and Rastrigin, centred and shifted (D = 10, N = 30, T = 200), the
+problems of the contract tests.
+
+Run from the repository root with the project installed (`pip install -e ".[bench]"`) or
+with `PYTHONPATH=.`.
+
 Usage: python bench/bench_optimizers.py [--runs 11] [--dimension 30] [--population 30]
-       [--iterations 200] [--no-mealpy]
+       [--iterations 200] [--no-mealpy] [--convergence]
 """
 
 from __future__ import annotations
@@ -103,6 +110,46 @@ def bench_mealpy(dimension: int, population: int, iterations: int, runs: int) ->
     return timing
 
 
+def convergence_table(population: int, iterations: int, seeds: int = 7) -> None:
+    d = 10
+    sphere_centre = np.random.default_rng(123).uniform(-2.0, 2.0, d)
+    rastrigin_centre = np.random.default_rng(321).uniform(-1.0, 1.0, d)
+
+    def sphere(x: np.ndarray, c: np.ndarray | float = 0.0) -> np.ndarray:
+        return ((x - c) ** 2).sum(axis=1)
+
+    def rastrigin(x: np.ndarray, c: np.ndarray | float = 0.0) -> np.ndarray:
+        z = x - c
+        return 10.0 * d + (z * z - 10.0 * np.cos(2.0 * np.pi * z)).sum(axis=1)
+
+    problems = [
+        ("sphere [-10,10]", sphere, 0.0, 10.0),
+        ("shifted sphere", sphere, sphere_centre, 10.0),
+        ("rastrigin [-5.12,5.12]", rastrigin, 0.0, 5.12),
+        ("shifted rastrigin", rastrigin, rastrigin_centre, 5.12),
+    ]
+    print(f"D={d}, N={population}, T={iterations}; median (worst) final cost over {seeds} seeds")
+    print(f"{'algorithm':10s}" + "".join(f"{label:>26s}" for label, *_ in problems))
+    for name in ALGORITHMS:
+        cells = []
+        for _, objective, centre, half in problems:
+            finals = [
+                make_optimizer(name)
+                .minimize(
+                    lambda x, f=objective, c=centre: f(x, c),
+                    np.full(d, -half),
+                    np.full(d, half),
+                    population=population,
+                    termination=Termination(max_iterations=iterations),
+                    rng=np.random.default_rng(seed),
+                )
+                .best_cost
+                for seed in range(seeds)
+            ]
+            cells.append(f"{np.median(finals):.3g} ({max(finals):.3g})")
+        print(f"{name:10s}" + "".join(f"{c:>26s}" for c in cells))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=11)
@@ -110,7 +157,11 @@ def main() -> None:
     parser.add_argument("--population", type=int, default=30)
     parser.add_argument("--iterations", type=int, default=200)
     parser.add_argument("--no-mealpy", action="store_true")
+    parser.add_argument("--convergence", action="store_true")
     args = parser.parse_args()
+    if args.convergence:
+        convergence_table(args.population, args.iterations)
+        return
     d, n, t, runs = args.dimension, args.population, args.iterations, args.runs
     print(f"sphere D={d}, bounds [-100, 100], N={n}, T={t}, {runs} runs (seeds 0..{runs - 1})")
     print(
