@@ -195,8 +195,9 @@ class HHO(Optimizer):
             else:
                 f_moved = run.evaluate(moved)
                 failed = div_idx[f_moved[div_idx] >= fx[div_idx]]
-                z = self._rapid_dive(moved[failed], run)
-                f_z = run.evaluate(z)
+                if failed.size:
+                    z = self._rapid_dive(moved[failed], run)
+                    f_z = run.evaluate(z)
             if failed.size:
                 z_better = f_z < fx[failed]
                 moved[failed] = np.where(z_better[:, None], z, x[failed])
