@@ -209,7 +209,7 @@ class Run:
             costs = np.where(np.isnan(costs), np.inf, costs)
             i = int(costs.argmin())
         self.evaluations += n
-        if costs[i] < self.best_cost:
+        if costs[i] < self.best_cost or self.evaluations == n:  # the first batch always counts
             self.best_cost = float(costs[i])
             self.best_x = positions[i].copy()
         return costs

@@ -167,3 +167,15 @@ def test_nan_costs_count_as_infinite():
 def test_default_termination_is_200_iterations():
     res = make_optimizer("pso").minimize(sphere, -np.ones(2), np.ones(2), population=5)
     assert res.iterations == 200 and res.stop_reason is StopReason.ITERATIONS
+
+
+def test_best_x_is_an_evaluated_row_even_when_every_cost_is_infinite():
+    rows = []
+
+    def hopeless(x):
+        rows.append(x.copy())
+        return np.full(x.shape[0], np.inf)
+
+    res = minimize(objective=hopeless)
+    assert res.best_cost == np.inf
+    assert any((batch == res.best_x).all(axis=1).any() for batch in rows)
