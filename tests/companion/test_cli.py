@@ -3,6 +3,7 @@ against an independent pymavlink vehicle peer: formats, exit codes, refusals."""
 
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import sys
@@ -231,3 +232,29 @@ def test_python_dash_m_companion_runs():
     )
     assert out.returncode == 0 and "--output" in out.stdout and "exit codes" in out.stdout
     assert out.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "text"),
+    [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")],
+)
+def test_signals_stop_a_waiting_command_cleanly(sig, code, text):
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(30)
+    url = f"udpout://127.0.0.1:{listener.getsockname()[1]}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission", "clear", "--connect", url, "--timeout", "60"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        listener.recvfrom(2048)  # its first HEARTBEAT: it is up and waiting for a vehicle
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        listener.close()
+    assert proc.returncode == code and text in err and "Traceback" not in err
