@@ -1,0 +1,439 @@
+"""Path cost (Eq. 6-7) and constraints (Eq. 4, 5, 8, 9, 10), vectorized over a population.
+
+For a path with vertices ``v_0 = start, ..., v_{K+1} = goal`` (flown as straight legs) the
+cost is ``F = w1 * length + w2 * height + w3 * threat`` with the normalized terms
+
+* ``length = L / L0``: path length over the straight start-goal distance (>= 1);
+* ``height = (1 / L) * integral of z ds / Z``: mean altitude along the path (exact for a
+  polyline) over the space height Z, in [0, 1] inside the space;
+* ``threat = (1 / L) * integral of sum_j min(R_j / D_j, 1)^4 ds``: the paper's composite
+  threat index ``Q_j / D_j^4`` with ``Q_j = R_j^4`` (every threat is worth 1 on its boundary),
+  averaged along the path (integrated exactly per leg); each threat's integral over a leg is
+  capped at the leg's length, which changes nothing for a path that stays outside every threat.
+
+Constraints, each with a *margin* (>= 0, or > 0 for the strict ones, when satisfied):
+
+* ``terrain`` (Eq. 9): certified clearance above the required clearance, in units: the
+  smallest ``z - floor(x, y)`` over samples at most ``spacing`` apart, where the floor
+  (:mod:`mission.floor`) is ``min_clearance`` above the terrain outside the take-off and
+  landing disks (``exempt_radius`` horizontally around start and goal), 0 inside them, plus a
+  proven bound on what the sampling and the lookup table can miss;
+* ``threat`` (Eq. 4, strict): smallest distance from the path to a threat centre minus its
+  radius (exact per leg);
+* ``separation`` (Eq. 5, strict): smallest distance to an earlier UAV's timed flight minus
+  ``R2`` and minus the bound on what the time sampling can miss (``inf`` without other UAVs);
+* ``length`` (Eq. 8): ``L_max - L``;
+* ``climb_deg`` (Eq. 10): ``theta_max`` minus the steepest leg's climb angle, in degrees;
+* ``space``: the smallest distance from a vertex to the faces of the space box (negative
+  outside).
+
+Penalty: with ``F_max = w1 L_max / L0 + w2 + w3 m`` (m threats), every feasible path has
+``0 <= F <= F_max``. An infeasible path costs ``F + F_max + 1 + penalty * V`` where ``V >= 0``
+is the violation: the sum over constraints of how far (units) the worst point misses
+(``-margin`` where negative; the climb constraint counts the steepest leg's excess rise), so
+every feasible path beats every infeasible one, and among infeasible paths a smaller violation
+usually wins.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mission.floor import AltitudeFloor
+from mission.paths import PathEncoding
+from mission.scenario import Scenario
+from mission.tracks import TimedTrack
+
+TERMS = ("length", "height", "threat")
+MARGINS = ("terrain", "threat", "separation", "length", "climb_deg", "space")
+
+_TERRAIN, _THREAT, _SEPARATION, _LENGTH, _CLIMB, _SPACE = range(6)
+
+
+@dataclass(frozen=True)
+class CostParams:
+    """Evaluation settings.
+
+    Attributes:
+        spacing: largest distance (units) between consecutive terrain samples along a leg.
+        exempt_radius: horizontal radius (units) around start and goal in which the path may
+            fly below ``min_clearance`` (never below the terrain).
+        penalty: cost per unit of violation on top of the infeasibility offset.
+        separation_step: time step of the separation check as a fraction of ``R2 / speed``;
+            the check then asks for ``(1 + separation_step) R2`` at the samples.
+    """
+
+    spacing: float = 1.0
+    exempt_radius: float = 5.0
+    penalty: float = 10.0
+    separation_step: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("spacing", "penalty", "separation_step"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive and finite, got {v!r}")
+        if not (math.isfinite(self.exempt_radius) and self.exempt_radius >= 0):
+            raise ValueError(f"exempt_radius must be non-negative, got {self.exempt_radius!r}")
+
+
+@dataclass(frozen=True)
+class PathEvaluation:
+    """Everything computed for a population of P paths (every array is ``(P,)``)."""
+
+    cost: np.ndarray
+    feasible: np.ndarray
+    length: np.ndarray
+    violation: np.ndarray
+    terms: dict[str, np.ndarray]
+    margins: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class PathReport:
+    """One path's evaluation: ``length`` (units), ``cost``, ``cost_terms`` (the normalized
+    length / height / threat terms, before weighting), ``feasible``, ``margins`` (see the
+    module docstring; units, ``climb_deg`` in degrees) and ``violation`` (0 when feasible)."""
+
+    length: float
+    cost: float
+    cost_terms: dict[str, float]
+    feasible: bool
+    margins: dict[str, float]
+    violation: float
+    vertices: np.ndarray = field(repr=False, compare=False)
+
+
+class PathCost:
+    """The objective for one UAV flying ``start`` -> ``goal`` in ``scenario``.
+
+    ``others`` are the timed flights of UAVs planned before this one; ``departure_s`` is this
+    UAV's departure time on the same clock. Call the object with a ``(P, D)`` array of decision
+    vectors (decoded by ``encoding``) to get ``(P,)`` costs.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        start: np.ndarray,
+        goal: np.ndarray,
+        *,
+        encoding: PathEncoding | None = None,
+        others: Sequence[TimedTrack] = (),
+        departure_s: float = 0.0,
+        params: CostParams | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.params = params or CostParams()
+        self.encoding = encoding or PathEncoding.for_dimension(scenario.planner.dimension)
+        self.start = np.array(start, dtype=float)
+        self.goal = np.array(goal, dtype=float)
+        self.codec = self.encoding.codec(self.start, self.goal, scenario.space)
+        self.lower, self.upper = self.codec.lower, self.codec.upper
+        self.size = np.asarray(scenario.space.size, dtype=float)
+        self._size3 = self.size[:, None, None]
+        self.straight = float(np.linalg.norm(self.goal - self.start))
+        if self.straight <= 0:
+            raise ValueError("start and goal must differ")
+        c = scenario.constraints
+        self.max_length = c.max_length
+        self.max_climb_deg = c.max_climb_deg
+        self._max_slope = (
+            math.tan(math.radians(c.max_climb_deg)) if c.max_climb_deg < 90.0 else math.inf
+        )
+        w1, w2, w3 = scenario.cost.weights
+        self.weights = (w1, w2, w3)
+        # Weights folded with the normalizations: F = a L + (b int z ds + c int f ds) / L.
+        self._w_length = w1 / self.straight
+        self._w_zsum = w2 / (2.0 * self.size[2])
+        self._w_threat = w3
+        centers = np.array([t.center for t in scenario.threats], dtype=float).reshape(-1, 3)
+        self.threat_centers = centers
+        self.threat_radii = np.array([t.radius for t in scenario.threats], dtype=float)
+        self._threat_c = centers.T[:, :, None, None]  # (3, m, 1, 1)
+        self._threat_r_col = self.threat_radii[:, None]
+        self._threat_r4 = (self.threat_radii**4)[:, None, None]
+        self._ramp_cache = np.arange(4096, dtype=float)
+        self.floor = AltitudeFloor.for_scenario(
+            scenario,
+            np.stack([self.start, self.goal]),
+            spacing=self.params.spacing,
+            exempt_radius=self.params.exempt_radius,
+        )
+        self._goal_margin = float(
+            self.goal[2] - self.floor.lookup(self.goal[:1], self.goal[1:2])[0]
+        )
+        self.feasible_cost_bound = float(
+            w1 * self.max_length / self.straight + w2 + w3 * len(self.threat_radii)
+        )
+        """``F_max``: no feasible path costs more; every infeasible one costs more than
+        ``F_max + 1``."""
+        self._infeasible_offset = self.feasible_cost_bound + 1.0
+        self.departure_s = float(departure_s)
+        self.speed = scenario.uavs.speed
+        self.separation = scenario.uavs.separation
+        self._setup_separation(list(others))
+
+    # -- public entry points ----------------------------------------------------------------
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``(P, D)`` decision vectors -> ``(P,)`` penalized costs."""
+        return self._evaluate(self.codec.decode_components(x)).cost
+
+    def evaluate(self, x: np.ndarray) -> PathEvaluation:
+        """Full evaluation of ``(P, D)`` decision vectors."""
+        return self._evaluate(self.codec.decode_components(x), full=True)
+
+    def evaluate_vertices(self, verts: np.ndarray) -> PathEvaluation:
+        """Full evaluation of ``(P, V, 3)`` paths (vertex 0 should be the start, the last the
+        goal; the take-off and landing disks are those of this object's start and goal)."""
+        return self._evaluate(np.ascontiguousarray(np.moveaxis(verts, 2, 0)), full=True)
+
+    def report(self, vertices: np.ndarray) -> PathReport:
+        """Evaluation of one path given by its ``(V, 3)`` vertices (start and goal included;
+        any number of waypoints)."""
+        v = np.asarray(vertices, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 2:
+            raise ValueError(f"vertices must have shape (V >= 2, 3), got {v.shape}")
+        e = self.evaluate_vertices(v[None])
+        return PathReport(
+            length=float(e.length[0]),
+            cost=float(e.cost[0]),
+            cost_terms={k: float(a[0]) for k, a in e.terms.items()},
+            feasible=bool(e.feasible[0]),
+            margins={k: float(a[0]) for k, a in e.margins.items()},
+            violation=float(e.violation[0]),
+            vertices=v.copy(),
+        )
+
+    # -- the evaluation -----------------------------------------------------------------------
+
+    def _evaluate(self, comps: np.ndarray, full: bool = False) -> PathEvaluation:
+        """Evaluation of paths given as ``(3, P, V)`` coordinate planes (x, y, z).
+
+        ``full`` adds what only reports need (the climb margin in degrees); the cost and the
+        feasibility never depend on it.
+        """
+        p = comps.shape[1]
+        d = comps[:, :, 1:] - comps[:, :, :-1]  # (3, P, L) leg vectors
+        sq = d * d
+        horiz2 = sq[0] + sq[1]
+        leg = np.sqrt(horiz2 + sq[2])
+        length = leg.sum(axis=1)
+        z = comps[2]
+        zsum = (leg * (z[:, 1:] + z[:, :-1])).sum(axis=1)  # twice the integral of z ds
+
+        # Margins in units, one row per constraint (climb: the worst leg's spare rise).
+        margins = np.empty((6, p))
+        margins[_TERRAIN] = self._terrain(comps, d, leg, length)
+        threat_integral = self._threats(comps, d, leg, margins[_THREAT])
+        if self._times is not None:
+            margins[_SEPARATION] = self._separation(comps, leg)
+        else:
+            margins[_SEPARATION] = math.inf
+        np.subtract(self.max_length, length, out=margins[_LENGTH])
+        if self._max_slope < math.inf:
+            spare = self._max_slope * np.sqrt(horiz2) - np.abs(d[2])
+            margins[_CLIMB] = spare.min(axis=1)
+        else:
+            margins[_CLIMB] = math.inf
+        inside = np.minimum(comps, self._size3 - comps)
+        margins[_SPACE] = inside.min(axis=(0, 2))
+
+        shortfall = np.minimum(margins, 0.0)
+        violation = -shortfall.sum(axis=0)
+        feasible = (shortfall.min(axis=0) == 0.0) & (margins[_THREAT] > 0)
+        if self._times is not None:
+            feasible &= margins[_SEPARATION] > 0
+        f = self._w_length * length
+        f += (self._w_zsum * zsum + self._w_threat * threat_integral) / np.maximum(length, 1e-12)
+        cost = np.where(feasible, f, f + self._infeasible_offset + self.params.penalty * violation)
+        if not full:
+            return PathEvaluation(cost, feasible, length, violation, {}, {})
+
+        safe_length = np.maximum(length, 1e-12)
+        climb = np.degrees(np.arctan2(np.abs(d[2]), np.sqrt(horiz2))).max(axis=1)
+        named = {name: margins[i].copy() for i, name in enumerate(MARGINS)}
+        named["climb_deg"] = self.max_climb_deg - climb
+        return PathEvaluation(
+            cost=cost,
+            feasible=feasible,
+            length=length,
+            violation=np.where(feasible, 0.0, violation),
+            terms={
+                "length": length / self.straight,
+                "height": zsum / (2.0 * self.size[2] * safe_length),
+                "threat": threat_integral / safe_length,
+            },
+            margins=named,
+        )
+
+    def _threats(
+        self, comps: np.ndarray, d: np.ndarray, leg: np.ndarray, margin_out: np.ndarray
+    ) -> np.ndarray:
+        """Integral along each path (units) of the threat index, exact per leg; writes the
+        smallest distance to a threat minus its radius into ``margin_out``.
+
+        For a leg of length ``l`` from vertex ``v0`` to ``v1`` and a centre ``c``:
+        ``D0^2 = |c - v0|^2`` and ``D1^2 = |c - v1|^2`` are the squared distances at the ends,
+        ``s_f = (c - v0) . d / l`` the foot of the perpendicular from the centre (distance
+        along the leg) and ``h^2 = D0^2 - s_f^2`` the squared distance from the centre to the
+        leg's line. The leg's closest point is the foot when ``0 < s_f < l``, else an end.
+        """
+        p = comps.shape[1]
+        if len(self.threat_radii) == 0:
+            margin_out[:] = math.inf
+            return np.zeros(p)
+        a = self._threat_c - comps[:, None]  # (3, m, P, V): vertex -> centre
+        dist2 = np.einsum("kmpv,kmpv->mpv", a, a)  # (m, P, V)
+        ell = leg[None]  # (1, P, L)
+        foot = np.einsum("kmpl,kpl->mpl", a[..., :-1], d)
+        foot /= ell
+        d0 = dist2[..., :-1]
+        d1 = dist2[..., 1:]
+        h2 = d0 - foot * foot
+        np.maximum(h2, 0.0, out=h2)
+        across = (foot > 0.0) & (foot < ell)
+        nearest2 = np.minimum(np.where(across, h2, np.inf).min(axis=2), dist2.min(axis=2))
+        nearest = np.sqrt(nearest2, out=nearest2)  # (m, P)
+        nearest -= self._threat_r_col
+        nearest.min(axis=0, out=margin_out)
+        # Q_j / D^4 with Q_j = R_j^4, capped at 1 per threat (the cap never binds outside).
+        index = inverse_fourth_integral(foot, ell, h2, d0, d1)
+        index *= self._threat_r4
+        np.minimum(index, ell, out=index)
+        return index.sum(axis=(0, 2))
+
+    def _terrain(
+        self, comps: np.ndarray, d: np.ndarray, leg: np.ndarray, length: np.ndarray
+    ) -> np.ndarray:
+        """Certified clearance margin over the floor (units) for each path.
+
+        Each leg is sampled at ``n = ceil(length / h)`` equal steps (its start vertex
+        included; the goal is checked once in ``__init__``); ``h`` is ``spacing``, stretched
+        by ``L / L_max`` for paths already longer than ``L_max`` (infeasible anyway) to bound
+        the work.
+        """
+        p, nl = leg.shape
+        step = np.maximum(length, self.max_length)
+        step *= self.params.spacing / self.max_length
+        n = np.ceil(leg / step[:, None]).astype(np.intp).ravel()
+        np.maximum(n, 1, out=n)
+        first = np.cumsum(n)
+        total = int(first[-1])
+        first -= n
+        # One column per leg: start vertex, step vector, index of its first sample.
+        cols = np.empty((7, p * nl))
+        cols[0:3] = comps[:, :, :-1].reshape(3, -1)
+        np.divide(d.reshape(3, -1), n, out=cols[3:6])
+        cols[6] = first
+        per_sample = np.repeat(cols, n, axis=1)
+        k = self._ramp(total) - per_sample[6]
+        pos = per_sample[3:6] * k
+        pos += per_sample[0:3]
+        above = pos[2] - self.floor.lookup(pos[0], pos[1])
+        margin = np.minimum.reduceat(above, first[::nl])
+        return np.minimum(margin, self._goal_margin, out=margin)
+
+    def _ramp(self, n: int) -> np.ndarray:
+        """``0., 1., ..., n - 1.`` (a cached float array grown on demand)."""
+        if len(self._ramp_cache) < n:
+            self._ramp_cache = np.arange(max(n, 2 * len(self._ramp_cache)), dtype=float)
+        return self._ramp_cache[:n]
+
+    # -- separation against earlier flights -------------------------------------------------
+
+    def _setup_separation(self, others: list[TimedTrack]) -> None:
+        self.others = others
+        if not others:
+            self._times = None
+            return
+        dt = self.params.separation_step * self.separation / self.speed
+        # Two UAVs at `speed` close in at most 2 speed; a point of an interval of length dt is
+        # within dt/2 of a sample, so samples keeping R2 + speed dt keep R2 in between.
+        self.separation_need = self.separation + self.speed * dt
+        horizon = max(
+            max(o.arrival_s for o in others), self.departure_s + self.max_length / self.speed
+        )
+        self._times = np.arange(math.ceil(horizon / dt) + 1) * dt
+        self._other_pos = np.stack([o.positions(self._times) for o in others], axis=1)
+        # Arc length flown at each sample time (before clipping to the path's length).
+        self._arc_at = np.maximum(self._times - self.departure_s, 0.0) * self.speed
+
+    def _separation(self, comps: np.ndarray, leg: np.ndarray) -> np.ndarray:
+        """Smallest sampled distance to an earlier flight minus the distance required at the
+        samples, for each path."""
+        p, nv = comps.shape[1], comps.shape[2]
+        cum = np.zeros((p, nv))
+        np.cumsum(leg, axis=1, out=cum[:, 1:])
+        s = np.minimum(self._arc_at[None, :], cum[:, -1:])  # (P, M)
+        pos = _points_at_arc(np.moveaxis(comps, 0, 2), cum, s)  # (P, M, 3)
+        diff = pos[:, :, None, :] - self._other_pos[None, :, :, :]
+        dist2 = np.einsum("pmuk,pmuk->pmu", diff, diff)
+        return np.sqrt(dist2.min(axis=(1, 2))) - self.separation_need
+
+
+def _points_at_arc(verts: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc lengths ``s`` ``(P, M)`` along the paths ``verts`` ``(P, V, 3)`` whose
+    cumulative vertex arc lengths are ``cum`` ``(P, V)``; ``s`` must lie in ``[0, L]``."""
+    p, nv, _ = verts.shape
+    span = cum[:, -1].max() + 1.0
+    offset = np.arange(p)[:, None] * span
+    flat_cum = (cum + offset).ravel()
+    key = (s + offset).ravel()
+    idx = np.searchsorted(flat_cum, key, side="right") - 1
+    row = np.repeat(np.arange(p), s.shape[1]) * nv
+    idx = np.clip(idx, row, row + nv - 2)
+    flat_v = verts.reshape(-1, 3)
+    seg = flat_v[idx + 1] - flat_v[idx]
+    seg_len = flat_cum[idx + 1] - flat_cum[idx]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(seg_len > 0, (key - flat_cum[idx]) / seg_len, 0.0)
+    return (flat_v[idx] + frac[:, None] * seg).reshape(p, s.shape[1], 3)
+
+
+SERIES_RATIO2 = 1e-4
+"""Below this ``h^2 / s^2`` the closed form loses digits; a series takes over."""
+
+
+def inverse_fourth_integral(
+    foot: np.ndarray, ell: np.ndarray, h2: np.ndarray, d0: np.ndarray, d1: np.ndarray
+) -> np.ndarray:
+    """``integral over s from 0 to l of ds / ((s - s_f)^2 + h^2)^2`` along straight legs
+    (elementwise; 1/units^3): ``foot`` = ``s_f``, ``ell`` = ``l``, ``h2`` = ``h^2``, and
+    ``d0``, ``d1`` the squared distances at the ends (``s_f^2 + h^2`` and ``(l - s_f)^2 + h^2``).
+
+    With ``s1 = -s_f`` and ``s2 = l - s_f`` the antiderivative is
+    ``s / (2 h^2 (s^2 + h^2)) + atan(s / h) / (2 h^3)``, the arctangent difference taken as one
+    ``atan2(h l, h^2 + s1 s2)`` (the angle the leg subtends). When ``h`` is tiny against both
+    ends, both parts grow like ``1 / h^2`` and cancel; there a leg on one side of the foot uses
+    the series ``-1/(3 s^3) + 2 h^2/(5 s^5) - 3 h^4/(7 s^7)`` (relative error below 1e-12) and a
+    leg that reaches the foot gives ``inf`` (its true value exceeds ``1e6 / h^3``).
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        h = np.sqrt(h2)
+        angle = np.arctan2(h * ell, d0 - foot * ell)
+        angle /= h
+        out = (ell - foot) / d1
+        out += foot / d0
+        out += angle
+        out /= 2.0 * h2
+        bad = h2 < SERIES_RATIO2 * np.minimum(d0, d1) + 1e-300
+        if bad.any():
+            s1 = -foot[bad]
+            s2 = s1 + np.broadcast_to(ell, foot.shape)[bad]
+            bh2 = h2[bad]
+            series = _series_antiderivative(s2, s2 * s2, bh2) - _series_antiderivative(
+                s1, s1 * s1, bh2
+            )
+            out[bad] = np.where(s1 * s2 > 0, series, np.inf)
+    return out
+
+
+def _series_antiderivative(s: np.ndarray, q: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    e = h2 / q
+    return (-1.0 / 3.0 + e * (2.0 / 5.0 - e * (3.0 / 7.0))) / (q * s)
