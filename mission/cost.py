@@ -20,8 +20,8 @@ Constraints, each with a *margin* (>= 0, or > 0 for the strict ones, when satisf
   proven bound on what the sampling and the lookup table can miss;
 * ``threat`` (Eq. 4, strict): smallest distance from the path to a threat centre minus its
   radius (exact per leg);
-* ``separation`` (Eq. 5, strict): smallest distance to an earlier UAV's timed flight minus
-  ``R2`` and minus the bound on what the time sampling can miss (``inf`` without other UAVs);
+* ``separation`` (Eq. 5, strict): smallest distance over time to an earlier UAV's timed
+  flight minus ``R2``, exact (``inf`` without other UAVs);
 * ``length`` (Eq. 8): ``L_max - L``;
 * ``climb_deg`` (Eq. 10): ``theta_max`` minus the steepest leg's climb angle, in degrees;
 * ``space``: the smallest distance from a vertex to the faces of the space box (negative
@@ -63,17 +63,14 @@ class CostParams:
         exempt_radius: horizontal radius (units) around start and goal in which the path may
             fly below ``min_clearance`` (never below the terrain).
         penalty: cost per unit of violation on top of the infeasibility offset.
-        separation_step: time step of the separation check as a fraction of ``R2 / speed``;
-            the check then asks for ``(1 + separation_step) R2`` at the samples.
     """
 
     spacing: float = 1.0
     exempt_radius: float = 5.0
     penalty: float = 10.0
-    separation_step: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("spacing", "penalty", "separation_step"):
+        for name in ("spacing", "penalty"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive and finite, got {v!r}")
@@ -292,7 +289,7 @@ class PathCost:
         dist2 = np.einsum("kmpv,kmpv->mpv", a, a)  # (m, P, V)
         ell = leg[None]  # (1, P, L)
         foot = np.einsum("kmpl,kpl->mpl", a[..., :-1], d)
-        foot /= ell
+        foot /= np.maximum(ell, 1e-300)
         d0 = dist2[..., :-1]
         d1 = dist2[..., 1:]
         h2 = d0 - foot * foot
@@ -352,48 +349,71 @@ class PathCost:
         if not others:
             self._times = None
             return
-        dt = self.params.separation_step * self.separation / self.speed
-        # Two UAVs at `speed` close in at most 2 speed; a point of an interval of length dt is
-        # within dt/2 of a sample, so samples keeping R2 + speed dt keep R2 in between.
-        self.separation_need = self.separation + self.speed * dt
-        horizon = max(
-            max(o.arrival_s for o in others), self.departure_s + self.max_length / self.speed
+        n = max(len(o.times) for o in others)
+        # Every other flight as a padded (U, n) table of vertex times and (U, n, 3) positions.
+        self._other_t = np.stack([np.pad(o.times, (0, n - len(o.times)), "edge") for o in others])
+        self._other_v = np.stack(
+            [np.pad(o.vertices, ((0, n - len(o.times)), (0, 0)), "edge") for o in others]
         )
-        self._times = np.arange(math.ceil(horizon / dt) + 1) * dt
-        self._other_pos = np.stack([o.positions(self._times) for o in others], axis=1)
-        # Arc length flown at each sample time (before clipping to the path's length).
-        self._arc_at = np.maximum(self._times - self.departure_s, 0.0) * self.speed
+        # Breakpoints of the other flights (and t = 0): between consecutive breakpoints of the
+        # union with a candidate's own vertex times, both UAVs move linearly.
+        self._times = np.union1d(self._other_t.ravel(), [0.0])
 
     def _separation(self, comps: np.ndarray, leg: np.ndarray) -> np.ndarray:
-        """Smallest sampled distance to an earlier flight minus the distance required at the
-        samples, for each path."""
+        """Exact smallest distance over time to an earlier flight minus ``R2``, per path.
+
+        On every interval between consecutive breakpoints (the vertex times of both flights)
+        the relative position is linear in time; its smallest norm there is that of the
+        segment between its values at the ends.
+        """
         p, nv = comps.shape[1], comps.shape[2]
-        cum = np.zeros((p, nv))
-        np.cumsum(leg, axis=1, out=cum[:, 1:])
-        s = np.minimum(self._arc_at[None, :], cum[:, -1:])  # (P, M)
-        pos = _points_at_arc(np.moveaxis(comps, 0, 2), cum, s)  # (P, M, 3)
-        diff = pos[:, :, None, :] - self._other_pos[None, :, :, :]
-        dist2 = np.einsum("pmuk,pmuk->pmu", diff, diff)
-        return np.sqrt(dist2.min(axis=(1, 2))) - self.separation_need
+        own_t = np.empty((p, nv))
+        own_t[:, 0] = self.departure_s
+        np.cumsum(leg * (1.0 / self.speed), axis=1, out=own_t[:, 1:])
+        own_t[:, 1:] += self.departure_s
+        t = np.sort(np.concatenate([own_t, np.broadcast_to(self._times, (p, len(self._times)))], 1))
+        own = interpolate_tracks(own_t, np.moveaxis(comps, 0, 2), t)  # (P, B, 3)
+        u = len(self.others)
+        theirs = interpolate_tracks(
+            self._other_t, self._other_v, np.broadcast_to(t.ravel(), (u, t.size))
+        )
+        r = own[None] - theirs.reshape(u, p, t.shape[1], 3)  # (U, P, B, 3)
+        dr = r[:, :, 1:] - r[:, :, :-1]
+        r0 = r[:, :, :-1]
+        dd = np.einsum("upbk,upbk->upb", dr, dr)
+        tau = -np.einsum("upbk,upbk->upb", r0, dr) / np.maximum(dd, 1e-300)
+        np.clip(tau, 0.0, 1.0, out=tau)
+        closest = r0 + tau[..., None] * dr
+        dist2 = np.einsum("upbk,upbk->upb", closest, closest).min(axis=2)  # (U, P)
+        end2 = np.einsum("upk,upk->up", r[:, :, -1], r[:, :, -1])
+        return np.sqrt(np.minimum(dist2, end2).min(axis=0)) - self.separation
 
 
-def _points_at_arc(verts: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths ``s`` ``(P, M)`` along the paths ``verts`` ``(P, V, 3)`` whose
-    cumulative vertex arc lengths are ``cum`` ``(P, V)``; ``s`` must lie in ``[0, L]``."""
-    p, nv, _ = verts.shape
-    span = cum[:, -1].max() + 1.0
-    offset = np.arange(p)[:, None] * span
-    flat_cum = (cum + offset).ravel()
-    key = (s + offset).ravel()
-    idx = np.searchsorted(flat_cum, key, side="right") - 1
-    row = np.repeat(np.arange(p), s.shape[1]) * nv
-    idx = np.clip(idx, row, row + nv - 2)
-    flat_v = verts.reshape(-1, 3)
-    seg = flat_v[idx + 1] - flat_v[idx]
-    seg_len = flat_cum[idx + 1] - flat_cum[idx]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.where(seg_len > 0, (key - flat_cum[idx]) / seg_len, 0.0)
-    return (flat_v[idx] + frac[:, None] * seg).reshape(p, s.shape[1], 3)
+def interpolate_tracks(times: np.ndarray, points: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Positions of R piecewise-linear tracks at query times, each track holding its first
+    point before its first time and its last point after its last time.
+
+    ``times`` ``(R, n)`` non-decreasing per row (s), ``points`` ``(R, n, 3)``, ``query``
+    ``(R, q)`` -> ``(R, q, 3)``. One ``searchsorted`` over all rows (each row shifted by its
+    own offset), no loop over rows.
+    """
+    r, n = times.shape
+    q = query.shape[1]
+    lo = float(min(times.min(), query.min()))
+    span = float(max(times.max(), query.max())) - lo + 1.0
+    offset = (np.arange(r) * span - lo)[:, None]
+    flat_t = (times + offset).ravel()
+    clamped = np.minimum(np.maximum(query, times[:, :1]), times[:, -1:]) + offset
+    key = clamped.ravel()
+    idx = np.searchsorted(flat_t, key, side="right") - 1
+    row = np.repeat(np.arange(r) * n, q)
+    np.clip(idx, row, row + n - 2, out=idx)
+    t0 = flat_t[idx]
+    dt = flat_t[idx + 1] - t0
+    frac = np.divide(key - t0, dt, out=np.zeros_like(key), where=dt > 0)
+    flat_p = points.reshape(-1, 3)
+    p0 = flat_p[idx]
+    return (p0 + frac[:, None] * (flat_p[idx + 1] - p0)).reshape(r, q, 3)
 
 
 SERIES_RATIO2 = 1e-4

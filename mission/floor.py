@@ -39,6 +39,7 @@ All coordinates in scenario units, local ENU.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -154,20 +155,7 @@ class AltitudeFloor:
             min_clearance=scenario.constraints.min_clearance,
             exempt_radius=exempt_radius,
         )
-        terrain = scenario.terrain_model()
-        if scenario.terrain.kind == "heightmap":
-            assert scenario.terrain.cell is not None
-            cell = float(scenario.terrain.cell)
-        size_x, size_y, _ = scenario.space.size
-        xs = np.arange(math.ceil(size_x / cell - 1e-9) + 1) * cell
-        ys = np.arange(math.ceil(size_y / cell - 1e-9) + 1) * cell
-        gx, gy = np.meshgrid(xs, ys)
-        ground = terrain.height(gx, gy)
-        if scenario.terrain.kind == "heightmap":
-            margin = np.full_like(ground, max_slope(ground, cell) * spacing / 2.0)
-        else:
-            kappa = curvature_bound(scenario.terrain.peaks, gx, gy, spacing + cell * ROOT2)
-            margin = kappa * (spacing**2 / 8.0 + cell**2 / 4.0)
+        cell, gx, gy, ground, margin = _terrain_table(scenario, spacing, cell)
         required = np.full_like(ground, params.min_clearance)
         free_radius = exempt_radius - spacing - cell * ROOT2
         if free_radius > 0:
@@ -193,6 +181,31 @@ class AltitudeFloor:
         out += gx
         out += c[0]
         return out
+
+
+@functools.lru_cache(maxsize=8)
+def _terrain_table(
+    scenario: Scenario, spacing: float, cell: float
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(cell, gx, gy, ground, margin)`` on the table's nodes: node coordinates, terrain
+    height and the sampling + interpolation margin (cached: every UAV of a plan shares it)."""
+    terrain = scenario.terrain_model()
+    if scenario.terrain.kind == "heightmap":
+        assert scenario.terrain.cell is not None
+        cell = float(scenario.terrain.cell)
+    size_x, size_y, _ = scenario.space.size
+    xs = np.arange(math.ceil(size_x / cell - 1e-9) + 1) * cell
+    ys = np.arange(math.ceil(size_y / cell - 1e-9) + 1) * cell
+    gx, gy = np.meshgrid(xs, ys)
+    ground = terrain.height(gx, gy)
+    if scenario.terrain.kind == "heightmap":
+        margin = np.full_like(ground, max_slope(ground, cell) * spacing / 2.0)
+    else:
+        kappa = curvature_bound(scenario.terrain.peaks, gx, gy, spacing + cell * ROOT2)
+        margin = kappa * (spacing**2 / 8.0 + cell**2 / 4.0)
+    for a in (gx, gy, ground, margin):
+        a.flags.writeable = False
+    return cell, gx, gy, ground, margin
 
 
 def max_slope(heights: np.ndarray, cell: float) -> float:
