@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import signal
 import sys
 from collections.abc import Sequence
@@ -41,13 +42,8 @@ def _home(text: str) -> Home:
 def _endpoint(text: str) -> tuple[int, str]:
     index, sep, url = text.partition("=")
     if not sep or not index.isdigit():
-        raise argparse.ArgumentTypeError(
-            f"--endpoint must be INSTANCE=URL (instance 0-based), got {text!r}"
-        )
-    try:
-        EndpointSpec.parse(url)
-    except EndpointError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+        raise ValueError(f"--endpoint must be INSTANCE=URL (instance 0-based), got {text!r}")
+    EndpointSpec.parse(url)
     return int(index), url
 
 
@@ -76,7 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--endpoint",
-        type=_endpoint,
         action="append",
         default=[],
         metavar="I=URL",
@@ -94,12 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--body-radius-m", type=float, default=0.5)
     p.add_argument("--max-wall-rate-hz", type=float, default=30.0)
     p.add_argument("--transfer-timeout-s", type=float, default=5.0)
+    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     endpoints: dict[int, list[str]] = {}
-    for index, url in args.endpoint:
+    for index, url in map(_endpoint, args.endpoint):
         endpoints.setdefault(index, []).append(url)
     if args.vehicles is not None and endpoints and max(endpoints) >= args.vehicles:
         raise ValueError(
@@ -153,6 +149,11 @@ async def run(config: EmulatorConfig) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level,
+        stream=sys.stderr,
+        format="simlink: %(levelname)s %(name)s: %(message)s",
+    )
     try:
         config = config_from_args(args)
         Emulator(config)  # validate the scenario and endpoints before binding anything

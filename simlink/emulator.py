@@ -297,6 +297,7 @@ class Emulator:
 
         def receive(msgs: list[MAVLinkMessage], route: Hashable) -> None:
             for msg in msgs:
+                log.debug("vehicle %d <- %s from %s", ap.sysid, msg.get_type(), route)
                 if self._lost():
                     self.dropped_packets += 1
                     continue
