@@ -18,7 +18,6 @@ A collision is recorded once when it begins (entering the condition), not on eve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,22 +25,9 @@ import numpy as np
 from simlink.world import World
 
 
-@dataclass
-class _VehicleRecord:
-    sysid: int
-    track: list[list[float]] = field(default_factory=list)  # [t, x, y, z] ENU m
-    distance_m: float = 0.0
-    airborne_s: float = 0.0
-    min_clearance_m: float = math.inf
-    min_threat_m: np.ndarray | None = None
-    min_obstacle_m: np.ndarray | None = None
-    min_vehicle_m: np.ndarray | None = None
-    min_goal_m: float = math.inf
-    collisions: list[dict[str, Any]] = field(default_factory=list)
-
-
 class Referee:
-    """Accumulates per-vehicle metrics; :meth:`sample` is called after every world step."""
+    """Accumulates per-vehicle metrics (vectorized over the fleet); :meth:`sample` is called
+    after every world step."""
 
     def __init__(
         self,
@@ -62,14 +48,18 @@ class Referee:
         u = world.unit_m
         self.threat_center = np.array([t.center for t in s.threats], dtype=float).reshape(-1, 3) * u
         self.threat_radius = np.array([t.radius for t in s.threats], dtype=float) * u
-        n, m = world.n, world.obstacle_count
+        n, m, k = world.n, world.obstacle_count, len(self.threat_radius)
         self.sysids = sysids
-        self.records = [_VehicleRecord(sid) for sid in sysids]
-        for r in self.records:
-            r.min_threat_m = np.full(len(self.threat_radius), math.inf)
-            r.min_obstacle_m = np.full(m, math.inf)
-            r.min_vehicle_m = np.full(n, math.inf)
-        self._in_threat = np.zeros((n, len(self.threat_radius)), dtype=bool)
+        self.distance_m = np.zeros(n)
+        self.airborne_s = np.zeros(n)
+        self.min_clearance_m = np.full(n, math.inf)
+        self.min_threat_m = np.full((n, k), math.inf)
+        self.min_obstacle_m = np.full((n, m), math.inf)
+        self.min_vehicle_m = np.full((n, n), math.inf)
+        self.min_goal_m = np.full(n, math.inf)
+        self.collisions: list[list[dict[str, Any]]] = [[] for _ in range(n)]
+        self.tracks: list[list[list[float]]] = [[] for _ in range(n)]
+        self._in_threat = np.zeros((n, k), dtype=bool)
         self._in_obstacle = np.zeros((n, m), dtype=bool)
         self._in_vehicle = np.zeros((n, n), dtype=bool)
         self._last_pos = world.state.position.copy()
@@ -85,80 +75,76 @@ class Referee:
         (vehicle index, kind, with)."""
         w = self.world
         pos = w.state.position
-        step_len = np.linalg.norm(pos - self._last_pos, axis=1)
+        air = airborne
+        self.distance_m += np.linalg.norm(pos - self._last_pos, axis=1) * air
         self._last_pos = pos.copy()
+        self.airborne_s += dt * air
         events: list[tuple[int, str, Any]] = []
-        t = w.time_s
-        air_idx = np.flatnonzero(airborne)
-        for i in air_idx:
-            r = self.records[i]
-            r.distance_m += float(step_len[i])
-            r.airborne_s += dt
-        if len(air_idx):
-            ground = w.ground(pos[air_idx, 0], pos[air_idx, 1])
-            clearance = pos[air_idx, 2] - ground
-            for j, i in enumerate(air_idx):
-                if cruising[i]:
-                    rec = self.records[i]
-                    rec.min_clearance_m = min(rec.min_clearance_m, float(clearance[j]))
+        if air.any():
+            clearance = pos[:, 2] - w.ground(pos[:, 0], pos[:, 1])
+            np.minimum(
+                self.min_clearance_m,
+                np.where(cruising, clearance, np.inf),
+                out=self.min_clearance_m,
+            )
             if len(self.threat_radius):
                 d = (
-                    np.linalg.norm(pos[air_idx, None, :] - self.threat_center[None], axis=2)
+                    np.linalg.norm(pos[:, None, :] - self.threat_center[None], axis=2)
                     - self.threat_radius
                 )
-                inside = d < 0
-                for j, i in enumerate(air_idx):
-                    rec = self.records[i]
-                    np.minimum(rec.min_threat_m, d[j], out=rec.min_threat_m)
-                    for k in np.flatnonzero(inside[j] & ~self._in_threat[i]):
-                        events.append((int(i), "threat", int(k)))
-                self._in_threat[air_idx] = inside
+                inside = (d < 0) & air[:, None]
+                np.minimum(
+                    self.min_threat_m, np.where(air[:, None], d, np.inf), out=self.min_threat_m
+                )
+                events += [
+                    (int(i), "threat", int(k)) for i, k in np.argwhere(inside & ~self._in_threat)
+                ]
+                self._in_threat = inside
             obs_pos, _ = w.obstacles_m()
             if len(obs_pos):
-                d = (
-                    np.linalg.norm(pos[air_idx, None, :] - obs_pos[None], axis=2)
-                    - w.obstacle_radius_m
-                )
-                hit = d < self.body_radius_m
-                for j, i in enumerate(air_idx):
-                    rec = self.records[i]
-                    np.minimum(rec.min_obstacle_m, d[j], out=rec.min_obstacle_m)
-                    for k in np.flatnonzero(hit[j] & ~self._in_obstacle[i]):
-                        events.append((int(i), "obstacle", int(k)))
-                self._in_obstacle[air_idx] = hit
-            if self.goal_points_m is not None:
-                gd = np.hypot(*(pos[air_idx, :2] - self.goal_points_m[air_idx, :2]).T)
-                for j, i in enumerate(air_idx):
-                    self.records[i].min_goal_m = min(self.records[i].min_goal_m, float(gd[j]))
-        if w.n > 1 and len(air_idx):
-            d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-            relevant = airborne[:, None] | airborne[None, :]
-            np.fill_diagonal(relevant, False)
-            hit = relevant & (d < 2 * self.body_radius_m)
-            for i in range(w.n):
-                rec = self.records[i]
+                d = np.linalg.norm(pos[:, None, :] - obs_pos[None], axis=2) - w.obstacle_radius_m
+                hit = (d < self.body_radius_m) & air[:, None]
                 np.minimum(
-                    rec.min_vehicle_m, np.where(relevant[i], d[i], np.inf), out=rec.min_vehicle_m
+                    self.min_obstacle_m, np.where(air[:, None], d, np.inf), out=self.min_obstacle_m
                 )
-                for k in np.flatnonzero(hit[i] & ~self._in_vehicle[i]):
-                    events.append((i, "vehicle", int(self.sysids[k])))
-            self._in_vehicle = hit
+                events += [
+                    (int(i), "obstacle", int(k)) for i, k in np.argwhere(hit & ~self._in_obstacle)
+                ]
+                self._in_obstacle = hit
+            if self.goal_points_m is not None:
+                gd = np.hypot(*(pos[:, :2] - self.goal_points_m[:, :2]).T)
+                np.minimum(self.min_goal_m, np.where(air, gd, np.inf), out=self.min_goal_m)
+            if w.n > 1:
+                d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+                relevant = air[:, None] | air[None, :]
+                np.fill_diagonal(relevant, False)
+                hit = relevant & (d < 2 * self.body_radius_m)
+                np.minimum(
+                    self.min_vehicle_m, np.where(relevant, d, np.inf), out=self.min_vehicle_m
+                )
+                events += [
+                    (int(i), "vehicle", int(self.sysids[k]))
+                    for i, k in np.argwhere(hit & ~self._in_vehicle)
+                ]
+                self._in_vehicle = hit
+        t = w.time_s
         for i, kind, other in events:
-            self.records[i].collisions.append({"t_s": round(t, 3), "kind": kind, "with": other})
+            self.collisions[i].append({"t_s": round(t, 3), "kind": kind, "with": other})
         if t >= self._next_track:
             self._record_tracks()
             self._next_track = t + self.track_interval_s
         return events
 
     def record_crash(self, i: int) -> None:
-        rec = self.records[i]
-        rec.min_clearance_m = min(rec.min_clearance_m, 0.0)
-        rec.collisions.append({"t_s": round(self.world.time_s, 3), "kind": "terrain", "with": None})
+        self.min_clearance_m[i] = min(self.min_clearance_m[i], 0.0)
+        self.collisions[i].append(
+            {"t_s": round(self.world.time_s, 3), "kind": "terrain", "with": None}
+        )
 
     def _record_tracks(self) -> None:
         t = round(self.world.time_s, 3)
-        for rec, p in zip(self.records, self.world.state.position, strict=True):
-            rec.track.append([t, float(p[0]), float(p[1]), float(p[2])])
+        for track, p in zip(self.tracks, self.world.state.position, strict=True):
+            track.append([t, float(p[0]), float(p[1]), float(p[2])])
         obs_pos, _ = self.world.obstacles_m()
         for k, p in enumerate(obs_pos):
             self.obstacle_tracks[k].append([t, float(p[0]), float(p[1]), float(p[2])])
@@ -168,30 +154,35 @@ class Referee:
         self._record_tracks()
         w = self.world
         vehicles = []
-        for i, rec in enumerate(self.records):
-            others = np.delete(rec.min_vehicle_m, i)
-            by_sysid = {
-                str(self.sysids[k]): _finite(rec.min_vehicle_m[k]) for k in range(w.n) if k != i
-            }
+        for i, sysid in enumerate(self.sysids):
+            others = np.delete(self.min_vehicle_m[i], i)
             vehicles.append(
                 {
-                    "sysid": rec.sysid,
-                    "track": _geodetic_track(w, rec.track),
-                    "distance_m": round(rec.distance_m, 3),
-                    "flight_time_s": round(rec.airborne_s, 3),
+                    "sysid": sysid,
+                    "track": _geodetic_track(w, self.tracks[i]),
+                    "distance_m": round(float(self.distance_m[i]), 3),
+                    "flight_time_s": round(float(self.airborne_s[i]), 3),
                     "reached_last_item": bool(reached_last_item[i]),
-                    "reached_goal": bool(rec.min_goal_m <= self.goal_radius_m),
-                    "min_goal_distance_m": _finite(rec.min_goal_m),
-                    "min_terrain_clearance_m": _finite(rec.min_clearance_m),
-                    "min_threat_margin_m": _finite(float(rec.min_threat_m.min(initial=math.inf))),
-                    "min_threat_margin_by_threat_m": [_finite(v) for v in rec.min_threat_m],
-                    "min_obstacle_distance_m": _finite(
-                        float(rec.min_obstacle_m.min(initial=math.inf))
+                    "reached_goal": bool(self.min_goal_m[i] <= self.goal_radius_m),
+                    "min_goal_distance_m": _finite(self.min_goal_m[i]),
+                    "min_terrain_clearance_m": _finite(self.min_clearance_m[i]),
+                    "min_threat_margin_m": _finite(
+                        float(self.min_threat_m[i].min(initial=math.inf))
                     ),
-                    "min_obstacle_distance_by_obstacle_m": [_finite(v) for v in rec.min_obstacle_m],
+                    "min_threat_margin_by_threat_m": [_finite(v) for v in self.min_threat_m[i]],
+                    "min_obstacle_distance_m": _finite(
+                        float(self.min_obstacle_m[i].min(initial=math.inf))
+                    ),
+                    "min_obstacle_distance_by_obstacle_m": [
+                        _finite(v) for v in self.min_obstacle_m[i]
+                    ],
                     "min_vehicle_distance_m": _finite(float(others.min(initial=math.inf))),
-                    "min_vehicle_distance_by_sysid_m": by_sysid,
-                    "collisions": rec.collisions,
+                    "min_vehicle_distance_by_sysid_m": {
+                        str(self.sysids[k]): _finite(self.min_vehicle_m[i, k])
+                        for k in range(w.n)
+                        if k != i
+                    },
+                    "collisions": self.collisions[i],
                 }
             )
         obstacles = [
