@@ -30,10 +30,40 @@ def square_mission(emu: Emulator, i: int) -> tuple[MissionItem, ...]:
     x, y, _ = w.spawn_m[i]
     z = w.spawn_m[i][2] + w.profile.takeoff_altitude_m
     corners = [(x, y, z), (x + 8, y, z), (x + 8, y + 8, z), (x, y + 8, z)]
-    items = [MissionItem(0, 6, mavlink.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, 0, 0.0, 0.0, w.profile.takeoff_altitude_m)]
+    items = [
+        MissionItem(
+            0,
+            6,
+            mavlink.MAV_CMD_NAV_TAKEOFF,
+            1,
+            1,
+            0,
+            0,
+            0,
+            0,
+            0.0,
+            0.0,
+            w.profile.takeoff_altitude_m,
+        )
+    ]
     for k, c in enumerate(corners, start=1):
         lat, lon, alt = enu_to_geodetic(c, w.home, unit_m=1.0)
-        items.append(MissionItem(k, 3, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, float(lat), float(lon), alt - emu.autopilots[i].home_geodetic[2]))
+        items.append(
+            MissionItem(
+                k,
+                3,
+                mavlink.MAV_CMD_NAV_WAYPOINT,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                float(lat),
+                float(lon),
+                alt - emu.autopilots[i].home_geodetic[2],
+            )
+        )
     items.append(MissionItem(5, 2, mavlink.MAV_CMD_DO_JUMP, 0, 1, 1, -1, 0, 0, 0, 0, 0))
     return tuple(items)
 
@@ -67,7 +97,9 @@ async def run_once(vehicles: int, seconds: float, speedup: float) -> float:
         for i, ap in enumerate(emu.autopilots):
             ap.store.replace(square_mission(emu, i))
             ap.sync_mission()
-            ap.handle_command(CommandRequest(mavlink.MAV_CMD_MISSION_START, (0, 0, 0, 0, 0, 0, 0), None, 245, 190))
+            ap.handle_command(
+                CommandRequest(mavlink.MAV_CMD_MISSION_START, (0, 0, 0, 0, 0, 0, 0), None, 245, 190)
+            )
         await asyncio.sleep(0.5)  # warm up
         sim0, wall0 = emu.sim_time_s, time.perf_counter()
         await asyncio.sleep(seconds)
@@ -87,7 +119,9 @@ def main() -> None:
     print(f"simlink real-time factor, {args.seconds:.0f} s wall per run, median of {args.repeats}")
     print(f"{'vehicles':>8} {'speed-up asked':>15} {'achieved RTF':>13}")
     for vehicles, speedup in ((1, 1e6), (6, 1e6), (50, 1e6), (50, 1.0)):
-        rtf = statistics.median(asyncio.run(run_once(vehicles, args.seconds, speedup)) for _ in range(args.repeats))
+        rtf = statistics.median(
+            asyncio.run(run_once(vehicles, args.seconds, speedup)) for _ in range(args.repeats)
+        )
         print(f"{vehicles:>8} {speedup:>15.0f} {rtf:>13.1f}")
 
 

@@ -178,3 +178,43 @@ def test_referee_counts_threat_incursion_once() -> None:
     threats = [c for c in v["collisions"] if c["kind"] == "threat"]
     assert threats == [threats[0]] and threats[0]["with"] == 2
     assert v["min_threat_margin_m"] == pytest.approx(3.0 - 10.0, abs=0.05)
+
+
+def test_adsb_and_obstacle_distance_report_the_obstacles() -> None:
+    emu = Emulator(
+        EmulatorConfig(
+            vehicles=1, unit_m=1.0, adsb_range_m=500.0, endpoints={0: ["udpout://127.0.0.1:9"]}
+        )
+    )
+    ap = emu.autopilots[0]
+    sent: list = []
+    ap._send = lambda msg, route: sent.append(msg)
+    ap.arm()
+    ap.flight.follow(np.array([10.0, 50.0, 13.0]), np.full(3, np.nan))
+    for _ in range(200):
+        emu.step()
+    obs, vel = emu.world.obstacles_m()
+    assert np.linalg.norm(vel, axis=1) == pytest.approx([3.0, 3.0])  # moving since take-off
+    # Put the vehicle 2 m west of obstacle 0's surface, level with its centre.
+    w = emu.world
+    pos = w.state.position.copy()
+    pos[0] = obs[0] - [6.0 + 2.0, 0.0, 0.0]
+    w.state = State(pos, np.zeros_like(pos), w.state.heading.copy())
+    msgs = [m for _, ms in emu.telemetry.due(wall_s=1e9) for m in ms]
+    adsb = sorted((m for m in msgs if m.get_type() == "ADSB_VEHICLE"), key=lambda m: m.ICAO_address)
+    assert [m.ICAO_address for m in adsb] == [0xC0FFE0, 0xC0FFE1]
+    lla = w.to_geodetic(obs)
+    for m, (lat, lon, alt), v in zip(adsb, lla, vel, strict=True):
+        assert m.lat == round(lat * 1e7) and m.lon == round(lon * 1e7)
+        assert m.altitude == pytest.approx(alt * 1000, abs=1)
+        assert m.hor_velocity == 300 and m.ver_velocity == 0
+        assert m.heading == pytest.approx(np.degrees(np.arctan2(v[0], v[1])) % 360 * 100, abs=1)
+        assert (
+            m.flags & mavlink.ADSB_FLAGS_VALID_COORDS
+            and m.flags & mavlink.ADSB_FLAGS_VALID_VELOCITY
+        )
+    (od,) = [m for m in msgs if m.get_type() == "OBSTACLE_DISTANCE"]
+    assert od.frame == mavlink.MAV_FRAME_BODY_FRD and od.increment == 5
+    hits = [d for d in od.distances if d <= od.max_distance]
+    assert min(hits) == pytest.approx(200, abs=3)  # 2 m, in cm
+    assert od.distances.count(od.max_distance + 1) > 36  # most of the circle is free

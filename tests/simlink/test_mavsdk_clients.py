@@ -290,3 +290,22 @@ def test_three_vehicles_each_flown_by_its_own_client() -> None:
             assert v["min_vehicle_distance_m"] is not None and v["min_vehicle_distance_m"] > 2.0
 
     run(scenario())
+
+
+def test_mission_transfer_survives_packet_loss() -> None:
+    (port,) = free_ports(1)
+
+    async def scenario() -> None:
+        async with (
+            Emulator(px4_config([port], loss=0.1, seed=7)) as emu,
+            connect(f"udpin://127.0.0.1:{port}") as system,
+        ):
+            tel, mission = TelemetryAsync(system), MissionRawAsync(system)
+            home = await tel.home()
+            items = mission_items(home.latitude_deg, home.longitude_deg, 20)
+            await mission.upload_mission(items)
+            got = await mission.download_mission()
+            assert [(i.x, i.y) for i in got] == [(i.x, i.y) for i in items]
+        assert emu.dropped_packets > 0
+
+    run(scenario())
