@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 
 from simlink.autopilot import (
-    FORCE_MAGIC,
     RESULT_ACCEPTED,
     RESULT_FAILED,
     RESULT_UNSUPPORTED,
@@ -249,7 +248,7 @@ class ArduPilotAutopilot(Autopilot):
                 return RESULT_FAILED
             return self.request_mode_number(int(p[1]))
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm_disarm(p)
+            return self.arm_disarm_command(p)
         if c == mavlink.MAV_CMD_NAV_TAKEOFF:
             if self.mode is not Mode.OFFBOARD:
                 self.say(mavlink.MAV_SEVERITY_WARNING, "Takeoff: mode must be GUIDED")
@@ -290,28 +289,14 @@ class ArduPilotAutopilot(Autopilot):
             return RESULT_ACCEPTED
         return RESULT_UNSUPPORTED
 
-    def _arm_disarm(self, p: tuple[float, ...]) -> int:
-        action = round(p[0]) if math.isfinite(p[0]) else -1
-        forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
-        if action == 1:
-            if self.armed:
-                return RESULT_ACCEPTED
-            if self.crashed:
-                return RESULT_FAILED
-            if self.mode_number in NOT_ARMABLE and not forced:
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
-                return RESULT_FAILED
-            self.arm()
-            return RESULT_ACCEPTED
-        if action == 0:
-            if not self.armed:
-                return RESULT_ACCEPTED
-            if not self.landed and not forced:
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Disarm: vehicle is flying")
-                return RESULT_FAILED
-            self.disarm(reason="command")
-            return RESULT_ACCEPTED
-        return RESULT_UNSUPPORTED
+    refusal_result = RESULT_FAILED
+
+    def arm_refusal(self, forced: bool) -> str | None:
+        if self.crashed:
+            return "Arm: vehicle crashed"
+        if self.mode_number in NOT_ARMABLE and not forced:
+            return "Arm: Mode not armable"
+        return None
 
     def on_request_data_stream(self, msg: MAVLinkMessage) -> None:
         if msg.target_system not in (0, self.sysid):

@@ -282,6 +282,36 @@ class Autopilot:
         if not self.landed:
             self.flight.phase = Phase.GROUND  # unpowered: falls until it hits the ground
 
+    refusal_result = RESULT_TEMP_REJECTED
+    """MAV_RESULT of a refused arm/disarm (PX4: TEMPORARILY_REJECTED, ArduPilot: FAILED)."""
+
+    def arm_refusal(self, forced: bool) -> str | None:
+        """Why arming is refused now (a STATUSTEXT), or None (personality rules)."""
+        return "Arming denied: vehicle crashed" if self.crashed else None
+
+    def arm_disarm_command(self, p: tuple[float, ...]) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM: param1 1 arm / 0 disarm, param2 21196 forces."""
+        action = round(p[0]) if math.isfinite(p[0]) else -1
+        forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
+        if action == 1:
+            if self.armed:
+                return RESULT_ACCEPTED
+            reason = self.arm_refusal(forced)
+            if reason is not None:
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, reason)
+                return self.refusal_result
+            self.arm()
+            return RESULT_ACCEPTED
+        if action == 0:
+            if not self.armed:
+                return RESULT_ACCEPTED
+            if not self.landed and not forced:
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: vehicle is flying")
+                return self.refusal_result
+            self.disarm(reason="command")
+            return RESULT_ACCEPTED
+        return RESULT_UNSUPPORTED
+
     def preflight_disarm_s(self) -> float:
         return 10.0
 

@@ -26,6 +26,15 @@ GroundFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Ground height z (m, ENU) at arrays of x, y (m)."""
 
 
+def _require_positive(obj: object) -> None:
+    """Every float field of the dataclass ``obj`` must be positive and finite."""
+    for name, value in vars(obj).items():
+        if isinstance(value, float | int) and (not np.isfinite(value) or value <= 0):
+            raise ValueError(
+                f"{type(obj).__name__}.{name} must be positive and finite, got {value}"
+            )
+
+
 @dataclass(frozen=True)
 class Limits:
     """Kinematic limits of one airframe (applied to every vehicle of the fleet).
@@ -43,18 +52,7 @@ class Limits:
     position_gain: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "max_horizontal_speed",
-            "max_climb_rate",
-            "max_descent_rate",
-            "max_horizontal_accel",
-            "max_vertical_accel",
-            "max_yaw_rate",
-            "position_gain",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"Limits.{name} must be positive and finite, got {value}")
+        _require_positive(self)
 
 
 @dataclass(frozen=True)
@@ -76,18 +74,7 @@ class VehicleProfile:
     touchdown_speed_m_s: float
 
     def __post_init__(self) -> None:
-        for name in (
-            "cruise_speed_m_s",
-            "land_speed_m_s",
-            "takeoff_speed_m_s",
-            "acceptance_radius_m",
-            "takeoff_altitude_m",
-            "rtl_altitude_m",
-            "touchdown_speed_m_s",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"VehicleProfile.{name} must be positive and finite, got {value}")
+        _require_positive(self)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, unit_m: float) -> VehicleProfile:

@@ -81,6 +81,12 @@ class MissionItem:
     def as_seq(self, seq: int, current: int = 0) -> MissionItem:
         return replace(self, seq=seq, current=current)
 
+    def _fields(self, x: float, y: float) -> tuple:
+        return (
+            self.seq, self.frame, self.command, self.current, self.autocontinue,
+            self.param1, self.param2, self.param3, self.param4, x, y, self.z, self.mission_type,
+        )  # fmt: skip
+
     def to_item_int(self, target_system: int, target_component: int) -> MAVLinkMessage:
         if self.frame in GLOBAL_FRAMES:
             x, y = round(self.x * 1e7), round(self.y * 1e7)
@@ -88,42 +94,12 @@ class MissionItem:
             x, y = round(self.x * 1e4), round(self.y * 1e4)
         else:
             x, y = round(self.x), round(self.y)
-        return mavlink.MAVLink_mission_item_int_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            _int32(x),
-            _int32(y),
-            self.z,
-            self.mission_type,
-        )
+        fields = self._fields(_int32(x), _int32(y))
+        return mavlink.MAVLink_mission_item_int_message(target_system, target_component, *fields)
 
     def to_item_float(self, target_system: int, target_component: int) -> MAVLinkMessage:
-        return mavlink.MAVLink_mission_item_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x,
-            self.y,
-            self.z,
-            self.mission_type,
-        )
+        fields = self._fields(self.x, self.y)
+        return mavlink.MAVLink_mission_item_message(target_system, target_component, *fields)
 
     def coordinate_problem(self) -> int | None:
         """A MAV_MISSION_RESULT naming a non-finite or out-of-range field, or None."""

@@ -48,7 +48,7 @@ class TransferPolicy:
     busy_result: int
 
     @classmethod
-    def px4(cls, retry_s: float = 0.5) -> TransferPolicy:
+    def px4(cls, retry_s: float = 0.25) -> TransferPolicy:
         return cls(
             name="px4",
             request_int=True,
@@ -136,6 +136,7 @@ class MissionProtocol:
         self.max_items = max_items
         self._statustext = statustext
         self._upload: _Upload | None = None
+        self._last_done: tuple[int, int, int] | None = None  # partner sysid, compid, count
 
     # -- queries -------------------------------------------------------------------------
 
@@ -241,6 +242,9 @@ class MissionProtocol:
         mtype = int(getattr(msg, "mission_type", MISSION))
         up = self._upload
         if up is None:
+            if self._last_done == (src_sys, src_comp, int(msg.seq) + 1):
+                # The client did not get our final ACK and repeated the last item (PX4 re-ACKs).
+                return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_ACCEPTED, mtype, route)]
             return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_ERROR, mtype, route)]
         if (up.sysid, up.compid) != (src_sys, src_comp):
             return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_DENIED, mtype, route)]
@@ -269,6 +273,7 @@ class MissionProtocol:
         up.last_receive_s = now_s
         if up.expected == up.count:
             self._upload = None
+            self._last_done = (up.sysid, up.compid, up.count)
             self.store.replace(tuple(up.received))
             return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_ACCEPTED, mtype, route)]
         up.last_request_s = now_s

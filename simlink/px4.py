@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 from simlink.autopilot import (
-    FORCE_MAGIC,
     RESULT_ACCEPTED,
     RESULT_DENIED,
     RESULT_TEMP_REJECTED,
@@ -194,7 +193,7 @@ class PX4Autopilot(Autopilot):
         if c == mavlink.MAV_CMD_DO_SET_MODE:
             return self._do_set_mode(p)
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm_disarm(p)
+            return self.arm_disarm_command(p)
         if c == mavlink.MAV_CMD_NAV_TAKEOFF:
             z = math.nan
             if math.isfinite(p[6]):
@@ -271,32 +270,14 @@ class PX4Autopilot(Autopilot):
             return RESULT_TEMP_REJECTED
         return RESULT_TEMP_REJECTED
 
-    def _arm_disarm(self, p: tuple[float, ...]) -> int:
-        action = round(p[0]) if math.isfinite(p[0]) else -1
-        forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
-        if action == 1:
-            if self.armed:
-                return RESULT_ACCEPTED
-            if self.crashed:
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: vehicle crashed")
-                return RESULT_TEMP_REJECTED
-            if self.mode in (Mode.RTL, Mode.LAND):
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: mode not armable")
-                return RESULT_TEMP_REJECTED
-            if self.mode is Mode.OFFBOARD and not self.offboard_stream_alive():
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
-                return RESULT_TEMP_REJECTED
-            self.arm()
-            return RESULT_ACCEPTED
-        if action == 0:
-            if not self.armed:
-                return RESULT_ACCEPTED
-            if not self.landed and not forced:
-                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
-                return RESULT_TEMP_REJECTED
-            self.disarm(reason="command")
-            return RESULT_ACCEPTED
-        return RESULT_UNSUPPORTED
+    def arm_refusal(self, forced: bool) -> str | None:
+        if self.crashed:
+            return "Arming denied: vehicle crashed"
+        if self.mode in (Mode.RTL, Mode.LAND):
+            return "Arming denied: mode not armable"
+        if self.mode is Mode.OFFBOARD and not self.offboard_stream_alive():
+            return "Arming denied: no offboard signal"
+        return None
 
     def _set_home(self, req: CommandRequest) -> int:
         p = req.params

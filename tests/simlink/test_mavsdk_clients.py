@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, System
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync, MissionRawError
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
@@ -301,10 +301,19 @@ def test_mission_transfer_survives_packet_loss() -> None:
             connect(f"udpin://127.0.0.1:{port}") as system,
         ):
             tel, mission = TelemetryAsync(system), MissionRawAsync(system)
-            home = await tel.home()
+            # Telemetry.home() answers NaN until a HOME_POSITION got through: wait for one.
+            home = await first(tel.subscribe_home(), lambda h: math.isfinite(h.latitude_deg))
             items = mission_items(home.latitude_deg, home.longitude_deg, 20)
-            await mission.upload_mission(items)
-            got = await mission.download_mission()
+            # MAVSDK gives up if the vehicle's final MISSION_ACK is lost (it does not repeat the
+            # last item), so a client retries the whole transfer, at most three times here.
+            for attempt in range(3):
+                try:
+                    await mission.upload_mission(items)
+                    got = await mission.download_mission()
+                    break
+                except MissionRawError:
+                    if attempt == 2:
+                        raise
             assert [(i.x, i.y) for i in got] == [(i.x, i.y) for i in items]
         assert emu.dropped_packets > 0
 
