@@ -127,7 +127,10 @@ class ArduPilotAutopilot(Autopilot):
 
     # -- heartbeat --------------------------------------------------------------------------------
 
-    def heartbeat(self) -> MAVLinkMessage:
+    def custom_mode(self) -> int:
+        return self.mode_number
+
+    def mode_flags(self) -> int:
         base = (
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -137,20 +140,7 @@ class ArduPilotAutopilot(Autopilot):
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.mode is Mode.MISSION:
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if self.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if self.crashed:
-            status = mavlink.MAV_STATE_EMERGENCY
-        else:
-            status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-            base,
-            self.mode_number,
-            status,
-            3,
-        )
+        return base
 
     def ekf_status(self) -> MAVLinkMessage:
         flags = (

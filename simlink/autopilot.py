@@ -188,8 +188,22 @@ class Autopilot:
     def make_params(self) -> ParamTable:
         raise NotImplementedError
 
-    def heartbeat(self) -> MAVLinkMessage:
+    def custom_mode(self) -> int:
         raise NotImplementedError
+
+    def mode_flags(self) -> int:
+        """HEARTBEAT base_mode flags of the current mode (without the armed flag)."""
+        raise NotImplementedError
+
+    def heartbeat(self) -> MAVLinkMessage:
+        base = self.mode_flags() | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        if self.crashed:
+            status = mavlink.MAV_STATE_EMERGENCY
+        else:
+            status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, self.autopilot_type, base, self.custom_mode(), status, 3
+        )
 
     def handle_command(self, req: CommandRequest) -> int:
         raise NotImplementedError

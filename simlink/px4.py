@@ -20,7 +20,7 @@ from simlink.autopilot import (
     CommandRequest,
     Mode,
 )
-from simlink.mavlink_codec import MAVLinkMessage, mavlink
+from simlink.mavlink_codec import mavlink
 from simlink.mission_protocol import TransferPolicy
 from simlink.params import INT32, REAL32, Param, ParamTable
 
@@ -122,28 +122,13 @@ class PX4Autopilot(Autopilot):
         main, sub = MODE_TO_CUSTOM[self.mode]
         return px4_custom_mode(main, sub)
 
-    def heartbeat(self) -> MAVLinkMessage:
+    def mode_flags(self) -> int:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.mode is not Mode.MANUAL:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.mode not in (Mode.OFFBOARD, Mode.MANUAL):
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if self.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if self.crashed:
-            status = mavlink.MAV_STATE_EMERGENCY
-        else:
-            status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
-            base,
-            self.custom_mode(),
-            status,
-            3,
-        )
-
-    # -- setpoints -----------------------------------------------------------------------------
+        return base
 
     def offboard_stream_alive(self) -> bool:
         sp = self.setpoint
