@@ -1,0 +1,611 @@
+"""BINN local planner: one step of the bio-inspired neural network of BINN-HHO (paper 3.1, 5.2).
+
+Everything is in scenario units (local ENU, x east, y north, z up), speeds in units/s, times in
+seconds. The step is a pure function: the UAV state, the moving obstacles and the static world go
+in; the next position, the 17 candidate cells and their neuron activities come out. The companion
+calls it once per update period while an obstacle threatens; the offline flight simulation
+(:mod:`mission.flight`) does the same.
+
+The network (details and the reasoning in ``docs/binn.md``):
+
+- A 3 x 3 x 3 grid oriented along the current flight direction ``f`` with lateral axes ``u``
+  (left, horizontal) and ``w`` (up). Cell (l, i, j) lies at ``l f + i u + j w`` cells from the UAV,
+  which sits at (0, 0, 0). Its 8 neighbours in layer 0 and the 9 cells of layer 1 are the 17
+  candidate neurons Na; the cell of one step is ``speed * period_s`` units, and a candidate's move
+  is one step along its direction, so every candidate is reachable in one period at cruise speed.
+- Each candidate has a reference neuron Nr behind it: the cell one more step along its direction
+  (for the 9 forward candidates that is the grid's third layer). Its prediction window reaches
+  ``reference_horizon_s`` beyond, which makes it the paper's "buffer".
+- External inputs (Eq. 2 and 3): E for a free candidate, 2E for the target candidate (the one
+  pointing closest to the target), -2E for an occupied one; free candidates near the global path
+  are enhanced by up to ``path_gain * E``. A reference neuron carries -2E when occupied, 2E behind
+  the target candidate, 0 otherwise.
+- Occupancy: an obstacle (a sphere), predicted at constant velocity, comes within its radius plus
+  ``safety_margin`` of the UAV flying the candidate's step (Na) or its continuation (Nr); or the
+  cell breaks the terrain clearance, enters a threat hemisphere or leaves the space.
+- Shunting dynamics (Eq. 24 with the sign fix of DESIGN.md, Eq. 25, 26):
+  ``dx/dt = -A x + (B - x) S_e - (D + x) S_i`` with ``S_e = [I]+ + sum_j w_ij [x_j]+ + [R]+`` and
+  ``S_i = [I]- + [R]-``. Integrated from rest over ``settle_s`` in ``substeps`` exact exponential
+  steps: within a sub-step the inputs are held, so the linear ODE is solved in closed form.
+- Lateral weights ``w_ij = weight_gain * max(cos(angle_ij), 0) ** weight_power`` between the
+  candidates' directions: the smaller the angle, the larger the weight.
+- The next step is the most active candidate (Eq. 27).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from functools import lru_cache
+
+import numpy as np
+
+from mission.scenario import Space, Threat
+from mission.terrain import Terrain
+
+CANDIDATE_CELLS = np.array(
+    [(1, 0, 0)]
+    + [(1, i, j) for i in (1, -1, 0) for j in (0, 1, -1) if (i, j) != (0, 0)]
+    + [(0, i, j) for i in (1, -1, 0) for j in (0, 1, -1) if (i, j) != (0, 0)],
+    dtype=float,
+)
+"""The 17 candidate cells Na as (forward, left, up) grid indices; layer 1 first, straight ahead
+first (Eq. 27 breaks ties by this order)."""
+
+REFERENCE_CELLS = 2.0 * CANDIDATE_CELLS
+"""The reference cell Nr behind each candidate, one more step along its direction (before the
+normalisation to one step per period): the third layer for the 9 forward candidates."""
+
+CANDIDATE_COUNT = len(CANDIDATE_CELLS)
+
+_UNIT_DIRECTIONS = CANDIDATE_CELLS / np.linalg.norm(CANDIDATE_CELLS, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class BinnParams:
+    """Parameters of the local planner; every field is validated (``ValueError`` names it).
+
+    Distances in scenario units, times in seconds. Defaults are the ones used in the paper's
+    dynamic scenarios (``docs/binn.md`` explains each choice).
+    """
+
+    period_s: float = 1.0
+    """Update period: the UAV flies one step (one cell, ``speed * period_s``) per period."""
+    A: float = 10.0
+    """Passive decay rate of a neuron (1/s)."""
+    B: float = 1.0
+    """Upper bound of the activity."""
+    D: float = 1.0
+    """Lower bound of the activity is ``-D``."""
+    E: float = 10.0
+    """External stimulus of a free cell (Eq. 2, 3); target 2E, obstacle -2E."""
+    weight_gain: float = 0.2
+    """Lateral weight between two candidates pointing the same way (angle 0)."""
+    weight_power: float = 2.0
+    """Lateral weight falls as ``cos(angle) ** weight_power``, zero beyond 90 degrees."""
+    path_gain: float = 0.5
+    """A free candidate on the global path gets up to ``(1 + path_gain) E`` (must stay below 1
+    so that the target candidate's 2E wins in free space)."""
+    safety_margin: float = 1.0
+    """Added to every obstacle radius for occupancy and threat tests (units)."""
+    reference_horizon_s: float = 10.0
+    """How long beyond the reference cell its prediction window reaches (s)."""
+    reference_floor: float = 0.25
+    """Urgency of a conflict at the far end of the reference window (1 right after the step):
+    the reference input is ``-2E * urgency``."""
+    sensor_range: float = 40.0
+    """Obstacles whose surface is farther than this are not seen (units)."""
+    threat_horizon_s: float = 12.0
+    """An obstacle threatens when its predicted closest approach within this time is inside its
+    radius plus ``safety_margin`` (s)."""
+    threat_margin: float = 0.25
+    """Cells closer than a threat zone's radius plus this to its centre are occupied (units)."""
+    settle_s: float = 1.0
+    """Neural integration time per update (s of the network's own time)."""
+    substeps: int = 4
+    """Exact exponential sub-steps per update (inputs held within a sub-step)."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "substeps":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(
+                        f"BinnParams.substeps must be a positive integer, got {value!r}"
+                    )
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"BinnParams.{f.name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"BinnParams.{f.name} must be finite, got {value!r}")
+            nonneg = f.name in ("weight_gain", "path_gain", "safety_margin", "threat_margin")
+            if (value < 0) if nonneg else (value <= 0):
+                kind = "non-negative" if nonneg else "positive"
+                raise ValueError(f"BinnParams.{f.name} must be {kind}, got {value!r}")
+        if self.path_gain >= 1.0:
+            raise ValueError(
+                f"BinnParams.path_gain must be below 1 (the target's 2E must win), got {self.path_gain}"
+            )
+
+
+@dataclass(frozen=True)
+class UavState:
+    """Where the UAV is and where it is going.
+
+    ``position`` (3,) units; ``velocity`` (3,) units/s, its direction orients the grid (a zero
+    velocity orients it towards the target); ``speed`` is the cruise speed (units/s) that sets the
+    step length ``speed * period_s``.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    speed: float
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.position, dtype=float)
+        v = np.asarray(self.velocity, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"UavState.position must be 3 finite numbers, got {self.position!r}")
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"UavState.velocity must be 3 finite numbers, got {self.velocity!r}")
+        if not (
+            isinstance(self.speed, int | float) and math.isfinite(self.speed) and self.speed > 0
+        ):
+            raise ValueError(f"UavState.speed must be positive, got {self.speed!r}")
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "velocity", v)
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Moving spheres seen now: ``positions`` (K, 3) units, ``velocities`` (K, 3) units/s,
+    ``radii`` (K,) units. Other UAVs enter as spheres of the separation radius."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    radii: np.ndarray
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.positions, dtype=float).reshape(-1, 3)
+        v = np.asarray(self.velocities, dtype=float).reshape(-1, 3)
+        r = np.asarray(self.radii, dtype=float).reshape(-1)
+        if not (len(p) == len(v) == len(r)):
+            raise ValueError(
+                f"Obstacles: positions, velocities and radii disagree in count "
+                f"({len(p)}, {len(v)}, {len(r)})"
+            )
+        if np.any(r < 0) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            raise ValueError("Obstacles: radii must be non-negative and all values finite")
+        object.__setattr__(self, "positions", p)
+        object.__setattr__(self, "velocities", v)
+        object.__setattr__(self, "radii", r)
+
+    @classmethod
+    def none(cls) -> Obstacles:
+        """No obstacles."""
+        return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+    def concat(self, other: Obstacles) -> Obstacles:
+        """Both sets of obstacles together."""
+        return Obstacles(
+            np.concatenate([self.positions, other.positions]),
+            np.concatenate([self.velocities, other.velocities]),
+            np.concatenate([self.radii, other.radii]),
+        )
+
+
+@dataclass(frozen=True)
+class StaticWorld:
+    """What the step must respect besides the moving obstacles; any part may be absent.
+
+    ``terrain`` with ``min_clearance`` (units above ground), ``threats`` (radar hemispheres) and
+    the ``space`` box. Build once per scenario: it keeps the threats as arrays.
+    """
+
+    terrain: Terrain | None = None
+    min_clearance: float = 0.0
+    threats: tuple[Threat, ...] = ()
+    space: Space | None = None
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.min_clearance) or self.min_clearance < 0:
+            raise ValueError(f"StaticWorld.min_clearance must be >= 0, got {self.min_clearance!r}")
+        centres = np.array([t.center for t in self.threats], dtype=float).reshape(-1, 3)
+        radii = np.array([t.radius for t in self.threats], dtype=float)
+        object.__setattr__(self, "_threat_centres", centres)
+        object.__setattr__(self, "_threat_radii", radii)
+
+    @property
+    def threat_centres(self) -> np.ndarray:
+        """(T, 3) centres of the threat hemispheres."""
+        return self._threat_centres
+
+    @property
+    def threat_radii(self) -> np.ndarray:
+        """(T,) radii of the threat hemispheres."""
+        return self._threat_radii
+
+    def margins(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
+        """Signed margin (units) of the ``(N, 3)`` points against the world, negative where
+        broken: the smallest of the height above ``min_clearance``, the distance outside each
+        threat radius plus ``threat_margin``, and the distance inside the space's walls."""
+        pts = np.asarray(points, dtype=float)
+        margin = np.full(len(pts), np.inf)
+        if self.terrain is not None:
+            ground = self.terrain.height(pts[:, 0], pts[:, 1])
+            margin = np.minimum(margin, pts[:, 2] - ground - self.min_clearance)
+        if len(self._threat_radii):
+            off = pts[:, None, :] - self._threat_centres
+            d = np.sqrt((off * off).sum(-1)) - self._threat_radii - threat_margin
+            margin = np.minimum(margin, d.min(axis=1))
+        if self.space is not None:
+            inside = np.minimum(pts, np.asarray(self.space.size) - pts).min(axis=1)
+            margin = np.minimum(margin, inside)
+        return margin
+
+    def violations(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
+        """Boolean mask of the ``(N, 3)`` points whose :meth:`margins` are negative."""
+        return self.margins(points, threat_margin) < 0
+
+
+@dataclass(frozen=True)
+class BinnStep:
+    """The result of one update.
+
+    ``next_position`` (3,) where the UAV should be one period from now; ``velocity`` (3,) the
+    command that gets it there (units/s); ``chosen`` the index of the winning candidate;
+    ``candidates`` (17, 3) the positions of all candidates; ``directions`` (17, 3) unit vectors;
+    ``activities`` (17,) the neuron activities after integration; ``inputs`` (17,) the external
+    inputs I (Eq. 2); ``reference_inputs`` (17,) the inputs R of the reference neurons (Eq. 3);
+    ``occupied`` (17,) the candidates that are blocked; ``blocked`` True when all are (then the
+    candidate with the largest ``gaps`` is taken); ``gaps`` (17,) each step's smallest margin to
+    an obstacle's reach or the static world (units, negative when occupied).
+    """
+
+    next_position: np.ndarray
+    velocity: np.ndarray
+    chosen: int
+    candidates: np.ndarray
+    directions: np.ndarray
+    activities: np.ndarray
+    inputs: np.ndarray
+    reference_inputs: np.ndarray
+    occupied: np.ndarray
+    blocked: bool
+    gaps: np.ndarray
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+
+
+def grid_frame(heading: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Rows ``(f, u, w)``: forward along ``heading``, ``u`` horizontal to the left, ``w`` up.
+
+    A zero heading uses ``fallback`` (then east); a vertical heading takes ``u`` from the
+    horizontal part of ``fallback`` (then north).
+    """
+    f = _unit(heading)
+    if f is None:
+        f = _unit(fallback) if fallback is not None else None
+        if f is None:
+            f = np.array([1.0, 0.0, 0.0])
+    u = _unit(np.array([-f[1], f[0], 0.0]))
+    if u is None:
+        side = None
+        if fallback is not None:
+            fb = np.asarray(fallback, dtype=float)
+            side = _unit(np.array([-fb[1], fb[0], 0.0]))
+        u = side if side is not None else np.array([0.0, 1.0, 0.0])
+    w = np.array([f[1] * u[2] - f[2] * u[1], f[2] * u[0] - f[0] * u[2], f[0] * u[1] - f[1] * u[0]])
+    return np.stack([f, u, w])
+
+
+def _unit(v: np.ndarray | None) -> np.ndarray | None:
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float)
+    n = math.sqrt(float(a @ a))
+    return a / n if n > 1e-12 else None
+
+
+def closest_approach(
+    start: np.ndarray,
+    velocity: np.ndarray,
+    t0: np.ndarray | float,
+    duration: np.ndarray | float,
+    obstacles: Obstacles,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest approach between straight UAV motions and the obstacles at constant velocity.
+
+    UAV ray ``n`` is at ``start[n]`` at time ``t0[n]`` and moves with ``velocity[n]`` until
+    ``t0[n] + duration[n]`` (scalars broadcast); obstacle ``k`` is at
+    ``positions[k] + velocities[k] * t`` (t from now). Returns ``(distance, time)``, each (N, K):
+    the smallest centre distance in the window and when it happens (s from now).
+    """
+    t0 = np.broadcast_to(np.asarray(t0, dtype=float), (len(start),))[:, None]
+    span = np.broadcast_to(np.asarray(duration, dtype=float), (len(start),))[:, None]
+    rel0 = start[:, None, :] - obstacles.positions - obstacles.velocities * t0[..., None]
+    rel_v = velocity[:, None, :] - obstacles.velocities
+    vv = (rel_v * rel_v).sum(-1)
+    rv = (rel0 * rel_v).sum(-1)
+    tau = np.minimum(np.maximum(-rv / np.maximum(vv, 1e-12), 0.0), span)
+    closest = rel0 + rel_v * tau[..., None]
+    return np.sqrt((closest * closest).sum(-1)), tau + t0
+
+
+# ---------------------------------------------------------------------------------------------
+# Neuron dynamics
+
+
+def steady_state(excitation: np.ndarray, inhibition: np.ndarray, params: BinnParams) -> np.ndarray:
+    """Closed-form equilibrium of Eq. 24 for held inputs: ``(B S_e - D S_i) / (A + S_e + S_i)``."""
+    se = np.asarray(excitation, dtype=float)
+    si = np.asarray(inhibition, dtype=float)
+    return (params.B * se - params.D * si) / (params.A + se + si)
+
+
+@lru_cache(maxsize=8)
+def _lateral_weights(gain: float, power: float) -> np.ndarray:
+    cos = np.clip(_UNIT_DIRECTIONS @ _UNIT_DIRECTIONS.T, -1.0, 1.0)
+    w = gain * np.maximum(cos, 0.0) ** power
+    np.fill_diagonal(w, 0.0)
+    w.setflags(write=False)
+    return w
+
+
+def lateral_weights(params: BinnParams) -> np.ndarray:
+    """(17, 17) connection weights between the candidates; symmetric, zero diagonal."""
+    return _lateral_weights(params.weight_gain, params.weight_power)
+
+
+def integrate_activities(
+    inputs: np.ndarray,
+    reference_inputs: np.ndarray,
+    params: BinnParams,
+    *,
+    weights: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
+    duration: float | None = None,
+    substeps: int | None = None,
+) -> np.ndarray:
+    """Integrate Eq. 24-26 for the candidates and return their activities.
+
+    ``inputs`` I (n,) and ``reference_inputs`` R (n,) are the external stimuli; ``weights`` (n, n)
+    the lateral connections (default: the 17-candidate weights). Over each of ``substeps`` steps
+    of ``h = duration / substeps`` the stimuli S_e, S_i are held, so
+    ``x(t + h) = x* + (x(t) - x*) exp(-(A + S_e + S_i) h)`` is the exact solution, with ``x*``
+    the :func:`steady_state`. Starts from ``initial`` (default rest, 0).
+    """
+    i_ext = np.asarray(inputs, dtype=float)
+    r_ext = np.asarray(reference_inputs, dtype=float)
+    w = lateral_weights(params) if weights is None else np.asarray(weights, dtype=float)
+    n_steps = params.substeps if substeps is None else substeps
+    h = (params.settle_s if duration is None else duration) / n_steps
+    x = np.zeros_like(i_ext) if initial is None else np.array(initial, dtype=float)
+    inh = np.maximum(-i_ext, 0.0) + np.maximum(-r_ext, 0.0)
+    exc_ext = np.maximum(i_ext, 0.0) + np.maximum(r_ext, 0.0)
+    # With S_e = exc_ext + lateral: rate = A + S_e + S_i, x* = (B S_e - D S_i) / rate.
+    base_rate = params.A + exc_ext + inh
+    base_drive = params.B * exc_ext - params.D * inh
+    b = params.B
+    for _ in range(n_steps):
+        lateral = w @ np.maximum(x, 0.0)
+        rate = base_rate + lateral
+        target = (base_drive + b * lateral) / rate
+        x = target + (x - target) * np.exp(-h * rate)
+    return x
+
+
+# ---------------------------------------------------------------------------------------------
+# The step
+
+
+def _world_arrays(
+    world: StaticWorld | None,
+    terrain: Terrain | None,
+    min_clearance: float,
+    threats: Sequence[Threat],
+    space: Space | None,
+) -> StaticWorld | None:
+    if world is not None:
+        return world
+    if terrain is None and not threats and space is None:
+        return None
+    return StaticWorld(terrain, min_clearance, tuple(threats), space)
+
+
+def _ray_conflicts(
+    p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gap of the 17 candidate steps to the obstacles and urgency of their reference neurons.
+
+    Candidate n is the straight flight ``p + velocities[n] t``. ``gap`` (n,) is the smallest
+    distance from the step (window [0, T]) to any obstacle's reach (radius + margin); the step is
+    occupied when it is negative. The reference neuron watches the continuation [T, 2T + H]:
+    its urgency is 1 for a conflict starting at T, falling linearly to ``reference_floor`` at
+    2T + H, and 0 without a conflict.
+    """
+    period = params.period_s
+    end = 2.0 * period + params.reference_horizon_s
+    reach = obstacles.radii + params.safety_margin
+    rel0 = p - obstacles.positions  # (K, 3)
+    rel_v = velocities[:, None, :] - obstacles.velocities  # (N, K, 3)
+    a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
+    b = (rel_v * rel0).sum(-1)
+    d0 = (rel0 * rel0).sum(-1)
+    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2: closest in the step window, and the interval
+    # [t_in, t_out] inside the reach (real roots only).
+    t_step = np.clip(-b / a, 0.0, period)
+    gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
+    disc = b * b - a * (d0 - reach * reach)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    t_in = (-b - root) / a
+    t_out = (-b + root) / a
+    later = (disc > 0) & (t_in <= end) & (t_out >= period)
+    start = np.where(later, np.maximum(t_in, period), np.inf).min(axis=1)
+    floor = params.reference_floor
+    urgency = np.where(
+        np.isfinite(start),
+        floor + (1.0 - floor) * np.clip((end - start) / (end - period), 0.0, 1.0),
+        0.0,
+    )
+    return gap, urgency
+
+
+def binn_step(
+    state: UavState,
+    obstacles: Obstacles,
+    params: BinnParams,
+    *,
+    target: np.ndarray,
+    path_points: np.ndarray | None = None,
+    world: StaticWorld | None = None,
+    terrain: Terrain | None = None,
+    min_clearance: float = 0.0,
+    threats: Sequence[Threat] = (),
+    space: Space | None = None,
+) -> BinnStep:
+    """One BINN update: choose the next step of the UAV among the 17 candidates.
+
+    ``target`` (3,) is where local planning heads (the rejoin point on the global path);
+    ``path_points`` (P, 3) the global path near it, whose cells are enhanced. The static world is
+    given either as ``world`` (a prebuilt :class:`StaticWorld`, cheapest) or as ``terrain`` with
+    ``min_clearance``, ``threats`` and ``space``; cells that break it count as obstacles.
+    Obstacles are all treated as seen (filter by range with :func:`visible` first).
+    """
+    p = state.position
+    step = state.speed * params.period_s
+    tgt = np.asarray(target, dtype=float)
+    frame = grid_frame(state.velocity, tgt - p)
+    dirs = _UNIT_DIRECTIONS @ frame
+    cand = p + step * dirs
+    ref = p + 2.0 * step * dirs
+    e = params.E
+
+    gap = np.full(CANDIDATE_COUNT, np.inf)
+    urgency = np.zeros(CANDIDATE_COUNT)
+    if len(obstacles):
+        gap, urgency = _ray_conflicts(p, dirs * state.speed, obstacles, params)
+    static = _world_arrays(world, terrain, min_clearance, threats, space)
+    if static is not None:
+        margin = static.margins(np.concatenate([cand, ref]), params.threat_margin)
+        gap = np.minimum(gap, margin[:CANDIDATE_COUNT])
+        urgency[margin[CANDIDATE_COUNT:] < 0] = 1.0
+    occupied = gap < 0
+
+    to_target = tgt - p
+    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
+    inputs = np.full(CANDIDATE_COUNT, e)
+    if path_points is not None and len(path_points):
+        pts = np.asarray(path_points, dtype=float).reshape(-1, 3)
+        gap = np.min(np.linalg.norm(cand[:, None, :] - pts[None], axis=-1), axis=1)
+        inputs = inputs + params.path_gain * e * np.exp(-((gap / step) ** 2))
+    inputs[target_index] = 2.0 * e
+    inputs[occupied] = -2.0 * e
+    reference = np.zeros(CANDIDATE_COUNT)
+    reference[target_index] = 2.0 * e
+    conflict = urgency > 0
+    reference[conflict] = -2.0 * e * urgency[conflict]
+
+    activities = integrate_activities(inputs, reference, params)
+    blocked = bool(occupied.all())
+    # Eq. 27; with every candidate blocked it has no answer, and the least bad step is taken.
+    chosen = int(np.argmax(gap)) if blocked else int(np.argmax(activities))
+    return BinnStep(
+        next_position=cand[chosen],
+        velocity=dirs[chosen] * state.speed,
+        chosen=chosen,
+        candidates=cand,
+        directions=dirs,
+        activities=activities,
+        inputs=inputs,
+        reference_inputs=reference,
+        occupied=occupied,
+        blocked=blocked,
+        gaps=gap,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# When to plan locally
+
+
+def visible(position: np.ndarray, obstacles: Obstacles, params: BinnParams) -> np.ndarray:
+    """(K,) mask of the obstacles whose surface is within ``sensor_range`` of ``position``."""
+    if not len(obstacles):
+        return np.zeros(0, dtype=bool)
+    d = np.linalg.norm(obstacles.positions - np.asarray(position, dtype=float), axis=1)
+    return d - obstacles.radii <= params.sensor_range
+
+
+def threat_mask(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    obstacles: Obstacles,
+    params: BinnParams,
+    *,
+    future: np.ndarray | None = None,
+) -> np.ndarray:
+    """(K,) mask of the obstacles that threaten the UAV now.
+
+    An obstacle threatens when it is :func:`visible` and its predicted closest approach to the UAV
+    within ``threat_horizon_s`` is inside its radius plus ``safety_margin``. The UAV's own motion
+    is the straight line along ``velocity`` or, when given, its planned ``future`` track
+    ``(M, 4)`` rows ``[t, x, y, z]`` with t in seconds from now (piecewise linear, starting at 0).
+    """
+    k = len(obstacles)
+    if k == 0:
+        return np.zeros(0, dtype=bool)
+    seen = visible(position, obstacles, params)
+    if not seen.any():
+        return seen
+    reach = obstacles.radii + params.safety_margin
+    horizon = params.threat_horizon_s
+    if future is None:
+        d, _ = closest_approach(
+            np.asarray(position, dtype=float)[None],
+            np.asarray(velocity, dtype=float)[None],
+            0.0,
+            horizon,
+            obstacles,
+        )
+        near = d[0] < reach
+    else:
+        fut = np.asarray(future, dtype=float)
+        fut = fut[fut[:, 0] <= horizon + 1e-9] if len(fut) > 1 else fut
+        if len(fut) < 2:
+            d, _ = closest_approach(fut[:, 1:4], np.zeros((1, 3)), 0.0, horizon, obstacles)
+            near = d[0] < reach
+        else:
+            t0 = fut[:-1, 0]
+            dt = np.maximum(np.diff(fut[:, 0]), 1e-12)
+            seg_v = np.diff(fut[:, 1:4], axis=0) / dt[:, None]
+            n = len(t0)
+            rel0 = fut[:-1, None, 1:4] - (
+                obstacles.positions[None] + obstacles.velocities[None] * t0[:, None, None]
+            )
+            rel_v = seg_v[:, None, :] - obstacles.velocities[None]
+            vv = np.einsum("nkc,nkc->nk", rel_v, rel_v)
+            rv = np.einsum("nkc,nkc->nk", rel0, rel_v)
+            tau = np.clip(-rv / np.maximum(vv, 1e-12), 0.0, dt[:, None])
+            closest = rel0 + rel_v * tau[..., None]
+            d = np.sqrt(np.einsum("nkc,nkc->nk", closest, closest)).reshape(n, k)
+            near = np.min(d, axis=0) < reach
+    return seen & near
+
+
+def threatening(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    obstacles: Obstacles,
+    params: BinnParams,
+    *,
+    future: np.ndarray | None = None,
+) -> bool:
+    """Is any obstacle a threat now (see :func:`threat_mask`)?"""
+    return bool(threat_mask(position, velocity, obstacles, params, future=future).any())
