@@ -91,9 +91,12 @@ class BinnParams:
     """Added to every obstacle radius for occupancy and threat tests (units)."""
     reference_horizon_s: float = 10.0
     """How long beyond the reference cell its prediction window reaches (s)."""
+    static_horizon_s: float = 2.0
+    """How far beyond the reference cell its continuation is checked against the terrain, threat
+    zones and space (s): they do not move, so only the next few cells matter."""
     reference_floor: float = 0.25
-    """Urgency of a conflict at the far end of the reference window (1 right after the step):
-    the reference input is ``-2E * urgency``."""
+    """Time factor of a conflict at the far end of the reference window (1 right after the
+    step); the reference input is ``-2E * time factor * depth``."""
     sensor_range: float = 40.0
     """Obstacles whose surface is farther than this are not seen (units)."""
     threat_horizon_s: float = 12.0
@@ -419,16 +422,16 @@ def _world_arrays(
     return StaticWorld(terrain, min_clearance, tuple(threats), space)
 
 
-def _ray_conflicts(
+def _obstacle_conflicts(
     p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Gap of the 17 candidate steps to the obstacles and urgency of their reference neurons.
+    """Step gaps and reference severities of the straight flights ``p + velocities[n] t``.
 
-    Candidate n is the straight flight ``p + velocities[n] t``. ``gap`` (n,) is the smallest
-    distance from the step (window [0, T]) to any obstacle's reach (radius + margin); the step is
-    occupied when it is negative. The reference neuron watches the continuation [T, 2T + H]:
-    its urgency is 1 for a conflict starting at T, falling linearly to ``reference_floor`` at
-    2T + H, and 0 without a conflict.
+    ``gap`` (n,): the smallest distance from the step (window [0, T]) to any obstacle's reach
+    (radius + margin), negative when the step is occupied. ``severity`` (n,) in [0, 1]: how badly
+    the continuation (window [T, 2T + H], the reference neuron's) runs into an obstacle, the
+    largest over obstacles of (time factor of when it enters the reach, :func:`_time_factor`) x
+    (depth: 1 - closest distance / reach); 0 when it stays clear.
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
@@ -438,23 +441,39 @@ def _ray_conflicts(
     a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
     b = (rel_v * rel0).sum(-1)
     d0 = (rel0 * rel0).sum(-1)
-    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2: closest in the step window, and the interval
-    # [t_in, t_out] inside the reach (real roots only).
-    t_step = np.clip(-b / a, 0.0, period)
+    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
+    t_cpa = -b / a
+    t_step = np.clip(t_cpa, 0.0, period)
     gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
-    disc = b * b - a * (d0 - reach * reach)
-    root = np.sqrt(np.maximum(disc, 0.0))
-    t_in = (-b - root) / a
-    t_out = (-b + root) / a
-    later = (disc > 0) & (t_in <= end) & (t_out >= period)
-    start = np.where(later, np.maximum(t_in, period), np.inf).min(axis=1)
+    t_ref = np.clip(t_cpa, period, end)
+    closest = np.sqrt(np.maximum(d0 + t_ref * (2.0 * b + a * t_ref), 0.0))
+    depth = np.clip(1.0 - closest / reach, 0.0, 1.0)
+    # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
+    disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
+    t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
+    severity = (depth * _time_factor(t_in, params)).max(axis=1)
+    return gap, severity
+
+
+def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
+    """Weight of a conflict starting at ``start`` s: 1 at T, falling linearly to
+    ``reference_floor`` at the end of the reference window 2T + H (inf gives the floor too;
+    callers multiply by a zero depth or mask it)."""
+    period = params.period_s
+    end = 2.0 * period + params.reference_horizon_s
     floor = params.reference_floor
-    urgency = np.where(
-        np.isfinite(start),
-        floor + (1.0 - floor) * np.clip((end - start) / (end - period), 0.0, 1.0),
-        0.0,
-    )
-    return gap, urgency
+    return floor + (1.0 - floor) * np.clip((end - start) / (end - period), 0.0, 1.0)
+
+
+@lru_cache(maxsize=8)
+def _reference_samples(period: float, horizon: float) -> np.ndarray:
+    """Times (s) at which the continuation of a candidate is checked against the static world:
+    every period from 2T to 2T + ``horizon``."""
+    count = max(1, math.ceil(horizon / period - 1e-9)) + 1
+    times = 2.0 * period + period * np.arange(count)
+    times[-1] = min(times[-1], 2.0 * period + horizon)
+    times.setflags(write=False)
+    return times
 
 
 def binn_step(
@@ -475,27 +494,33 @@ def binn_step(
     ``target`` (3,) is where local planning heads (the rejoin point on the global path);
     ``path_points`` (P, 3) the global path near it, whose cells are enhanced. The static world is
     given either as ``world`` (a prebuilt :class:`StaticWorld`, cheapest) or as ``terrain`` with
-    ``min_clearance``, ``threats`` and ``space``; cells that break it count as obstacles.
+    ``min_clearance``, ``threats`` and ``space``; cells that break it count as obstacles, for the
+    step (its end point) and for the reference neuron (its continuation, checked every period).
     Obstacles are all treated as seen (filter by range with :func:`visible` first).
     """
     p = state.position
-    step = state.speed * params.period_s
+    speed = state.speed
+    step = speed * params.period_s
     tgt = np.asarray(target, dtype=float)
     frame = grid_frame(state.velocity, tgt - p)
     dirs = _UNIT_DIRECTIONS @ frame
     cand = p + step * dirs
-    ref = p + 2.0 * step * dirs
     e = params.E
 
     gap = np.full(CANDIDATE_COUNT, np.inf)
-    urgency = np.zeros(CANDIDATE_COUNT)
+    severity = np.zeros(CANDIDATE_COUNT)
     if len(obstacles):
-        gap, urgency = _ray_conflicts(p, dirs * state.speed, obstacles, params)
+        gap, severity = _obstacle_conflicts(p, dirs * speed, obstacles, params)
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
-        margin = static.margins(np.concatenate([cand, ref]), params.threat_margin)
+        times = _reference_samples(params.period_s, params.static_horizon_s)
+        ahead = p + (speed * times)[:, None, None] * dirs  # (S, 17, 3)
+        margin = static.margins(np.concatenate([cand, ahead.reshape(-1, 3)]), params.threat_margin)
         gap = np.minimum(gap, margin[:CANDIDATE_COUNT])
-        urgency[margin[CANDIDATE_COUNT:] < 0] = 1.0
+        broken = margin[CANDIDATE_COUNT:].reshape(len(times), CANDIDATE_COUNT) < 0
+        first = times[np.argmax(broken, axis=0)]
+        hit = broken.any(axis=0)
+        severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
     occupied = gap < 0
 
     to_target = tgt - p
@@ -503,14 +528,15 @@ def binn_step(
     inputs = np.full(CANDIDATE_COUNT, e)
     if path_points is not None and len(path_points):
         pts = np.asarray(path_points, dtype=float).reshape(-1, 3)
-        gap = np.min(np.linalg.norm(cand[:, None, :] - pts[None], axis=-1), axis=1)
-        inputs = inputs + params.path_gain * e * np.exp(-((gap / step) ** 2))
+        off = cand[:, None, :] - pts
+        near = np.sqrt((off * off).sum(-1).min(axis=1))
+        inputs = inputs + params.path_gain * e * np.exp(-((near / step) ** 2))
     inputs[target_index] = 2.0 * e
     inputs[occupied] = -2.0 * e
     reference = np.zeros(CANDIDATE_COUNT)
     reference[target_index] = 2.0 * e
-    conflict = urgency > 0
-    reference[conflict] = -2.0 * e * urgency[conflict]
+    conflict = severity > 0
+    reference[conflict] = -2.0 * e * severity[conflict]
 
     activities = integrate_activities(inputs, reference, params)
     blocked = bool(occupied.all())
@@ -518,7 +544,7 @@ def binn_step(
     chosen = int(np.argmax(gap)) if blocked else int(np.argmax(activities))
     return BinnStep(
         next_position=cand[chosen],
-        velocity=dirs[chosen] * state.speed,
+        velocity=dirs[chosen] * speed,
         chosen=chosen,
         candidates=cand,
         directions=dirs,

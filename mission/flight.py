@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from mission.polyline import Polyline
 from mission.scenario import ObstacleSpec, Space
 
 
-class Avoidance(str, Enum):
+class Avoidance(StrEnum):
     """Which local planner reacts to threats."""
 
     BINN = "binn"
@@ -275,53 +275,56 @@ def simulate(
         limit = 2.0 * max(u.departure + u.line.length / speed for u in uavs) + 120.0
     radii = np.array([o.radius for o in obstacles], dtype=float)
 
+    # UAVs decide one after another in id order; each sees the others' positions at the start
+    # of the tick and, for those that already decided, the velocity they will fly in it (the
+    # setpoint they broadcast), else the one they flew in the last tick.
+    uavs.sort(key=lambda u: u.id)
+    names = [f"obstacle {i + 1}" for i in range(len(obstacles))]
     k = 0
     t = 0.0
     while t < limit and any(u.mode in (_Mode.WAITING, _Mode.FOLLOW, _Mode.LOCAL) for u in uavs):
         t_next = (k + 1) * period
         obs_pos, obs_vel = obstacle_states(obstacles, space, t)
         moving = Obstacles(obs_pos, obs_vel, radii)
-        snapshot = [(u.id, u.position.copy(), u.velocity.copy()) for u in uavs if u.airborne()]
-        plans: list[tuple[_Uav, np.ndarray | None]] = []
+        seen_now = {u.id: (u.position.copy(), u.velocity.copy()) for u in uavs if u.airborne()}
         for u in uavs:
             if u.mode == _Mode.WAITING:
-                if u.departure < t_next - 1e-9:
-                    u.mode = _Mode.FOLLOW
-                    u.track.append(np.array([u.departure, *u.position]))
-                    plans.append((u, None))
+                if u.departure >= t_next - 1e-9:
+                    continue
+                u.mode = _Mode.FOLLOW
+                u.track.append(np.array([u.departure, *u.position]))
+                u.follow(u.departure, t_next, speed)
                 continue
             if not u.airborne():
                 continue
-            others = [(i, p, v) for i, p, v in snapshot if i != u.id]
+            others = [(i, pv) for i, pv in seen_now.items() if i != u.id]
             seen = moving.concat(
                 Obstacles(
-                    np.array([p for _, p, _ in others]).reshape(-1, 3),
-                    np.array([v for _, _, v in others]).reshape(-1, 3),
+                    np.array([p for _, (p, _) in others]).reshape(-1, 3),
+                    np.array([v for _, (_, v) in others]).reshape(-1, 3),
                     np.full(len(others), config.separation),
                 )
             )
-            names = [f"obstacle {i + 1}" for i in range(len(obstacles))] + [
-                f"uav {i}" for i, _, _ in others
-            ]
-            plans.append((u, _decide(u, t, seen, names, local, world, config, lookahead, step)))
-        for u, target in plans:
-            t0 = max(t, u.departure)
-            if target is None:
-                u.follow(t0, t_next, speed)
-                continue
-            started = time.perf_counter()
-            nxt = local(
-                UavState(u.position, u.velocity, speed),
-                target[0],
-                target=target[1],
-                path_points=target[2],
-                world=world,
-            )
-            u.compute_s.append(time.perf_counter() - started)
-            u.velocity = (nxt - u.position) / period
-            u.position = np.asarray(nxt, dtype=float)
-            u.track.append(np.array([t_next, *u.position]))
-            u.episode_steps += 1
+            labels = names + [f"uav {i}" for i, _ in others]
+            decision = _decide(u, t, seen, labels, local, world, config, lookahead, step)
+            if decision is None:
+                u.follow(t, t_next, speed)
+            else:
+                started = time.perf_counter()
+                nxt = local(
+                    UavState(u.position, u.velocity, speed),
+                    decision[0],
+                    target=decision[1],
+                    path_points=decision[2],
+                    world=world,
+                )
+                u.compute_s.append(time.perf_counter() - started)
+                u.velocity = (nxt - u.position) / period
+                u.position = np.asarray(nxt, dtype=float)
+                u.track.append(np.array([t_next, *u.position]))
+                u.episode_steps += 1
+            if u.id in seen_now:
+                seen_now[u.id] = (seen_now[u.id][0], u.velocity.copy())
         k += 1
         t = t_next
 
