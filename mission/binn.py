@@ -443,11 +443,11 @@ def _obstacle_conflicts(
     d0 = (rel0 * rel0).sum(-1)
     # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
     t_cpa = -b / a
-    t_step = np.clip(t_cpa, 0.0, period)
+    t_step = np.minimum(np.maximum(t_cpa, 0.0), period)
     gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
-    t_ref = np.clip(t_cpa, period, end)
+    t_ref = np.minimum(np.maximum(t_cpa, period), end)
     closest = np.sqrt(np.maximum(d0 + t_ref * (2.0 * b + a * t_ref), 0.0))
-    depth = np.clip(1.0 - closest / reach, 0.0, 1.0)
+    depth = np.maximum(1.0 - closest / reach, 0.0)
     # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
@@ -462,7 +462,8 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
     floor = params.reference_floor
-    return floor + (1.0 - floor) * np.clip((end - start) / (end - period), 0.0, 1.0)
+    share = np.minimum(np.maximum((end - start) / (end - period), 0.0), 1.0)
+    return floor + (1.0 - floor) * share
 
 
 @lru_cache(maxsize=8)

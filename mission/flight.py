@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ from mission.binn import (
 )
 from mission.obstacles import obstacle_states
 from mission.polyline import Polyline
-from mission.scenario import ObstacleSpec, Space
+from mission.scenario import ObstacleSpec, Scenario, Space
 
 
 class Avoidance(StrEnum):
@@ -422,3 +423,41 @@ def _turning_times(o: ObstacleSpec, space: Space, end_t: float) -> np.ndarray:
         t = (m * span - x0) / v
         out.append(t[(t > 1e-9) & (t < end_t - 1e-9)])
     return np.concatenate(out) if out else np.zeros(0)
+
+
+def world_of(scenario: Scenario) -> StaticWorld:
+    """The static world a scenario's UAVs must respect: its terrain with the minimum clearance,
+    its threat zones and its space."""
+    return StaticWorld(
+        scenario.terrain_model(),
+        scenario.constraints.min_clearance,
+        scenario.threats,
+        scenario.space,
+    )
+
+
+def paths_from_plan(plan: Any) -> list[GlobalPath]:
+    """Global paths from a plan of :mod:`mission.planning` (anything with ``uavs`` whose items
+    have ``id``, a dense ``trajectory`` (M, 3) and ``departure_s``)."""
+    return [
+        GlobalPath(int(u.id), np.asarray(u.trajectory, dtype=float), float(u.departure_s))
+        for u in plan.uavs
+    ]
+
+
+def fly_scenario(
+    scenario: Scenario,
+    paths: Sequence[GlobalPath],
+    *,
+    avoidance: Avoidance | str = Avoidance.BINN,
+    params: BinnParams | None = None,
+) -> Flight:
+    """Fly ``paths`` through ``scenario`` (its obstacles, terrain, threats, speed and
+    separation) with the chosen avoidance."""
+    config = FlightConfig(
+        speed=scenario.uavs.speed,
+        separation=scenario.uavs.separation,
+        avoidance=Avoidance(avoidance),
+        binn=params or BinnParams(),
+    )
+    return simulate(paths, scenario.obstacles, scenario.space, world_of(scenario), config)

@@ -20,7 +20,8 @@ def obstacle_states(
 
     Returns ``(positions, velocities)``, each of shape ``t.shape + (len(obstacles), 3)``.
     ``"linear"`` obstacles move at constant velocity; ``"sweep"`` obstacles reflect per axis so
-    that their centre stays within ``[radius, size - radius]`` (a triangle wave).
+    that their centre stays within ``[radius, size - radius]`` (a triangle wave) on every axis
+    they move along; the other axes keep their start.
     """
     t = np.asarray(t, dtype=float)
     n = len(obstacles)
@@ -40,9 +41,10 @@ def obstacle_states(
     forward = phase <= span
     reflected = lo + np.where(forward, phase, 2.0 * span - phase)
     reflected_vel = np.where(forward, vel, -vel)
-    # An obstacle whose start lies outside its sweep band keeps its own axis unreflected.
+    # An axis it does not move along keeps its start (even outside the sweep band, e.g. a large
+    # sphere whose top pokes through the ceiling), as does an axis whose band is empty.
     narrow = (hi - lo) <= 0
-    use_sweep = sweep & ~narrow
+    use_sweep = sweep & ~narrow & (vel != 0)
     pos = np.where(use_sweep, reflected, raw)
     v = np.where(use_sweep, reflected_vel, np.broadcast_to(vel, raw.shape))
     return pos, v

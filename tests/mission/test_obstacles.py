@@ -14,8 +14,10 @@ def test_sweep_stays_inside_and_reverses() -> None:
     pos, vel = obstacle_states(s.obstacles, s.space, t)
     assert pos.shape == (4001, 2, 3)
     for k, o in enumerate(s.obstacles):
-        assert np.all(pos[:, k] >= o.radius - 1e-9)
-        assert np.all(pos[:, k] <= np.asarray(s.space.size) - o.radius + 1e-9)
+        moving = np.asarray(o.velocity) != 0
+        assert np.all(pos[:, k, moving] >= o.radius - 1e-9)
+        assert np.all(pos[:, k, moving] <= np.asarray(s.space.size)[moving] - o.radius + 1e-9)
+        assert np.all(pos[:, k, ~moving] == np.asarray(o.start)[~moving])
         speeds = np.linalg.norm(vel[:, k], axis=-1)
         assert np.allclose(speeds, 3.0)
         axis = int(np.argmax(np.abs(o.velocity)))

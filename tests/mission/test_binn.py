@@ -1,0 +1,267 @@
+"""The BINN local planner: neuron dynamics, the oriented grid, occupancy and the threat test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mission.binn import (
+    CANDIDATE_CELLS,
+    CANDIDATE_COUNT,
+    BinnParams,
+    Obstacles,
+    StaticWorld,
+    UavState,
+    binn_step,
+    grid_frame,
+    integrate_activities,
+    lateral_weights,
+    steady_state,
+    threat_mask,
+    threatening,
+)
+from mission.scenario import Space, Threat
+from mission.terrain import Peak, Terrain
+
+PARAMS = BinnParams()
+EAST = np.array([2.0, 0.0, 0.0])
+
+
+def _state(position=(50.0, 50.0, 50.0), velocity=EAST) -> UavState:
+    return UavState(np.asarray(position, dtype=float), np.asarray(velocity, dtype=float), 2.0)
+
+
+def _east(state: UavState, dx: float) -> np.ndarray:
+    return state.position + np.array([dx, 0.0, 0.0])
+
+
+def _one(position, velocity=(0.0, 0.0, 0.0), radius=3.0) -> Obstacles:
+    return Obstacles(np.array([position], float), np.array([velocity], float), np.array([radius]))
+
+
+# --- neuron dynamics --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("i_ext", "r_ext"), [(10.0, 0.0), (20.0, 20.0), (-20.0, 0.0), (10.0, -15.0)]
+)
+def test_single_neuron_reaches_closed_form_steady_state(i_ext: float, r_ext: float) -> None:
+    zero = np.zeros((1, 1))
+    x = integrate_activities(
+        np.array([i_ext]), np.array([r_ext]), PARAMS, weights=zero, duration=5.0
+    )
+    se = max(i_ext, 0.0) + max(r_ext, 0.0)
+    si = max(-i_ext, 0.0) + max(-r_ext, 0.0)
+    closed = (PARAMS.B * se - PARAMS.D * si) / (PARAMS.A + se + si)
+    assert x[0] == pytest.approx(closed, abs=1e-9)
+    assert steady_state(se, si, PARAMS) == pytest.approx(closed)
+    assert -PARAMS.D < x[0] < PARAMS.B
+
+
+def test_single_neuron_transient_is_exact_for_any_substep_count() -> None:
+    # With held inputs the exponential step is the exact solution of the linear ODE, so the
+    # activity after 0.05 s is the same with 1 or 50 sub-steps and equals the closed form.
+    zero = np.zeros((1, 1))
+    se, duration = 20.0, 0.05
+    rate = PARAMS.A + se
+    exact = PARAMS.B * se / rate * (1.0 - math.exp(-rate * duration))
+    for substeps in (1, 50):
+        x = integrate_activities(
+            np.array([se]), np.zeros(1), PARAMS, weights=zero, duration=duration, substeps=substeps
+        )
+        assert x[0] == pytest.approx(exact, rel=1e-12)
+
+
+def test_lateral_weights_grow_as_the_angle_shrinks() -> None:
+    w = lateral_weights(PARAMS)
+    dirs = CANDIDATE_CELLS / np.linalg.norm(CANDIDATE_CELLS, axis=1, keepdims=True)
+    cos = dirs @ dirs.T
+    assert np.allclose(w, w.T) and np.all(np.diag(w) == 0)
+    off = ~np.eye(CANDIDATE_COUNT, dtype=bool)
+    order = np.argsort(-cos[off])
+    assert np.all(np.diff(w[off][order]) <= 1e-12)  # non-increasing with the angle
+    assert np.all(w[off][cos[off] <= 0] == 0)
+    assert w[off].max() > 0
+
+
+def test_target_direction_wins_in_free_space() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        heading = rng.normal(size=3)
+        to_target = rng.normal(size=3) * 10
+        st = _state(velocity=heading)
+        step = binn_step(st, Obstacles.none(), PARAMS, target=st.position + to_target)
+        aim = step.directions @ (to_target / np.linalg.norm(to_target))
+        assert step.chosen == int(np.argmax(aim))
+        assert step.inputs[step.chosen] == 2 * PARAMS.E
+        others = np.delete(step.inputs, step.chosen)
+        assert np.all(others == PARAMS.E)
+        assert np.all(step.activities > 0)
+
+
+def test_obstacle_cells_end_below_zero_and_free_cells_above() -> None:
+    st = _state()
+    # A sphere just ahead covers the forward candidates but not the ones behind the UAV's layer.
+    ob = _one((53.0, 50.0, 50.0), radius=1.5)
+    step = binn_step(st, ob, PARAMS, target=_east(st, 30.0))
+    assert step.occupied[0] and not step.occupied.all()
+    assert np.all(step.activities[step.occupied] < 0)
+    assert np.all(step.inputs[step.occupied] == -2 * PARAMS.E)
+    assert np.all(step.activities[~step.occupied & (step.reference_inputs == 0)] > 0)
+    assert not step.occupied[step.chosen]
+    assert step.activities[step.chosen] == step.activities.max()
+
+
+def test_path_cells_are_enhanced_but_never_beat_the_target() -> None:
+    st = _state()
+    path = st.position + np.outer(np.linspace(0, 8, 9), [0.0, 1.0, 0.0])  # along north
+    step = binn_step(st, Obstacles.none(), PARAMS, target=_east(st, 20.0), path_points=path)
+    north = int(np.argmax(step.directions @ [0.0, 1.0, 0.0]))
+    assert step.inputs[north] > PARAMS.E * 1.4
+    assert step.chosen == 0  # straight ahead to the target still wins
+
+
+# --- the grid ---------------------------------------------------------------------------------
+
+
+def test_grid_is_oriented_along_the_flight_direction() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        heading = rng.normal(size=3)
+        frame = grid_frame(heading)
+        assert np.allclose(frame @ frame.T, np.eye(3), atol=1e-12)
+        assert np.allclose(frame[0], heading / np.linalg.norm(heading))
+        assert abs(frame[1, 2]) < 1e-12  # u is horizontal
+        step = binn_step(_state(velocity=heading), Obstacles.none(), PARAMS, target=[0.0, 0, 0])
+        along = step.directions @ frame[0]
+        layer = CANDIDATE_CELLS[:, 0]
+        assert np.all(along[layer == 1] > 0.5) and np.allclose(along[layer == 0], 0)
+        assert np.allclose(np.linalg.norm(step.candidates - _state().position, axis=1), 2.0)
+    vertical = grid_frame(np.array([0.0, 0.0, 1.0]), fallback=np.array([1.0, 0.0, 0.0]))
+    assert np.allclose(vertical @ vertical.T, np.eye(3))
+
+
+def test_seventeen_candidates_no_backward_step() -> None:
+    assert CANDIDATE_COUNT == 17
+    assert len({tuple(c) for c in CANDIDATE_CELLS}) == 17
+    assert np.all(CANDIDATE_CELLS[:, 0] >= 0) and (0, 0, 0) not in {
+        tuple(c) for c in CANDIDATE_CELLS
+    }
+
+
+# --- occupancy --------------------------------------------------------------------------------
+
+
+def test_occupancy_uses_the_predicted_position_not_the_current_one() -> None:
+    st = _state()
+    # Now 10 units north of the step's end, but at 10 units/s it crosses it at t = 1.
+    incoming = _one((52.0, 60.0, 50.0), velocity=(0.0, -10.0, 0.0), radius=1.0)
+    step = binn_step(st, incoming, PARAMS, target=_east(st, 30.0))
+    assert step.occupied[0]
+    # Now on the step's end, but gone before the UAV gets there.
+    leaving = _one((52.5, 50.0, 50.0), velocity=(0.0, 20.0, 0.0), radius=1.0)
+    step = binn_step(st, leaving, PARAMS, target=_east(st, 30.0))
+    assert not step.occupied[0]
+
+
+def test_reference_neurons_inhibit_candidates_heading_into_later_conflict() -> None:
+    st = _state()
+    # Far ahead and approaching head-on: no step is occupied, but the forward continuation is.
+    ahead = _one((75.0, 50.0, 50.0), velocity=(-2.0, 0.0, 0.0), radius=3.0)
+    step = binn_step(st, ahead, PARAMS, target=_east(st, 40.0))
+    assert not step.occupied.any()
+    assert step.reference_inputs[0] < -PARAMS.E
+    assert step.chosen != 0
+    assert step.activities[0] < step.activities[step.chosen]
+
+
+def test_terrain_threats_and_walls_block_cells() -> None:
+    terrain = Terrain.peaks(0.0, [Peak(60.0, 50.0, 0.0, 5.0, 5.0)])
+    world = StaticWorld(
+        terrain, 5.0, (Threat((53.0, 50.0, 0.0), 6.5),), Space((100.0, 100.0, 100.0))
+    )
+    low = _state(position=(48.0, 50.0, 5.5))
+    step = low_step = binn_step(low, Obstacles.none(), PARAMS, target=_east(low, 20.0), world=world)
+    down = step.candidates[:, 2] < 5.0
+    assert down.any() and np.all(step.occupied[down])
+    inside_threat = (
+        np.linalg.norm(step.candidates - [53.0, 50.0, 0.0], axis=1) <= 6.5 + PARAMS.threat_margin
+    )
+    assert inside_threat.any() and np.all(step.occupied[inside_threat])
+    assert not step.occupied[step.chosen]
+    corner = _state(position=(99.0, 99.0, 99.0), velocity=(1.0, 1.0, 1.0))
+    step = binn_step(corner, Obstacles.none(), PARAMS, target=[50.0, 50.0, 50.0], world=world)
+    outside = np.any((step.candidates < 0) | (step.candidates > 100), axis=1)
+    assert outside.any() and np.all(step.occupied[outside])
+    # The same world given piecewise gives the same step.
+    again = binn_step(
+        low,
+        Obstacles.none(),
+        PARAMS,
+        target=_east(low, 20.0),
+        terrain=terrain,
+        min_clearance=5.0,
+        threats=world.threats,
+        space=world.space,
+    )
+    assert again.chosen == low_step.chosen
+    assert np.array_equal(again.occupied, low_step.occupied)
+
+
+def test_all_blocked_takes_the_least_bad_step() -> None:
+    st = _state()
+    ob = _one((50.0, 50.0, 50.0), radius=5.0)  # the UAV is inside a sphere
+    step = binn_step(st, ob, PARAMS, target=_east(st, 10.0))
+    assert step.blocked and step.occupied.all()
+    assert step.chosen == int(np.argmax(step.gaps))
+
+
+# --- when to plan locally ---------------------------------------------------------------------
+
+
+def test_threat_needs_sight_and_a_close_predicted_approach() -> None:
+    pos, vel = np.array([0.0, 0.0, 0.0]), EAST
+    head_on = _one((30.0, 1.0, 0.0), velocity=(-3.0, 0.0, 0.0))
+    assert threatening(pos, vel, head_on, PARAMS)
+    far = _one((PARAMS.sensor_range + 10.0, 0.0, 0.0), velocity=(-3.0, 0.0, 0.0))
+    assert not threatening(pos, vel, far, PARAMS)
+    wide = _one((30.0, 15.0, 0.0), velocity=(-3.0, 0.0, 0.0))
+    assert not threatening(pos, vel, wide, PARAMS)
+    behind_leaving = _one((-6.0, 0.0, 0.0), velocity=(-3.0, 0.0, 0.0))
+    assert not threatening(pos, vel, behind_leaving, PARAMS)
+    mask = threat_mask(
+        pos,
+        vel,
+        Obstacles(
+            np.vstack([head_on.positions, wide.positions]),
+            np.vstack([head_on.velocities, wide.velocities]),
+            np.array([3.0, 3.0]),
+        ),
+        PARAMS,
+    )
+    assert mask.tolist() == [True, False]
+
+
+def test_threat_follows_the_planned_future_track() -> None:
+    pos = np.array([0.0, 0.0, 0.0])
+    # Straight ahead is clear, but the plan turns north into a parked obstacle.
+    parked = _one((10.0, 12.0, 0.0), radius=3.0)
+    assert not threatening(pos, EAST, parked, PARAMS)
+    future = np.array([[0.0, 0, 0, 0], [5.0, 10, 0, 0], [10.0, 10, 10, 0]])
+    assert threatening(pos, EAST, parked, PARAMS, future=future)
+
+
+def test_params_validate_and_name_the_field() -> None:
+    for field, value in [("A", 0.0), ("period_s", -1.0), ("safety_margin", -0.1), ("E", math.nan)]:
+        with pytest.raises(ValueError, match=rf"BinnParams\.{field}"):
+            BinnParams(**{field: value})
+    with pytest.raises(ValueError, match="path_gain"):
+        BinnParams(path_gain=1.0)
+    with pytest.raises(ValueError, match="substeps"):
+        BinnParams(substeps=0)
+    with pytest.raises(ValueError, match=r"UavState\.speed"):
+        UavState(np.zeros(3), np.zeros(3), 0.0)
+    with pytest.raises(ValueError, match="disagree in count"):
+        Obstacles(np.zeros((2, 3)), np.zeros((1, 3)), np.ones(2))
