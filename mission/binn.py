@@ -94,6 +94,9 @@ class BinnParams:
     static_horizon_s: float = 2.0
     """How far beyond the reference cell its continuation is checked against the terrain, threat
     zones and space (s): they do not move, so only the next few cells matter."""
+    depth_scale: float = 2.0
+    """A continuation that comes this far (units) or more inside an obstacle's reach counts at
+    full depth; shallower ones proportionally."""
     reference_floor: float = 0.25
     """Time factor of a conflict at the far end of the reference window (1 right after the
     step); the reference input is ``-2E * time factor * depth``."""
@@ -104,6 +107,9 @@ class BinnParams:
     radius plus ``safety_margin`` (s)."""
     threat_margin: float = 0.25
     """Cells closer than a threat zone's radius plus this to its centre are occupied (units)."""
+    emergency_clearance: float = 1.0
+    """Height above ground (units) the step still keeps when every candidate is blocked and it
+    drops the margins (the scenario's minimum clearance is a planning margin, not a wall)."""
     settle_s: float = 1.0
     """Neural integration time per update (s of the network's own time)."""
     substeps: int = 4
@@ -122,7 +128,13 @@ class BinnParams:
                 raise ValueError(f"BinnParams.{f.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ValueError(f"BinnParams.{f.name} must be finite, got {value!r}")
-            nonneg = f.name in ("weight_gain", "path_gain", "safety_margin", "threat_margin")
+            nonneg = f.name in (
+                "weight_gain",
+                "path_gain",
+                "safety_margin",
+                "threat_margin",
+                "emergency_clearance",
+            )
             if (value < 0) if nonneg else (value <= 0):
                 kind = "non-negative" if nonneg else "positive"
                 raise ValueError(f"BinnParams.{f.name} must be {kind}, got {value!r}")
@@ -232,15 +244,19 @@ class StaticWorld:
         """(T,) radii of the threat hemispheres."""
         return self._threat_radii
 
-    def margins(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
+    def margins(
+        self, points: np.ndarray, threat_margin: float = 0.0, clearance: float | None = None
+    ) -> np.ndarray:
         """Signed margin (units) of the ``(N, 3)`` points against the world, negative where
-        broken: the smallest of the height above ``min_clearance``, the distance outside each
-        threat radius plus ``threat_margin``, and the distance inside the space's walls."""
+        broken: the smallest of the height above the ground minus ``clearance`` (default
+        ``min_clearance``), the distance outside each threat radius plus ``threat_margin``, and
+        the distance inside the space's walls."""
         pts = np.asarray(points, dtype=float)
         margin = np.full(len(pts), np.inf)
         if self.terrain is not None:
+            floor = self.min_clearance if clearance is None else clearance
             ground = self.terrain.height(pts[:, 0], pts[:, 1])
-            margin = np.minimum(margin, pts[:, 2] - ground - self.min_clearance)
+            margin = np.minimum(margin, pts[:, 2] - ground - floor)
         if len(self._threat_radii):
             off = pts[:, None, :] - self._threat_centres
             d = np.sqrt((off * off).sum(-1)) - self._threat_radii - threat_margin
@@ -265,8 +281,9 @@ class BinnStep:
     ``activities`` (17,) the neuron activities after integration; ``inputs`` (17,) the external
     inputs I (Eq. 2); ``reference_inputs`` (17,) the inputs R of the reference neurons (Eq. 3);
     ``occupied`` (17,) the candidates that are blocked; ``blocked`` True when all are (then the
-    candidate with the largest ``gaps`` is taken); ``gaps`` (17,) each step's smallest margin to
-    an obstacle's reach or the static world (units, negative when occupied).
+    candidate farthest from a real contact is taken, see :func:`binn_step`); ``gaps`` (17,) each
+    step's smallest margin to an obstacle's reach or the static world (units, negative when
+    occupied).
     """
 
     next_position: np.ndarray
@@ -431,7 +448,8 @@ def _obstacle_conflicts(
     (radius + margin), negative when the step is occupied. ``severity`` (n,) in [0, 1]: how badly
     the continuation (window [T, 2T + H], the reference neuron's) runs into an obstacle, the
     largest over obstacles of (time factor of when it enters the reach, :func:`_time_factor`) x
-    (depth: 1 - closest distance / reach); 0 when it stays clear.
+    (depth: how far inside the reach it comes, over ``depth_scale``, at most 1); 0 when it
+    stays clear.
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
@@ -447,7 +465,7 @@ def _obstacle_conflicts(
     gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
     t_ref = np.minimum(np.maximum(t_cpa, period), end)
     closest = np.sqrt(np.maximum(d0 + t_ref * (2.0 * b + a * t_ref), 0.0))
-    depth = np.maximum(1.0 - closest / reach, 0.0)
+    depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
     # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
@@ -512,6 +530,7 @@ def binn_step(
     severity = np.zeros(CANDIDATE_COUNT)
     if len(obstacles):
         gap, severity = _obstacle_conflicts(p, dirs * speed, obstacles, params)
+    obstacle_gap = gap
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
         times = _reference_samples(params.period_s, params.static_horizon_s)
@@ -541,8 +560,15 @@ def binn_step(
 
     activities = integrate_activities(inputs, reference, params)
     blocked = bool(occupied.all())
-    # Eq. 27; with every candidate blocked it has no answer, and the least bad step is taken.
-    chosen = int(np.argmax(gap)) if blocked else int(np.argmax(activities))
+    if blocked:
+        # Eq. 27 has no answer: take the step that keeps farthest from a real contact, with the
+        # margins dropped (obstacle radius only, emergency clearance above ground, threat radius).
+        hard = obstacle_gap + params.safety_margin
+        if static is not None:
+            hard = np.minimum(hard, static.margins(cand, 0.0, clearance=params.emergency_clearance))
+        chosen = int(np.argmax(hard))
+    else:
+        chosen = int(np.argmax(activities))
     return BinnStep(
         next_position=cand[chosen],
         velocity=dirs[chosen] * speed,

@@ -66,6 +66,9 @@ class FlightConfig:
     """How the fleet flies. ``speed`` cruise speed (units/s); ``separation`` the minimum distance
     between UAVs (units), which is also the radius each UAV sees the others with;
     ``rejoin_lookahead_cells`` how far ahead on the global path (in steps) the rejoin point lies;
+    ``uav_margin`` the margin kept beyond the separation from other UAVs (their reach is
+    ``separation + uav_margin``: smaller than the obstacles' safety margin, because the global
+    plans already keep the separation and would otherwise trigger needless episodes);
     ``max_episode_s`` after which a UAV that has not rejoined gives up avoiding (counted in the
     report); ``time_limit_s`` ends the simulation (default: twice the slowest planned flight plus
     two minutes)."""
@@ -75,10 +78,13 @@ class FlightConfig:
     avoidance: Avoidance = Avoidance.BINN
     binn: BinnParams = field(default_factory=BinnParams)
     rejoin_lookahead_cells: float = 3.0
+    uav_margin: float = 0.5
     max_episode_s: float = 120.0
     time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.uav_margin) and self.uav_margin >= 0):
+            raise ValueError(f"FlightConfig.uav_margin must be >= 0, got {self.uav_margin!r}")
         for name in ("speed", "separation", "rejoin_lookahead_cells", "max_episode_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -275,6 +281,9 @@ def simulate(
     if limit is None:
         limit = 2.0 * max(u.departure + u.line.length / speed for u in uavs) + 120.0
     radii = np.array([o.radius for o in obstacles], dtype=float)
+    # Other UAVs are spheres whose reach (radius + the step's safety margin) is
+    # separation + uav_margin.
+    uav_radius = max(config.separation + config.uav_margin - params.safety_margin, 0.0)
 
     # UAVs decide one after another in id order; each sees the others' positions at the start
     # of the tick and, for those that already decided, the velocity they will fly in it (the
@@ -303,7 +312,7 @@ def simulate(
                 Obstacles(
                     np.array([p for _, (p, _) in others]).reshape(-1, 3),
                     np.array([v for _, (_, v) in others]).reshape(-1, 3),
-                    np.full(len(others), config.separation),
+                    np.full(len(others), uav_radius),
                 )
             )
             labels = names + [f"uav {i}" for i, _ in others]

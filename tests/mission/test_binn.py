@@ -218,6 +218,22 @@ def test_all_blocked_takes_the_least_bad_step() -> None:
     assert step.chosen == int(np.argmax(step.gaps))
 
 
+def test_all_blocked_drops_the_margins_but_never_the_ground() -> None:
+    # Flat ground at 0, minimum clearance 5, the UAV at 5.5 under a sphere reaching down to 6:
+    # every step is inside the obstacle's reach (radius + margin) or below the clearance, so
+    # all are blocked; the least bad one ducks under the sphere, above the emergency clearance.
+    world = StaticWorld(Terrain.peaks(0.0, []), 5.0, (), Space((100.0, 100.0, 100.0)))
+    st = _state(position=(50.0, 50.0, 5.5))
+    ob = _one((51.0, 50.0, 12.5), radius=6.5)
+    step = binn_step(st, ob, PARAMS, target=_east(st, 20.0), world=world)
+    assert step.blocked
+    chosen = step.candidates[step.chosen]
+    assert chosen[2] < st.position[2]
+    assert chosen[2] >= PARAMS.emergency_clearance
+    distance = np.linalg.norm(step.candidates - ob.positions[0], axis=1) - 6.5
+    assert distance[step.chosen] > 0
+
+
 # --- when to plan locally ---------------------------------------------------------------------
 
 
