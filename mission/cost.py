@@ -316,23 +316,25 @@ class PathCost:
         the work.
         """
         p, nl = leg.shape
-        step = np.maximum(length, self.max_length)
-        step *= self.params.spacing / self.max_length
-        n = np.ceil(leg / step[:, None]).astype(np.intp).ravel()
+        per_unit = (self.max_length / self.params.spacing) / np.maximum(length, self.max_length)
+        n = np.ceil(leg * per_unit[:, None]).astype(np.intp).ravel()
         np.maximum(n, 1, out=n)
         first = np.cumsum(n)
         total = int(first[-1])
         first -= n
-        # One column per leg: start vertex, step vector, index of its first sample.
+        # One column per leg: start vertex, step vector (x and y in floor-table cells), index of
+        # its first sample.
         cols = np.empty((7, p * nl))
         cols[0:3] = comps[:, :, :-1].reshape(3, -1)
         np.divide(d.reshape(3, -1), n, out=cols[3:6])
+        cols[0:2] *= self.floor.inv_cell
+        cols[3:5] *= self.floor.inv_cell
         cols[6] = first
         per_sample = np.repeat(cols, n, axis=1)
         k = self._ramp(total) - per_sample[6]
         pos = per_sample[3:6] * k
         pos += per_sample[0:3]
-        above = pos[2] - self.floor.lookup(pos[0], pos[1])
+        above = pos[2] - self.floor.lookup_cells(pos[0], pos[1])
         margin = np.minimum.reduceat(above, first[::nl])
         return np.minimum(margin, self._goal_margin, out=margin)
 

@@ -126,7 +126,8 @@ class AltitudeFloor:
         self.nodes = nodes
         self.cell = float(cell)
         self.params = params
-        self._inv_cell = 1.0 / self.cell
+        self.inv_cell = 1.0 / self.cell
+        """Cells per unit."""
         # One spare row and column (edge copies) so that x = X or y = Y needs no clamping.
         padded = np.pad(nodes, ((0, 1), (0, 1)), mode="edge")
         v00 = padded[:-1, :-1]
@@ -165,20 +166,25 @@ class AltitudeFloor:
         return cls(ground + margin + required, cell, params)
 
     def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Floor altitude (units) at the points ``(x, y)``; 1-D arrays within the space."""
-        gx = x * self._inv_cell
-        gy = y * self._inv_cell
+        """Floor altitude (units) at the points ``(x, y)`` (units); 1-D arrays within the
+        space."""
+        return self.lookup_cells(x * self.inv_cell, y * self.inv_cell)
+
+    def lookup_cells(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """Like :meth:`lookup` with ``x`` and ``y`` given in table cells (``x / cell``); the
+        arguments are overwritten."""
         ix = np.floor(gx)
         iy = np.floor(gy)
-        cell = (iy * self._row + ix).astype(np.int32)
-        gx -= ix  # now the fractions within the cell
-        gy -= iy
-        c = np.take(self._coef, cell, axis=0).T
-        out = c[3] * gx
+        fx = np.subtract(gx, ix, out=gx)  # position within the cell, in [0, 1)
+        fy = np.subtract(gy, iy, out=gy)
+        iy *= self._row
+        iy += ix
+        c = np.take(self._coef, iy.astype(np.int32), axis=0).T
+        out = c[3] * fx
         out += c[2]
-        out *= gy
-        gx *= c[1]
-        out += gx
+        out *= fy
+        fx *= c[1]
+        out += fx
         out += c[0]
         return out
 

@@ -30,7 +30,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -142,6 +142,7 @@ def plan(
     stagger_s: float = 0.0,
     cost_params: CostParams | None = None,
     max_attempts: int = 3,
+    optimizer_options: Mapping[str, Any] | None = None,
 ) -> Plan:
     """Plan every UAV of ``scenario`` with ``algorithm``.
 
@@ -162,6 +163,8 @@ def plan(
         cost_params: evaluation settings (:class:`mission.cost.CostParams`).
         max_attempts: runs per UAV: a UAV whose best path is infeasible is planned again
             from a fresh population (seeded from its own seed), at most this many times.
+        optimizer_options: hyper-parameters for :func:`mission.optim.make_optimizer`
+            (e.g. ``{"k": 6}`` or ``{"dives": "stacked"}`` for HHO-PD).
 
     Raises:
         ValueError: an argument is invalid (the message names it).
@@ -197,7 +200,7 @@ def plan(
     starts, goals = spawn_points(scenario), landing_points(scenario)
     path_encoding = PathEncoding.for_dimension(scenario.planner.dimension, kind=encoding)
     seeds = np.random.SeedSequence(int(seed)).spawn(count)
-    optimizer = make_optimizer(algorithm)
+    optimizer = make_optimizer(algorithm, **dict(optimizer_options or {}))
     speed = scenario.uavs.speed
 
     report_progress, close_progress = _progress(progress, count, termination)
