@@ -19,6 +19,7 @@ from mission.scenario import ScenarioError
 COMMAND_MODULES = (
     "mission.commands.scenarios",
     "mission.commands.plan",
+    "mission.commands.fly",
     "mission.commands.link",
 )
 
