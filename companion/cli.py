@@ -1,8 +1,9 @@
 """The ``companion`` command line (also ``python -m companion``).
 
 ``companion mission upload|download|clear`` are the same commands as ``mission upload|download|
-clear`` (one parser definition, :mod:`mission.commands.link`). ``companion run`` and
-``companion demo`` come with the avoidance supervisor.
+clear`` (one parser definition, :mod:`mission.commands.link`). ``companion run`` flies a fleet with
+obstacle avoidance and ``companion demo`` does it against the built-in emulator
+(:mod:`companion.run_cli`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from companion import run_cli
 from mission import __version__
 from mission.cli import CommandError
 from mission.commands import link
@@ -28,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     mission = sub.add_parser("mission", help="upload, download or clear a vehicle's mission")
     inner = mission.add_subparsers(dest="mission_command", required=True, metavar="ACTION")
     link.register(inner)
+    run_cli.register_run(sub)
+    run_cli.register_demo(sub)
     return parser
 
 

@@ -18,7 +18,9 @@ the vehicle's home as its HOME_POSITION reports it; ``"amsl"`` (``MAV_FRAME_GLOB
 :func:`validate_mission` converts the items actually to be uploaded back to ENU and checks that
 every positional item and every straight leg between them lies inside the space, keeps the
 clearance above the terrain and stays out of every threat hemisphere (the climb after take-off
-and the descent to land are checked against threats and the space only). Any violation raises
+and the descent to land are checked against threats and the space only). As the planner does
+(:class:`mission.cost.CostParams`), the clearance is waived within ``exempt_radius`` (5 units)
+horizontally of the take-off and landing points, where the route must only stay above ground. Any violation raises
 :class:`MissionValidationError` listing all of them; callers upload nothing then.
 """
 
@@ -32,7 +34,7 @@ import numpy as np
 from companion.dialect import mavlink
 from companion.items import GeoPoint, Mission, MissionItem
 from companion.plan_file import PlannedUav
-from companion.route import check_legs, resample_route
+from companion.route import check_legs, required_clearance, resample_route
 from mission.geo import enu_to_geodetic, geodetic_to_enu
 from mission.scenario import Scenario
 
@@ -265,6 +267,9 @@ def validate_positions(scenario: Scenario, positions: list[ItemPosition]) -> lis
     clearance = scenario.constraints.min_clearance
     inside = scenario.space.contains(pts)
     ground = terrain.height(pts[:, 0], pts[:, 1])
+    # The planner's rule: near the take-off and landing points the clearance is waived.
+    exempt = pts[[k for k, kind in enumerate(kinds) if kind in ("takeoff", "land")]]
+    need = required_clearance(scenario, pts, exempt)
     for k, pos in enumerate(positions):
         label = f"item {pos.index} ({pos.kind} at ENU {_fmt(pos.enu)})"
         if pos.kind == "land":
@@ -272,9 +277,9 @@ def validate_positions(scenario: Scenario, positions: list[ItemPosition]) -> lis
         if not inside[k]:
             problems.append(f"{label} lies outside the space [0, {list(scenario.space.size)}]")
         height = pts[k, 2] - ground[k]
-        if height < clearance - 1e-6:
+        if height < need[k] - 1e-6:
             problems.append(
-                f"{label} is {height:.3f} units above the terrain, below the clearance {clearance:g}"
+                f"{label} is {height:.3f} units above the terrain, below the clearance {need[k]:g}"
             )
         for t_i, th in enumerate(scenario.threats):
             d = float(np.linalg.norm(pts[k] - np.asarray(th.center)))
@@ -288,13 +293,13 @@ def validate_positions(scenario: Scenario, positions: list[ItemPosition]) -> lis
         if kind == "land" and k > 0:
             flown[k, 2] = flown[k - 1, 2]
     if len(flown) >= 2:
-        report = check_legs(scenario, flown)
+        report = check_legs(scenario, flown, exempt_centers=exempt)
         for k in np.flatnonzero(~report.ok):
             a, b = positions[k], positions[k + 1]
             label = f"leg from item {a.index} to item {b.index}"
             if report.outside[k]:
                 problems.append(f"{label} leaves the space")
-            if report.min_clearance[k] < clearance - 1e-6:
+            if report.clearance_margin[k] < -1e-6:
                 problems.append(
                     f"{label} comes {report.min_clearance[k]:.3f} units above the terrain, below the clearance {clearance:g}"
                 )

@@ -8,6 +8,11 @@ angle. :func:`resample_route` keeps a plan's waypoints and, where a straight leg
 them breaks a constraint (or strays more than ``max_deviation`` from the planned trajectory),
 inserts points of the dense trajectory by recursive splitting at the point farthest from the
 leg, until every leg is good or cannot be split further.
+
+The clearance follows the planner's rule (:class:`mission.cost.CostParams`): within
+``exempt_radius`` units horizontally of the exempt centres (a UAV's take-off and landing
+points) a leg may fly below ``min_clearance``, never below the ground; elsewhere it keeps
+``min_clearance`` above the terrain.
 """
 
 from __future__ import annotations
@@ -16,8 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mission.cost import CostParams
 from mission.scenario import Scenario
 
+EXEMPT_RADIUS = CostParams().exempt_radius
+"""Horizontal radius (units) of the take-off and landing disks exempt from the clearance."""
 CLEARANCE_TOLERANCE = 1e-6
 """Units of slack when comparing heights, so a point exactly at the clearance passes."""
 
@@ -26,8 +34,9 @@ CLEARANCE_TOLERANCE = 1e-6
 class LegReport:
     """Per-leg findings of :func:`check_legs` (arrays of length ``n_points - 1``).
 
-    ``min_clearance``: lowest height above terrain along the leg (units); ``outside``: some
-    sample lies outside the space; ``threat``: index of a threat entered (-1 none) and
+    ``min_clearance``: lowest height above terrain along the leg (units); ``clearance_margin``:
+    lowest height above the required clearance (``min_clearance`` outside the exempt disks, 0
+    inside them; negative where broken); ``outside``: some sample lies outside the space; ``threat``: index of a threat entered (-1 none) and
     ``threat_depth`` how far inside (units); ``too_steep``: climb angle above the maximum.
     """
 
@@ -37,12 +46,13 @@ class LegReport:
     threat_depth: np.ndarray
     too_steep: np.ndarray
     clearance: float
+    clearance_margin: np.ndarray
 
     @property
     def ok(self) -> np.ndarray:
         """Boolean per leg: satisfies every constraint."""
         return (
-            (self.min_clearance >= self.clearance - CLEARANCE_TOLERANCE)
+            (self.clearance_margin >= -CLEARANCE_TOLERANCE)
             & ~self.outside
             & (self.threat < 0)
             & ~self.too_steep
@@ -61,10 +71,34 @@ def _sample_legs(points: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarra
     return samples, leg
 
 
+def required_clearance(
+    scenario: Scenario,
+    points: np.ndarray,
+    exempt_centers: np.ndarray | None,
+    exempt_radius: float = EXEMPT_RADIUS,
+) -> np.ndarray:
+    """Height above the terrain each of ``points`` ``(n, 3)`` must keep (units):
+    ``min_clearance``, or 0 within ``exempt_radius`` horizontally of an exempt centre."""
+    pts = np.asarray(points, dtype=float)
+    need = np.full(len(pts), float(scenario.constraints.min_clearance))
+    if exempt_centers is not None and len(exempt_centers) and exempt_radius > 0:
+        c = np.asarray(exempt_centers, dtype=float).reshape(-1, 3)
+        d = np.linalg.norm(pts[:, None, :2] - c[None, :, :2], axis=2)
+        need[(d <= exempt_radius).any(axis=1)] = 0.0
+    return need
+
+
 def check_legs(
-    scenario: Scenario, points: np.ndarray, *, step: float = 0.1, check_climb: bool = True
+    scenario: Scenario,
+    points: np.ndarray,
+    *,
+    step: float = 0.1,
+    check_climb: bool = True,
+    exempt_centers: np.ndarray | None = None,
+    exempt_radius: float = EXEMPT_RADIUS,
 ) -> LegReport:
-    """Check the straight legs between consecutive ``points`` ``(n, 3)`` (n >= 2)."""
+    """Check the straight legs between consecutive ``points`` ``(n, 3)`` (n >= 2); the
+    clearance is waived near ``exempt_centers`` (see the module docstring)."""
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
         raise ValueError(f"points must be an (n >= 2, 3) array, got shape {p.shape}")
@@ -74,6 +108,8 @@ def check_legs(
     ground = scenario.terrain_model().height(samples[:, 0], samples[:, 1])
     clearance = samples[:, 2] - ground
     min_clear = np.minimum.reduceat(clearance, starts)
+    need = required_clearance(scenario, samples, exempt_centers, exempt_radius)
+    margin = np.minimum.reduceat(clearance - need, starts)
     outside = np.logical_or.reduceat(~scenario.space.contains(samples), starts)
     threat = np.full(n_legs, -1)
     depth = np.zeros(n_legs)
@@ -94,7 +130,9 @@ def check_legs(
         d = p[1:] - p[:-1]
         horiz = np.hypot(d[:, 0], d[:, 1])
         steep = np.abs(d[:, 2]) > np.tan(np.radians(max_deg)) * horiz + 1e-9
-    return LegReport(min_clear, outside, threat, depth, steep, scenario.constraints.min_clearance)
+    return LegReport(
+        min_clear, outside, threat, depth, steep, scenario.constraints.min_clearance, margin
+    )
 
 
 def _deviation(path: np.ndarray) -> np.ndarray:
@@ -132,13 +170,14 @@ def resample_route(
     if trajectory is None or len(trajectory) < 2:
         return wp.copy()
     traj = np.asarray(trajectory, dtype=float)
+    exempt = wp[[0, -1]]
     keys = _key_indices(traj, wp)
     route = [wp[0]]
     for k in range(len(wp) - 1):
         # the sub-path: this waypoint, the trajectory strictly between, the next waypoint
         inner = traj[keys[k] + 1 : keys[k + 1]] if keys[k + 1] > keys[k] + 1 else traj[:0]
         sub = np.vstack([wp[k], inner, wp[k + 1]])
-        route.extend(_split(scenario, sub, 0, len(sub) - 1, max_deviation, step))
+        route.extend(_split(scenario, sub, 0, len(sub) - 1, max_deviation, step, exempt))
     return np.asarray(route)
 
 
@@ -149,6 +188,7 @@ def _split(
     j: int,
     max_deviation: float | None,
     step: float,
+    exempt: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """Points after ``path[i]`` up to ``path[j]`` so that each straight leg is good
     (depth-first, left interval first, so the points come out in path order)."""
@@ -158,7 +198,7 @@ def _split(
         a, b = stack.pop()
         if b > a + 1:
             dev = _deviation(path[a : b + 1])
-            good = bool(check_legs(scenario, path[[a, b]], step=step).ok[0])
+            good = bool(check_legs(scenario, path[[a, b]], step=step, exempt_centers=exempt).ok[0])
             if not good or (max_deviation is not None and float(dev.max()) > max_deviation):
                 m = a + int(np.argmax(dev[1:-1])) + 1
                 stack.append((m, b))

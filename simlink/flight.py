@@ -91,6 +91,7 @@ class Flight:
         c.target_heading[i] = np.nan
         c.yaw_rate[i] = np.nan
         c.powered[i] = self.armed and not self.landed
+        c.track_start[i] = np.nan
         self.world.arrival_target[i] = np.nan
         self.world.arrival_radius[i] = np.nan
 
@@ -145,12 +146,15 @@ class Flight:
         speed_m_s: float | None = None,
         heading: float = math.nan,
     ) -> None:
-        """Fly to ``target`` at cruise speed; arrival within ``radius_m`` is signalled."""
+        """Fly the straight line from here to ``target`` at cruise speed; arrival within
+        ``radius_m`` is signalled."""
         self.phase = Phase.GOTO
+        start = self.position.copy()
         self._clear()
         c, i = self.world.command, self.i
         target = np.asarray(target, dtype=float)
         c.target_position[i] = target
+        c.track_start[i] = start
         c.speed_limit[i] = self.cruise_speed_m_s if speed_m_s is None else speed_m_s
         c.target_heading[i] = heading
         c.powered[i] = True

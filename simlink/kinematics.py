@@ -143,6 +143,9 @@ class Command:
     (N,) m/s (positive numbers); ``target_heading`` (N,) rad (NaN: face the direction of
     horizontal motion); ``yaw_rate`` (N,) rad/s (used when finite and no heading is given);
     ``powered`` (N,) bool: motors running. An unpowered vehicle in the air falls.
+    ``track_start`` (N, 3) m ENU: where the current leg began (NaN: no leg). With a full 3D
+    position target, a vehicle with a leg flies the straight line from ``track_start`` to the
+    target, as PX4 and ArduPilot do between mission waypoints (see :func:`step`).
     """
 
     target_position: np.ndarray
@@ -153,6 +156,11 @@ class Command:
     target_heading: np.ndarray
     yaw_rate: np.ndarray
     powered: np.ndarray
+    track_start: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.track_start is None:
+            self.track_start = np.full(self.target_position.shape, np.nan)
 
     @classmethod
     def idle(cls, n: int) -> Command:
@@ -166,6 +174,7 @@ class Command:
             target_heading=np.full(n, np.nan),
             yaw_rate=np.full(n, np.nan),
             powered=np.zeros(n, dtype=bool),
+            track_start=nan3.copy(),
         )
 
 
@@ -218,6 +227,15 @@ def step(
     ff_z = np.where(np.isfinite(tv[:, 2]), tv[:, 2], 0.0)
     v_z = np.clip(np.where(has_pos_z, vz_pos + ff_z, ff_z), -descent, climb)
 
+    on_leg = has_pos_xy & has_pos_z & np.isfinite(command.track_start).all(axis=1)
+    if on_leg.any():
+        v_leg = _line_velocity(
+            pos[on_leg], command.track_start[on_leg], tp[on_leg], speed_cap[on_leg],
+            climb[on_leg], descent[on_leg], lim,
+        )  # fmt: skip
+        v_xy[on_leg] = v_leg[:, :2]
+        v_z[on_leg] = v_leg[:, 2]
+
     # Velocity follows the desired one under acceleration limits.
     dv_xy = v_xy - vel[:, :2]
     dv_norm = np.hypot(dv_xy[:, 0], dv_xy[:, 1])
@@ -262,6 +280,57 @@ def step(
     turn = np.where(np.isfinite(desired), turn, np.where(powered, rate_turn, 0.0))
     new_heading = np.mod(heading + turn, 2.0 * np.pi)
     return State(new_pos, new_vel, new_heading), contact
+
+
+def _line_velocity(
+    pos: np.ndarray,
+    start: np.ndarray,
+    target: np.ndarray,
+    speed_cap: np.ndarray,
+    climb: np.ndarray,
+    descent: np.ndarray,
+    lim: Limits,
+) -> np.ndarray:
+    """Desired velocity (K, 3) m/s to fly the straight 3D line from ``start`` to ``target``.
+
+    Along the line: the largest speed whose horizontal part stays within ``speed_cap`` and whose
+    vertical part within ``climb``/``descent``, braking so that the vehicle can stop at the
+    target (with the acceleration of the line's direction). Across it: the offset from the
+    closest point of the line times the position gain. The sum is then limited per channel."""
+    leg = target - start
+    length = np.linalg.norm(leg, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(length[:, None] > 1e-9, leg / length[:, None], 0.0)
+    u_xy = np.hypot(u[:, 0], u[:, 1])
+    u_z = u[:, 2]
+    tiny = 1e-9
+    cap = np.minimum(
+        np.where(u_xy > tiny, speed_cap / np.maximum(u_xy, tiny), np.inf),
+        np.where(
+            u_z > tiny,
+            climb / np.maximum(u_z, tiny),
+            np.where(u_z < -tiny, descent / np.maximum(-u_z, tiny), np.inf),
+        ),
+    )
+    accel = np.minimum(
+        np.where(u_xy > tiny, lim.max_horizontal_accel / np.maximum(u_xy, tiny), np.inf),
+        np.where(
+            np.abs(u_z) > tiny, lim.max_vertical_accel / np.maximum(np.abs(u_z), tiny), np.inf
+        ),
+    )
+    along = np.clip(np.einsum("ij,ij->i", pos - start, u), 0.0, length)
+    closest = start + u * along[:, None]
+    remaining = np.linalg.norm(target - pos, axis=1)
+    speed = np.minimum(
+        np.minimum(np.sqrt(2.0 * accel * remaining), lim.position_gain * remaining), cap
+    )
+    v = u * speed[:, None] + lim.position_gain * (closest - pos)
+    short = length <= 1e-9
+    v[short] = lim.position_gain * (target[short] - pos[short])
+    v_xy = np.hypot(v[:, 0], v[:, 1])
+    v[:, :2] *= np.where(v_xy > speed_cap, speed_cap / np.maximum(v_xy, tiny), 1.0)[:, None]
+    v[:, 2] = np.clip(v[:, 2], -descent, climb)
+    return v
 
 
 def _wrap_pi(angle: np.ndarray) -> np.ndarray:

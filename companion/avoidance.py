@@ -1,0 +1,486 @@
+"""The avoidance supervisor of one vehicle: when to take over, where to go, when to hand back.
+
+Pure decision logic, no I/O: the caller feeds the vehicle's position and velocity and the
+obstacles it knows, with the time, and acts on the returned :class:`Decision`
+(:mod:`companion.avoidance_link` does that over MAVLink). Frames and units: scenario ENU units,
+velocities in units/s, times in vehicle seconds (:mod:`companion.vehicle_clock`).
+
+It mirrors the episode logic of the offline simulation (:mod:`mission.flight`):
+
+- **Follow.** While the vehicle flies its mission, every new piece of information (its own
+  position, an obstacle report) is checked with :func:`mission.binn.threat_mask`: an obstacle
+  inside the sensor range whose predicted closest approach to the vehicle's *planned* track over
+  the threat horizon (from where it is, straight to the next route vertex, then along the route,
+  at the cruise speed) comes within its radius plus the safety margin. Obstacles move at
+  constant velocity, except where the caller knows their future (another vehicle of the fleet
+  flying its own plan: a threat when :func:`timed_min_distance` between both planned tracks is
+  below the separation). A threat starts an episode: :attr:`Decision.START`.
+- **Avoid.** Every ``binn.period_s`` the BINN step (:func:`mission.binn.binn_step`) is run from
+  the vehicle's current position towards a rejoin point ``rejoin_lookahead_cells`` steps ahead on
+  the route, with the route stretch up to it enhanced and the visible obstacles and the static
+  world (terrain clearance, threats, space) as inputs. Its winning direction becomes the setpoint
+  segment: for the step taken at ``t_k`` from ``p_k`` with velocity ``v_k`` the setpoint at time
+  ``t`` is the position ``p_k + v_k (t - t_k + setpoint_lead_s)`` with the velocity ``v_k`` as
+  feed-forward, so the vehicle flies the segment at the cruise speed instead of stopping at the
+  end of each step (PX4 and ArduPilot add a position target's velocity to their position
+  controller's output, as the emulator does). ``setpoint_lead_s`` (default 0) puts the position
+  ahead instead, a carrot for controllers that ignore the feed-forward.
+- **Rejoin.** An update at which the vehicle is within one step of the route, nothing
+  threatens its planned track from there, and the straight leg the autopilot will fly to the
+  next route vertex keeps out of the threat zones and above the ground
+  (:meth:`AvoidanceSupervisor.rejoin_leg_clear`) ends the episode (:attr:`Decision.END` with the route
+  vertex to resume at: the first one beyond its progress). So does ``max_episode_s`` (not
+  rejoined). While the caller hands the vehicle back, setpoints continue along the route.
+
+Progress along the route (arc length ``s``) only grows: it is the projection of the vehicle's
+position onto the stretch ``[s, s + 2 lookahead + step]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from mission.binn import (
+    BinnParams,
+    Obstacles,
+    StaticWorld,
+    UavState,
+    binn_step,
+    threat_mask,
+    visible,
+)
+from mission.polyline import Polyline
+
+REJOIN_SAMPLE = 0.25
+"""Spacing (units) of the checks along the leg from the rejoin point to the resume vertex."""
+
+
+class Phase(StrEnum):
+    """What the supervisor is doing."""
+
+    WAITING = "waiting"
+    """The vehicle has not reached the start of its route yet (taking off)."""
+    FOLLOW = "follow"
+    """The autopilot flies the mission; threats are checked."""
+    AVOIDING = "avoiding"
+    """Local planning: the caller streams :meth:`AvoidanceSupervisor.setpoint`."""
+    RESUMING = "resuming"
+    """The episode ended; the caller is handing the vehicle back to its mission."""
+    DONE = "done"
+    """Past the last route vertex (landing): nothing more to supervise."""
+
+
+class Decision(StrEnum):
+    NONE = "none"
+    START = "start"
+    """An episode began: stream setpoints, then take over (PX4 OFFBOARD, ArduPilot GUIDED)."""
+    END = "end"
+    """The episode ended: set the current mission item to the resume vertex's, back to AUTO."""
+
+
+@dataclass(frozen=True)
+class AvoidanceParams:
+    """How the supervisor decides; distances in units, speeds in units/s, times in seconds.
+
+    ``speed`` is the cruise speed, ``separation`` the distance the fleet keeps (other vehicles
+    are obstacles whose reach is ``separation + uav_margin``, as in :mod:`mission.flight`).
+    ``enabled`` False only watches (threats are counted, never acted on: ``--no-avoidance``).
+    """
+
+    speed: float
+    separation: float
+    binn: BinnParams = field(default_factory=BinnParams)
+    uav_margin: float = 0.5
+    rejoin_lookahead_cells: float = 3.0
+    max_episode_s: float = 120.0
+    setpoint_rate_hz: float = 20.0
+    setpoint_lead_s: float = 0.0
+    prestream_s: float = 0.25
+    start_tolerance: float = 1.0
+    goal_radius: float = 1.0
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        for name in (
+            "speed",
+            "separation",
+            "rejoin_lookahead_cells",
+            "max_episode_s",
+            "setpoint_rate_hz",
+            "start_tolerance",
+            "goal_radius",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"AvoidanceParams.{name} must be positive, got {value!r}")
+        for name in ("uav_margin", "setpoint_lead_s", "prestream_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"AvoidanceParams.{name} must be >= 0, got {value!r}")
+        if self.setpoint_rate_hz < 20.0:
+            raise ValueError(
+                f"AvoidanceParams.setpoint_rate_hz must be at least 20, got {self.setpoint_rate_hz!r}"
+            )
+
+    @property
+    def step(self) -> float:
+        """Distance flown per update period (units)."""
+        return self.speed * self.binn.period_s
+
+    @property
+    def uav_radius(self) -> float:
+        """Radius other vehicles are given as obstacles (their reach with the step's safety
+        margin is ``separation + uav_margin``)."""
+        return max(self.separation + self.uav_margin - self.binn.safety_margin, 0.0)
+
+
+@dataclass
+class Episode:
+    """One spell of local planning, in vehicle seconds and scenario units.
+
+    ``steps``: rows ``[t, x, y, z, nx, ny, nz]``, the position at each BINN update and the
+    step's next position; ``setpoints``: rows ``[t, x, y, z]`` of every setpoint sent.
+    """
+
+    index: int
+    start_s: float
+    reason: str
+    start_position: np.ndarray
+    end_s: float | None = None
+    rejoined: bool = False
+    resume_vertex: int | None = None
+    steps: list[list[float]] = field(default_factory=list)
+    setpoints: list[list[float]] = field(default_factory=list)
+    takeover_s: float | None = None
+    handback_s: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def max_setpoint_gap_s(self) -> float:
+        """Longest vehicle-time gap between consecutive setpoints (0 with fewer than two)."""
+        if len(self.setpoints) < 2:
+            return 0.0
+        t = np.array([row[0] for row in self.setpoints])
+        return float(np.diff(t).max())
+
+
+class AvoidanceSupervisor:
+    """One vehicle's supervisor; see the module docstring.
+
+    ``route`` (M, 3): the route the autopilot flies (straight legs between the mission's
+    waypoints, take-off point first, goal last), units; ``world``: the static world local steps
+    must respect (None: none).
+    """
+
+    def __init__(
+        self, route: np.ndarray, params: AvoidanceParams, world: StaticWorld | None = None
+    ) -> None:
+        self.route = Polyline.through(route)
+        self.params = params
+        self.world = world
+        self.phase = Phase.WAITING
+        self.progress = 0.0
+        self.position: np.ndarray | None = None
+        self.velocity = np.zeros(3)
+        self.state_time_s = -math.inf
+        self._projected_s = math.inf
+        self.episodes: list[Episode] = []
+        self.threats_seen = 0
+        """Times a threat was detected while following (also with ``enabled`` False)."""
+        self.first_threat: tuple[float, str] | None = None
+        self._segment: tuple[float, np.ndarray, np.ndarray] | None = None  # t_k, p_k, v_k
+        self._next_update_s = math.inf
+        self._resume_start: tuple[float, float] | None = None  # (t, s) when the episode ended
+        self._threat_active = False
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    @property
+    def episode(self) -> Episode | None:
+        """The running (or handing back) episode."""
+        if self.phase in (Phase.AVOIDING, Phase.RESUMING) and self.episodes:
+            return self.episodes[-1]
+        return None
+
+    @property
+    def next_update_s(self) -> float:
+        """When the next BINN update is due (inf unless avoiding)."""
+        return self._next_update_s if self.phase is Phase.AVOIDING else math.inf
+
+    def observe(self, now_s: float, position: np.ndarray, velocity: np.ndarray) -> None:
+        """The vehicle's position (3,) units and velocity (3,) units/s at ``now_s``."""
+        p = np.asarray(position, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        if (
+            p.shape != (3,)
+            or v.shape != (3,)
+            or not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)))
+        ):
+            raise ValueError("position and velocity must be 3 finite numbers each")
+        self.position, self.velocity, self.state_time_s = p, v, float(now_s)
+        if self.phase is Phase.WAITING:
+            start = self.route.start
+            tol = self.params.start_tolerance
+            if np.linalg.norm(p[:2] - start[:2]) <= tol and p[2] >= start[2] - tol:
+                self.phase = Phase.FOLLOW
+                self._projected_s = float(now_s)
+
+    def finish(self) -> None:
+        """The vehicle landed or stopped: nothing more to decide."""
+        self.phase = Phase.DONE
+        self._next_update_s = math.inf
+
+    # -- decisions -----------------------------------------------------------------------------
+
+    def check(
+        self,
+        now_s: float,
+        obstacles: Obstacles,
+        labels: list[str],
+        futures: Mapping[int, np.ndarray | None] | None = None,
+    ) -> Decision:
+        """Follow: start an episode if an obstacle threatens. Avoiding: run the update if it is
+        due. Call on every new position or obstacle report.
+
+        ``futures`` maps an obstacle's index to its known future track (rows ``[t, x, y, z]``, t
+        from now; another vehicle of the fleet flying its plan): its threat is judged on that
+        track instead of a constant velocity; None means it gives way to this vehicle and never
+        starts an episode (it is still avoided while one runs)."""
+        if self.position is None:
+            return Decision.NONE
+        if self.phase is Phase.FOLLOW:
+            return self._follow(now_s, obstacles, labels, futures)
+        if self.phase is Phase.AVOIDING and now_s >= self._next_update_s:
+            return self.update(now_s, obstacles, futures=futures)
+        return Decision.NONE
+
+    def _advance(self) -> float:
+        """Project the position onto the route ahead; returns the distance off it. The stretch
+        searched is ``2 lookahead + step`` long, plus three times what the cruise speed covers
+        since the last projection (so a gap in the telemetry cannot strand the progress)."""
+        assert self.position is not None
+        p = self.params
+        lookahead = p.rejoin_lookahead_cells * p.step
+        elapsed = max(self.state_time_s - self._projected_s, 0.0)
+        self._projected_s = self.state_time_s
+        window = 2.0 * lookahead + p.step + 3.0 * p.speed * elapsed
+        s, off = self.route.project(self.position, self.progress, self.progress + window)
+        self.progress = max(self.progress, s)
+        return off
+
+    def _follow(
+        self,
+        now_s: float,
+        obstacles: Obstacles,
+        labels: list[str],
+        futures: Mapping[int, np.ndarray | None] | None,
+    ) -> Decision:
+        self._advance()
+        if self.progress >= self.route.length - self.params.goal_radius:
+            self.finish()
+            return Decision.NONE
+        mask = self._threats(obstacles, futures)
+        if not mask.any():
+            self._threat_active = False
+            return Decision.NONE
+        reason = labels[int(np.flatnonzero(mask)[0])] if labels else "obstacle"
+        if not self._threat_active:
+            self.threats_seen += 1
+            if self.first_threat is None:
+                self.first_threat = (float(now_s), reason)
+        self._threat_active = True
+        if not self.params.enabled:
+            return Decision.NONE
+        assert self.position is not None
+        self.episodes.append(
+            Episode(len(self.episodes) + 1, float(now_s), reason, self.position.copy())
+        )
+        self.phase = Phase.AVOIDING
+        self.update(now_s, obstacles, rejoin=False)
+        return Decision.START
+
+    def update(
+        self,
+        now_s: float,
+        obstacles: Obstacles,
+        *,
+        rejoin: bool = True,
+        futures: Mapping[int, np.ndarray | None] | None = None,
+    ) -> Decision:
+        """One BINN update (avoiding only): end the episode if the vehicle has rejoined, else
+        choose the next step. Returns END when the episode ended."""
+        if self.phase is not Phase.AVOIDING or self.position is None:
+            return Decision.NONE
+        p = self.params
+        episode = self.episodes[-1]
+        self._next_update_s = now_s + p.binn.period_s
+        off = self._advance()
+        if rejoin:
+            if (
+                off <= p.step
+                and not self._threats(obstacles, futures).any()
+                and self.rejoin_leg_clear()
+            ):
+                return self._end(now_s, rejoined=True)
+            if now_s - episode.start_s >= p.max_episode_s:
+                episode.notes.append(f"gave up after {p.max_episode_s:g} s without rejoining")
+                return self._end(now_s, rejoined=False)
+        lookahead = p.rejoin_lookahead_cells * p.step
+        s_target = min(self.progress + lookahead, self.route.length)
+        _, path_points = self.route.between(self.progress, s_target)
+        mask = visible(self.position, obstacles, p.binn)
+        nearby = Obstacles(
+            obstacles.positions[mask], obstacles.velocities[mask], obstacles.radii[mask]
+        )
+        step = binn_step(
+            UavState(self.position, self.velocity, p.speed),
+            nearby,
+            p.binn,
+            target=self.route.at(s_target),
+            path_points=path_points,
+            world=self.world,
+        )
+        self._segment = (float(now_s), self.position.copy(), step.velocity.copy())
+        episode.steps.append([float(now_s), *self.position.tolist(), *step.next_position.tolist()])
+        if step.blocked:
+            episode.notes.append(f"t={now_s:.2f}: every candidate blocked")
+        return Decision.NONE
+
+    def _end(self, now_s: float, *, rejoined: bool) -> Decision:
+        episode = self.episodes[-1]
+        episode.end_s = float(now_s)
+        episode.rejoined = rejoined
+        episode.resume_vertex = self.resume_vertex()
+        self.phase = Phase.RESUMING
+        self._next_update_s = math.inf
+        self._resume_start = (float(now_s), self.progress)
+        return Decision.END
+
+    def handed_back(self, now_s: float) -> None:
+        """The autopilot flies the mission again (the caller saw AUTO)."""
+        if self.phase is Phase.RESUMING:
+            if self.episodes:
+                self.episodes[-1].handback_s = float(now_s)
+            self.phase = Phase.FOLLOW
+            self._threat_active = False
+            self._segment = None
+
+    def rejoin_leg_clear(self) -> bool:
+        """Does the straight leg the autopilot will fly from here to the resume vertex keep out
+        of every threat zone (by the BINN's ``threat_margin``), above the ground (by its
+        ``emergency_clearance``) and inside the space?"""
+        if self.world is None or self.position is None:
+            return True
+        target = self.route.points[self.resume_vertex()]
+        length = float(np.linalg.norm(target - self.position))
+        count = max(2, math.ceil(length / REJOIN_SAMPLE) + 1)
+        samples = self.position + (target - self.position) * np.linspace(0.0, 1.0, count)[:, None]
+        binn = self.params.binn
+        margins = self.world.margins(
+            samples, binn.threat_margin, clearance=binn.emergency_clearance
+        )
+        return bool(np.all(margins >= 0.0))
+
+    def resume_vertex(self) -> int:
+        """Index of the first route vertex beyond the vehicle's progress (the goal at most)."""
+        ahead = np.flatnonzero(self.route.arc > self.progress + 1e-9)
+        return int(ahead[0]) if len(ahead) else len(self.route.arc) - 1
+
+    # -- setpoints -----------------------------------------------------------------------------
+
+    def setpoint(self, now_s: float) -> np.ndarray:
+        """Where the vehicle should head now (3,) units: the carrot on the current BINN segment
+        while avoiding, on the route while handing back."""
+        lead = self.params.setpoint_lead_s
+        if self.phase is Phase.RESUMING and self._resume_start is not None:
+            t0, s0 = self._resume_start
+            return self.route.at(s0 + self.params.speed * (now_s - t0 + lead))
+        if self._segment is not None:
+            t_k, p_k, v_k = self._segment
+            return p_k + v_k * (now_s - t_k + lead)
+        assert self.position is not None
+        return self.position.copy()
+
+    def setpoint_velocity(self, now_s: float) -> np.ndarray:
+        """The feed-forward velocity (3,) units/s that goes with :meth:`setpoint`."""
+        if self.phase is Phase.RESUMING and self._resume_start is not None:
+            t0, s0 = self._resume_start
+            s_now = s0 + self.params.speed * (now_s - t0)
+            if s_now >= self.route.length:
+                return np.zeros(3)
+            leg = int(np.searchsorted(self.route.arc, s_now, side="right")) - 1
+            leg = min(max(leg, 0), len(self.route.points) - 2)
+            d = self.route.points[leg + 1] - self.route.points[leg]
+            return d / max(float(np.linalg.norm(d)), 1e-12) * self.params.speed
+        if self._segment is not None:
+            return self._segment[2].copy()
+        return np.zeros(3)
+
+    def record_setpoint(self, now_s: float, point: np.ndarray) -> None:
+        """Log a setpoint the caller sent."""
+        episode = self.episode
+        if episode is not None:
+            episode.setpoints.append([float(now_s), *np.asarray(point, dtype=float).tolist()])
+
+    # -- threat model --------------------------------------------------------------------------
+
+    def planned_track(self, horizon_s: float) -> np.ndarray:
+        """Rows ``[t, x, y, z]`` (t from now) of the flight the autopilot would make from the
+        current position: straight to the next route vertex, then along the route, at the
+        cruise speed, over ``horizon_s``."""
+        assert self.position is not None
+        j = self.resume_vertex()
+        pts = np.vstack([self.position, self.route.points[j:]])
+        legs = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep = np.concatenate([[True], legs > 1e-9])
+        pts = pts[keep]
+        if len(pts) < 2:
+            return np.array([[0.0, *self.position]])
+        ahead = Polyline.through(pts)
+        arcs, points = ahead.between(0.0, self.params.speed * horizon_s)
+        return np.column_stack([arcs / self.params.speed, points])
+
+    def _threats(
+        self, obstacles: Obstacles, futures: Mapping[int, np.ndarray | None] | None = None
+    ) -> np.ndarray:
+        assert self.position is not None
+        if not len(obstacles):
+            return np.zeros(0, dtype=bool)
+        binn = self.params.binn
+        future = self.planned_track(binn.threat_horizon_s)
+        mask = threat_mask(self.position, self.velocity, obstacles, binn, future=future)
+        if futures:
+            seen = visible(self.position, obstacles, binn)
+            for i, theirs in futures.items():
+                if theirs is None:
+                    mask[i] = False
+                    continue
+                # Both fly plans that keep the separation: a threat only if they would not.
+                gap = timed_min_distance(future, theirs)
+                mask[i] = bool(seen[i]) and gap < self.params.separation
+        return mask
+
+
+def timed_min_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance between two timed tracks (rows ``[t, x, y, z]``, linear between
+    rows, holding after their last row) over the times both cover from their common start."""
+    t0 = max(a[0, 0], b[0, 0])
+    t1 = max(a[-1, 0], b[-1, 0])
+    t = np.union1d(a[:, 0], b[:, 0])
+    t = np.union1d(t[(t >= t0) & (t <= t1)], [t0])
+    pa = np.stack([np.interp(t, a[:, 0], a[:, k]) for k in (1, 2, 3)], axis=-1)
+    pb = np.stack([np.interp(t, b[:, 0], b[:, k]) for k in (1, 2, 3)], axis=-1)
+    r = pa - pb
+    if len(t) == 1:
+        return float(np.linalg.norm(r[0]))
+    r0, dr = r[:-1], np.diff(r, axis=0)
+    dd = np.einsum("ij,ij->i", dr, dr)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tau = np.where(dd > 0, np.clip(-np.einsum("ij,ij->i", r0, dr) / dd, 0.0, 1.0), 0.0)
+    closest = r0 + tau[:, None] * dr
+    return float(min(np.sqrt(np.einsum("ij,ij->i", closest, closest)).min(), np.linalg.norm(r[-1])))

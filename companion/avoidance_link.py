@@ -1,0 +1,237 @@
+"""The avoidance supervisor of one vehicle on a MAVLink connection: take-over, setpoint stream,
+hand-back.
+
+:class:`VehicleAvoidance` acts on the :class:`~companion.avoidance.Decision` of its
+:class:`~companion.avoidance.AvoidanceSupervisor`:
+
+- ``START``: the first setpoint is sent at once (in the same event-loop turn as the report that
+  revealed the threat: that is the reaction latency ``bench/bench_reaction.py`` measures), then a
+  task streams setpoints every ``1 / setpoint_rate_hz`` vehicle seconds, running the BINN update
+  whenever it is due, and another one switches the vehicle to external control after
+  ``prestream_s`` vehicle seconds of setpoints (PX4 OFFBOARD, which refuses the switch without a
+  stream; ArduPilot GUIDED).
+- ``END``: the current mission item becomes the one of the resume vertex
+  (``MISSION_SET_CURRENT``), then the mission mode (PX4 MISSION, ArduPilot AUTO) is set; the
+  stream continues along the route until a HEARTBEAT confirms it.
+
+Mode switches of one vehicle never overlap (a lock). A refused or unanswered switch is retried
+(``mode_retries`` times, while still relevant) and noted in the episode. Waits are in vehicle
+time through :class:`~companion.vehicle_clock.VehicleClock`: at ``S`` times real time the stream
+sends ``S`` times as many setpoints per wall second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable
+
+import numpy as np
+
+from companion.avoidance import AvoidanceSupervisor, Decision, Phase
+from companion.connection import MavlinkConnection
+from companion.local_frame import Linearization, LocalFrame
+from companion.protocols.base import ProtocolError
+from companion.protocols.command import CommandRefused
+from companion.protocols.mission import MissionTransferError, SetCurrentItem
+from companion.protocols.modes import ROLE_MODES, set_mode
+from companion.setpoints import position_target
+from companion.vehicle import Vehicle
+from companion.vehicle_clock import VehicleClock
+from mission.binn import Obstacles
+
+log = logging.getLogger(__name__)
+
+RELINEARIZE_UNITS = 2.0
+"""Setpoints farther than this (units) from the linearization point get a new one."""
+
+ObstacleSource = Callable[[float], tuple[Obstacles, list[str], dict[int, np.ndarray | None]]]
+"""``obstacles(now_s)``: what the vehicle must avoid now, a label per obstacle, and the known
+future tracks of some of them (see :meth:`AvoidanceSupervisor.check`)."""
+
+
+class VehicleAvoidance:
+    """Runs ``supervisor``'s decisions against ``vehicle`` on ``conn`` (module docstring).
+
+    ``resume_seq(vertex)`` maps a route vertex to its mission sequence number on the wire;
+    ``obstacles(now_s)`` gives the obstacles to avoid (tracks and the other vehicles).
+    """
+
+    def __init__(
+        self,
+        conn: MavlinkConnection,
+        vehicle: Vehicle,
+        supervisor: AvoidanceSupervisor,
+        clock: VehicleClock,
+        frame: LocalFrame,
+        *,
+        obstacles: ObstacleSource,
+        resume_seq: Callable[[int], int],
+        mode_retries: int = 3,
+    ) -> None:
+        self.conn = conn
+        self.vehicle = vehicle
+        self.supervisor = supervisor
+        self.clock = clock
+        self.frame = frame
+        self.obstacles = obstacles
+        self.resume_seq = resume_seq
+        self.mode_retries = mode_retries
+        self.modes = ROLE_MODES[vehicle.autopilot]
+        self.setpoints_sent = 0
+        self.first_setpoint_wall_s: list[float] = []
+        """Wall time (``time.monotonic``) of each episode's first setpoint (for benchmarks)."""
+        self._linear: Linearization | None = None
+        self._mode_lock = asyncio.Lock()
+        self._tasks: set[asyncio.Task] = set()
+
+    @property
+    def sysid(self) -> int:
+        return self.vehicle.sysid
+
+    # -- decisions ---------------------------------------------------------------------------
+
+    def check(self, now_s: float) -> Decision:
+        """Let the supervisor look at the newest information and act on its decision."""
+        if self.supervisor.phase not in (Phase.FOLLOW, Phase.AVOIDING):
+            return Decision.NONE
+        obstacles, labels, futures = self.obstacles(now_s)
+        decision = self.supervisor.check(now_s, obstacles, labels, futures)
+        self._act(decision, now_s)
+        return decision
+
+    def _act(self, decision: Decision, now_s: float) -> None:
+        if decision is Decision.START:
+            episode = self.supervisor.episodes[-1]
+            log.info(
+                "vehicle %d: avoidance episode %d at t=%.2f s (%s)",
+                self.sysid, episode.index, now_s, episode.reason,
+            )  # fmt: skip
+            self._send_setpoint(now_s)
+            self.first_setpoint_wall_s.append(self.clock.wall())
+            self._spawn(self._stream(), "setpoints")
+            self._spawn(self._take_over(), "take-over")
+        elif decision is Decision.END:
+            episode = self.supervisor.episodes[-1]
+            log.info(
+                "vehicle %d: episode %d ends at t=%.2f s (%s), resuming at route vertex %s",
+                self.sysid, episode.index, now_s,
+                "rejoined" if episode.rejoined else "not rejoined", episode.resume_vertex,
+            )  # fmt: skip
+            self._spawn(self._hand_back(), "hand-back")
+
+    def _spawn(self, coro, what: str) -> None:
+        task = asyncio.get_running_loop().create_task(coro, name=f"vehicle {self.sysid} {what}")
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+
+    def _task_done(self, task: asyncio.Task) -> None:
+        self._tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            log.error("vehicle %d: %s failed: %r", self.sysid, task.get_name(), task.exception())
+
+    # -- setpoints ---------------------------------------------------------------------------
+
+    def _send_setpoint(self, now_s: float) -> None:
+        point = self.supervisor.setpoint(now_s)
+        if self._linear is None or self._linear.distance(point) > RELINEARIZE_UNITS:
+            self._linear = self.frame.linearized(point)
+        msg = position_target(
+            point,
+            self._linear,
+            target_system=self.vehicle.sysid,
+            target_component=self.vehicle.compid,
+            time_s=now_s,
+            velocity=self.supervisor.setpoint_velocity(now_s),
+            unit_m=self.frame.unit_m,
+        )
+        self.conn.send(msg, self.vehicle)
+        self.supervisor.record_setpoint(now_s, point)
+        self.setpoints_sent += 1
+
+    async def _stream(self) -> None:
+        period = 1.0 / self.supervisor.params.setpoint_rate_hz
+        next_s = self.clock.now() + period
+        while self.supervisor.phase in (Phase.AVOIDING, Phase.RESUMING):
+            await asyncio.sleep(self.clock.wall_delay(next_s - self.clock.now()))
+            now = self.clock.now()
+            if self.supervisor.phase is Phase.AVOIDING and now >= self.supervisor.next_update_s:
+                obstacles, _, futures = self.obstacles(now)
+                self._act(self.supervisor.update(now, obstacles, futures=futures), now)
+            if self.supervisor.phase not in (Phase.AVOIDING, Phase.RESUMING):
+                break
+            self._send_setpoint(now)
+            next_s += period
+            if next_s < now:
+                next_s = now + period  # fell behind: no burst of stale setpoints
+
+    # -- mode switches -----------------------------------------------------------------------
+
+    async def _sleep_vehicle(self, seconds: float) -> None:
+        await asyncio.sleep(self.clock.wall_delay(seconds))
+
+    async def _switch(self, mode: str, what: str) -> bool:
+        addr = self.conn.addressing(self.vehicle)
+        try:
+            await self.conn.run(set_mode(self.vehicle.autopilot, mode, addr), self.vehicle)
+            return True
+        except (CommandRefused, ProtocolError, MissionTransferError) as exc:
+            episode = self.supervisor.episodes[-1] if self.supervisor.episodes else None
+            note = f"{what}: {mode} failed ({exc})"
+            log.warning("vehicle %d: %s", self.sysid, note)
+            if episode is not None:
+                episode.notes.append(note)
+            return False
+
+    async def _take_over(self) -> None:
+        await self._sleep_vehicle(self.supervisor.params.prestream_s)
+        async with self._mode_lock:
+            for _ in range(self.mode_retries + 1):
+                if self.supervisor.phase is not Phase.AVOIDING:
+                    return
+                if await self._switch(self.modes["takeover"], "take-over"):
+                    episode = self.supervisor.episodes[-1]
+                    episode.takeover_s = self.clock.now()
+                    return
+
+    async def _hand_back(self) -> None:
+        episode = self.supervisor.episodes[-1]
+        vertex = episode.resume_vertex if episode.resume_vertex is not None else 1
+        seq = self.resume_seq(max(vertex, 1))
+        addr = self.conn.addressing(self.vehicle)
+        async with self._mode_lock:
+            for _ in range(self.mode_retries + 1):
+                if self.supervisor.phase is not Phase.RESUMING:
+                    return
+                try:
+                    await self.conn.run(SetCurrentItem(seq, addr), self.vehicle)
+                except (ProtocolError, MissionTransferError, CommandRefused) as exc:
+                    episode.notes.append(f"hand-back: set current item {seq} failed ({exc})")
+                    continue
+                if await self._switch(self.modes["mission"], "hand-back"):
+                    self.supervisor.handed_back(self.clock.now())
+                    return
+            episode.notes.append("hand-back failed; the vehicle was left to its autopilot")
+            self.supervisor.handed_back(self.clock.now())
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    async def close(self) -> None:
+        """Stop streaming and cancel pending mode switches."""
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+
+    async def stop_vehicle(self, action: str) -> None:
+        """After :meth:`close`: ``"hold"`` or ``"land"`` the vehicle if it is flying;
+        ``"continue"`` leaves a mission running (a vehicle under our control holds)."""
+        if action == "continue" and self.supervisor.phase not in (Phase.AVOIDING, Phase.RESUMING):
+            return
+        mode = self.modes["land"] if action == "land" else self.modes["hold"]
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self._switch(mode, "stop"), timeout=5.0)

@@ -1,0 +1,409 @@
+"""A fleet in flight: one message loop feeding the clock, the obstacle tracker, every vehicle's
+observed state and its avoidance supervisor.
+
+One task reads the connection's telemetry and obstacle reports in arrival order and handles each
+message at once (no queues between a report and the decision it triggers):
+
+- the reference vehicle's (lowest system id) ``time_boot_ms`` drives the
+  :class:`~companion.vehicle_clock.VehicleClock` that every time here is on (vehicle seconds;
+  the vehicles of one companion are assumed to run at the same rate);
+- ``ADSB_VEHICLE`` from any system and ``OBSTACLE_DISTANCE`` from a fleet vehicle refresh the
+  :class:`~companion.tracker.ObstacleTracker` (:mod:`companion.obstacle_feeds`), after which every
+  following vehicle checks for threats;
+- a vehicle's ``GLOBAL_POSITION_INT`` updates its :class:`~companion.vehicle_track.VehicleTrack`
+  and lets its supervisor decide (:class:`~companion.avoidance_link.VehicleAvoidance`);
+- a vehicle that flew and is disarmed again (landed and auto-disarmed, or crashed) is finished.
+
+Every vehicle avoids the tracked obstacles and the other airborne vehicles of the fleet (spheres
+of :attr:`~companion.avoidance.AvoidanceParams.uav_radius`, at their last reported position
+extrapolated with their velocity). Whether another vehicle that flies its mission threatens is
+judged on its planned track (its supervisor's
+:meth:`~companion.avoidance.AvoidanceSupervisor.planned_track`), which the companion knows:
+predicting it at constant velocity would raise false alarms wherever routes bend. Right of way
+follows the planner's priorities (UAV 1 planned first): only the vehicle with the higher
+system id starts an episode for a conflict between two vehicles, so two vehicles never dodge
+each other at the same time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Phase
+from companion.avoidance_link import VehicleAvoidance
+from companion.connection import MavlinkConnection
+from companion.dialect import Message
+from companion.fleet_setup import VehicleMission
+from companion.local_frame import LocalFrame
+from companion.obstacle_feeds import RangeScanTracks, adsb_observation
+from companion.prediction import with_reflections
+from companion.tracker import ObstacleTracker
+from companion.vehicle import Vehicle
+from companion.vehicle_clock import VehicleClock
+from companion.vehicle_track import VehicleTrack
+from mission.binn import Obstacles, StaticWorld
+from mission.scenario import Space
+
+log = logging.getLogger(__name__)
+
+MESSAGE_TYPES = (
+    "GLOBAL_POSITION_INT",
+    "ATTITUDE",
+    "HEARTBEAT",
+    "EXTENDED_SYS_STATE",
+    "MISSION_ITEM_REACHED",
+    "ADSB_VEHICLE",
+    "OBSTACLE_DISTANCE",
+    "STATUSTEXT",
+)
+OBSTACLE_SAMPLE_S = 0.5
+"""Interval (vehicle s) of the obstacle tracks kept for the report and the plots."""
+STATUSTEXT_KEPT = 200
+"""STATUSTEXTs kept per vehicle for the report."""
+
+
+class FleetFlight:
+    """Supervises ``vehicles`` flying ``missions`` on ``conn`` (see the module docstring).
+
+    Use as an async context manager (starts and stops the message loop); :meth:`wait` returns
+    when every vehicle finished or the time limit passed. ``obstacle_radius`` (units) is the
+    radius given to ADS-B reports, which carry none. ``reflect_in``: the space in which the
+    obstacles sweep (their reflections at its walls are predicted, :mod:`companion.prediction`);
+    None predicts them at constant velocity only.
+    """
+
+    def __init__(
+        self,
+        conn: MavlinkConnection,
+        vehicles: Sequence[Vehicle],
+        missions: Sequence[VehicleMission],
+        *,
+        frame: LocalFrame,
+        params: AvoidanceParams,
+        world: StaticWorld | None,
+        obstacle_radius: float,
+        tracker: ObstacleTracker | None = None,
+        clock: VehicleClock | None = None,
+        use_range_sensor: bool = True,
+        reflect_in: Space | None = None,
+    ) -> None:
+        if len(vehicles) != len(missions) or not vehicles:
+            raise ValueError("need one mission per vehicle, and at least one vehicle")
+        if not (math.isfinite(obstacle_radius) and obstacle_radius > 0):
+            raise ValueError(f"obstacle_radius must be positive, got {obstacle_radius!r}")
+        self.conn = conn
+        self.frame = frame
+        self.params = params
+        self.obstacle_radius = obstacle_radius
+        self.tracker = tracker or ObstacleTracker()
+        self.clock = clock or VehicleClock()
+        self.use_range_sensor = use_range_sensor
+        self.reflect_in = reflect_in
+        binn = params.binn
+        self.prediction_horizon_s = max(
+            binn.threat_horizon_s, 2.0 * binn.period_s + binn.reference_horizon_s
+        )
+        self.vehicles = {v.sysid: v for v in vehicles}
+        self.missions = {m.sysid: m for m in missions}
+        self.reference_sysid = min(self.vehicles)
+        self.tracks = {s: VehicleTrack(s, frame) for s in self.vehicles}
+        self.supervisors = {
+            s: AvoidanceSupervisor(self.missions[s].route, params, world) for s in self.vehicles
+        }
+        self.links = {
+            s: VehicleAvoidance(
+                conn,
+                self.vehicles[s],
+                self.supervisors[s],
+                self.clock,
+                frame,
+                obstacles=self._obstacle_source(s),
+                resume_seq=self.missions[s].resume_seq,
+            )
+            for s in self.vehicles
+        }
+        self.range_tracks = {s: RangeScanTracks(s) for s in self.vehicles}
+        self.obstacle_log: dict[str, list[list[float]]] = {}
+        self.obstacle_radii: dict[str, float] = {}
+        self.obstacle_sources: dict[str, set[str]] = {}
+        self.statustexts: dict[int, list[list]] = {s: [] for s in self.vehicles}
+        self.messages_handled = 0
+        self.started_wall_s = time.monotonic()
+        self._last_obstacle_sample: dict[str, float] = {}
+        latest = self.vehicles[self.reference_sysid].latest.get("GLOBAL_POSITION_INT")
+        if latest is not None and not self.clock.synced:
+            self.clock.observe(latest.time_boot_ms)
+        self._dirty: set[int] = set()
+        self._planned_cache: dict[tuple[int, float], np.ndarray | None] = {}
+        self._finished = asyncio.Event()
+        self._task: asyncio.Task | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def __aenter__(self) -> FleetFlight:
+        self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def start(self) -> None:
+        if self._task is None:
+            self._stream = self.conn.messages(MESSAGE_TYPES, maxsize=20000)
+            self._task = asyncio.get_running_loop().create_task(self._loop(), name="fleet flight")
+
+    async def close(self) -> None:
+        """Stop the message loop and every vehicle's streams and pending switches."""
+        for link in self.links.values():
+            await link.close()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+            self._task = None
+            self._stream.close()
+
+    async def _loop(self) -> None:
+        async for msg in self._stream:
+            self._handle_logged(msg)
+            # Whatever arrived in the same burst is taken in before deciding, so that a burst of
+            # reports (the same obstacles heard through several vehicles) costs one check.
+            for _ in range(len(self._stream)):
+                queued = self._stream.get_nowait()
+                if queued is None:
+                    break
+                self._handle_logged(queued)
+            self.decide()
+
+    def _handle_logged(self, msg: Message) -> None:
+        try:
+            self.handle(msg)
+        except Exception:
+            log.exception("error handling %s from %d", msg.get_type(), msg.get_srcSystem())
+
+    @property
+    def all_finished(self) -> bool:
+        return all(t.finished for t in self.tracks.values())
+
+    async def wait(self, *, time_limit_s: float, wall_guard_s: float = 30.0) -> bool:
+        """Until every vehicle finished (True) or ``time_limit_s`` vehicle seconds have passed
+        since the clock's first sample (False). Also False when no reference telemetry came for
+        ``wall_guard_s`` wall seconds (the link or the vehicles are gone)."""
+        while not self.all_finished:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(0.5):
+                    await self._finished.wait()
+            if self.all_finished:
+                break
+            if self.clock.synced and self.clock.now() >= time_limit_s:
+                log.warning("time limit of %.0f vehicle seconds reached", time_limit_s)
+                return False
+            last = self.tracks[self.reference_sysid].time_s
+            if not any(v.connected for v in self.vehicles.values()) and (
+                time.monotonic() - self.started_wall_s > wall_guard_s
+            ):
+                log.warning("every vehicle is lost (last reference sample at t=%.1f s)", last)
+                return False
+        return True
+
+    async def stop_vehicles(self, action: str) -> None:
+        """Stop streaming, then ``hold``/``land`` every vehicle still flying (or
+        ``continue``: leave missions running, hold vehicles we control)."""
+        flying = [s for s, t in self.tracks.items() if not t.finished and t.airborne_seen]
+        controlled = {
+            s
+            for s, sup in self.supervisors.items()
+            if sup.phase in (Phase.AVOIDING, Phase.RESUMING)
+        }
+        for link in self.links.values():
+            await link.close()
+        targets = [s for s in flying if action != "continue" or s in controlled]
+        await asyncio.gather(
+            *(
+                self.links[s].stop_vehicle(action if action != "continue" else "hold")
+                for s in targets
+            )
+        )
+
+    # -- obstacles -----------------------------------------------------------------------------
+
+    def _obstacle_source(self, sysid: int):
+        def obstacles(now_s: float) -> tuple[Obstacles, list[str], dict[int, np.ndarray | None]]:
+            found, labels = self.tracker.obstacles(now_s)
+            if self.reflect_in is not None and len(found):
+                found, index = with_reflections(found, self.reflect_in, self.prediction_horizon_s)
+                labels = [
+                    labels[i] if k < len(labels) else f"{labels[i]} (reflected)"
+                    for k, i in enumerate(index)
+                ]
+            others = [
+                (s, t)
+                for s, t in self.tracks.items()
+                if s != sysid and t.position is not None and t.airborne
+            ]
+            if not others:
+                return found, labels, {}
+            pos = np.array([t.position_at(now_s) for _, t in others])
+            vel = np.array([t.velocity for _, t in others])
+            fleet = Obstacles(pos, vel, np.full(len(others), self.params.uav_radius))
+            futures: dict[int, np.ndarray | None] = {}
+            for k, (s, _) in enumerate(others):
+                if s > sysid:
+                    futures[len(found) + k] = None  # lower priority: it gives way to us
+                    continue
+                planned = self._planned_track(s, now_s)
+                if planned is not None:
+                    futures[len(found) + k] = planned
+            return found.concat(fleet), labels + [f"uav {s}" for s, _ in others], futures
+
+        return obstacles
+
+    def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
+        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan
+        (None while it takes off or avoids); computed once per vehicle and time."""
+        key = (sysid, now_s)
+        if key not in self._planned_cache:
+            if len(self._planned_cache) > 64:
+                self._planned_cache.clear()
+            sup = self.supervisors[sysid]
+            self._planned_cache[key] = (
+                sup.planned_track(self.params.binn.threat_horizon_s)
+                if sup.phase is Phase.FOLLOW and sup.position is not None
+                else None
+            )
+        return self._planned_cache[key]
+
+    def _record_obstacle(self, track_id: str, source: str, now_s: float) -> None:
+        self.obstacle_sources.setdefault(track_id, set()).add(source)
+        track = self.tracker.get(track_id)
+        if track is None:
+            return
+        self.obstacle_radii[track_id] = track.radius
+        last = self._last_obstacle_sample.get(track_id, -math.inf)
+        if now_s - last >= OBSTACLE_SAMPLE_S:
+            self._last_obstacle_sample[track_id] = now_s
+            self.obstacle_log.setdefault(track_id, []).append(
+                [float(now_s), *(float(v) for v in track.position_at(now_s))]
+            )
+
+    def _check_following(self) -> None:
+        self._dirty.update(s for s, sup in self.supervisors.items() if sup.phase is Phase.FOLLOW)
+
+    def decide(self) -> None:
+        """Let every vehicle with news since the last call decide (public for tests)."""
+        if not self._dirty or not self.clock.synced:
+            return
+        now = self.clock.now()
+        dirty, self._dirty = self._dirty, set()
+        for sysid in sorted(dirty):
+            try:
+                self.links[sysid].check(now)
+            except Exception:
+                log.exception("vehicle %d: error in the avoidance decision", sysid)
+
+    # -- messages ------------------------------------------------------------------------------
+
+    def handle(self, msg: Message) -> None:
+        """Take in one message (called in arrival order by the loop; public for tests)."""
+        self.messages_handled += 1
+        kind = msg.get_type()
+        src = msg.get_srcSystem()
+        if kind == "ADSB_VEHICLE":
+            if not self.clock.synced:
+                return  # no time to put on it yet
+            now = self.clock.now()
+            obs = adsb_observation(msg, self.frame, radius=self.obstacle_radius, received_s=now)
+            if obs is not None and self.tracker.update(
+                obs.track_id, obs.source, obs.time_s, obs.position, obs.velocity, obs.radius
+            ):
+                self._record_obstacle(obs.track_id, obs.source, now)
+                self._check_following()
+            return
+        track = self.tracks.get(src)
+        vehicle = self.vehicles.get(src)
+        if track is None or vehicle is None:
+            return
+        if kind == "GLOBAL_POSITION_INT":
+            if src == self.reference_sysid:
+                self.clock.observe(msg.time_boot_ms)
+            if not self.clock.synced:
+                return
+            now = self.clock.now()
+            track.on_position(msg, now)
+            sup = self.supervisors[src]
+            if track.position is not None and sup.phase is not Phase.DONE:
+                sup.observe(now, track.position, track.velocity)
+                self._dirty.add(src)
+        elif kind == "ATTITUDE":
+            if src == self.reference_sysid:
+                self.clock.observe(msg.time_boot_ms)
+            track.on_attitude(msg)
+        elif kind == "HEARTBEAT":
+            if msg.get_srcComponent() != vehicle.compid:
+                return
+            track.on_heartbeat(msg)
+            if track.finished:
+                self.supervisors[src].finish()
+                if self.all_finished:
+                    self._finished.set()
+        elif kind == "EXTENDED_SYS_STATE":
+            track.on_extended_sys_state(msg)
+        elif kind == "MISSION_ITEM_REACHED":
+            track.on_item_reached(msg)
+        elif kind == "OBSTACLE_DISTANCE":
+            if self.use_range_sensor and track.position is not None and self.clock.synced:
+                self._on_range_scan(src, msg, track)
+        elif kind == "STATUSTEXT":
+            text = (
+                msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+            )
+            text = text.rstrip("\x00")
+            kept = self.statustexts[src]
+            if len(kept) < STATUSTEXT_KEPT:
+                kept.append([round(self.clock.now(), 3), int(msg.severity), text])
+            log.info("vehicle %d says: %s", src, text)
+
+    def _on_range_scan(self, sysid: int, msg: Message, track: VehicleTrack) -> None:
+        if all(d > msg.max_distance or d < msg.min_distance for d in msg.distances):
+            return  # nothing seen (the usual case): no work
+        now = self.clock.now()
+        known, _ = self.tracker.obstacles(now)
+        known_ids = {t.track_id for t in self.tracker.tracks(now)}
+        mine = self.range_tracks[sysid]
+        own = mine.track_ids
+        keep = [i for i, tid in enumerate(sorted(known_ids)) if tid not in own]
+        centers = known.positions[keep]
+        radii = known.radii[keep]
+        others = [
+            t.position_at(now)
+            for s, t in self.tracks.items()
+            if s != sysid and t.position is not None
+        ]
+        if others:
+            centers = np.vstack([centers, np.array(others)])
+            radii = np.concatenate([radii, np.full(len(others), self.frame.units(0.5))])
+        observations = mine.observe(
+            msg,
+            position=track.position_at(now),
+            heading_rad=track.heading_rad,
+            frame=self.frame,
+            known_centers=centers,
+            known_radii=radii,
+            time_s=now,
+        )
+        changed = False
+        for obs in observations:
+            if self.tracker.update(
+                obs.track_id, obs.source, obs.time_s, obs.position, obs.velocity, obs.radius
+            ):
+                self._record_obstacle(obs.track_id, obs.source, now)
+                changed = True
+        if changed:
+            self._check_following()

@@ -1,0 +1,296 @@
+"""``companion run`` as a function: connect, discover, plan, upload, start, fly with avoidance,
+land, report.
+
+:func:`run_fleet` returns the exit code and writes the report once the missions are uploaded
+(also when the flight is interrupted, hits its time limit or a vehicle refuses to start). Exit codes: 0 every vehicle reached its goal; 5 the
+flight ended (or hit its time limit) with some vehicle short of its goal; 2 bad input (scenario,
+options, a vehicle not at its planned start, a mission that breaks the constraints); 3 a vehicle
+refused (an upload or a command); 4 no vehicle, no HOME_POSITION, or a vehicle stopped
+answering; 130 / 143 interrupted by SIGINT / SIGTERM.
+
+On SIGINT / SIGTERM, and when the time limit passes, the vehicles still flying are stopped as
+``on_exit`` says: ``hold`` (default; PX4 Hold / ArduPilot LOITER: nobody watches the obstacles
+any more, so nobody flies on), ``land`` (land where they are), or ``continue`` (missions keep
+running; only vehicles under the companion's control are put on hold). Then the report is
+written and the process exits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.avoidance import AvoidanceParams
+from companion.connection import MavlinkConnection
+from companion.fleet_flight import FleetFlight
+from companion.fleet_setup import (
+    DEFAULT_THREAT_BUFFER,
+    build_missions,
+    discover_fleet,
+    plan_fleet,
+    start_all,
+    upload_all,
+)
+from companion.flight_log import fleet_report, write_report
+from companion.local_frame import LocalFrame
+from companion.plan_mission import MissionOptions
+from mission.binn import BinnParams
+from mission.cli import CommandError
+from mission.commands.link import EXIT_BAD_INPUT
+from mission.flight import world_of
+from mission.scenario import Scenario, load_scenario
+
+log = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_NOT_REACHED = 5
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+ON_EXIT_ACTIONS = ("hold", "land", "continue")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything ``companion run`` needs (see ``companion run --help`` for each option)."""
+
+    connect: tuple[str, ...]
+    scenario: str
+    algorithm: str = "hho-pd"
+    seed: int = 1
+    iterations: int | None = None
+    unit_m: float | None = None
+    vehicles: int | None = None
+    avoidance: bool = True
+    report: Path | None = None
+    tlog_dir: Path | None = None
+    obstacle_radius: float | None = None
+    timeout_s: float = 10.0
+    time_limit_s: float | None = None
+    on_exit: str = "hold"
+    source_system: int = 245
+    range_sensor: bool = True
+    threat_buffer: float = DEFAULT_THREAT_BUFFER
+    reflections: bool | None = None
+    binn: BinnParams = field(default_factory=BinnParams)
+    extra_meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.connect:
+            raise ValueError("give at least one --connect URL")
+        if self.on_exit not in ON_EXIT_ACTIONS:
+            raise ValueError(f"--on-exit must be one of {ON_EXIT_ACTIONS}, got {self.on_exit!r}")
+        if not (math.isfinite(self.threat_buffer) and self.threat_buffer >= 0):
+            raise ValueError(f"--threat-buffer must be >= 0, got {self.threat_buffer}")
+        for name in ("unit_m", "obstacle_radius", "time_limit_s"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
+        if not self.timeout_s > 0:
+            raise ValueError(f"--timeout must be positive, got {self.timeout_s}")
+        if self.vehicles is not None and self.vehicles < 1:
+            raise ValueError(f"--vehicles must be at least 1, got {self.vehicles}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+
+
+def default_obstacle_radius(scenario: Scenario) -> float:
+    """ADS-B reports carry no size: the largest obstacle radius of the scenario (units), or 1."""
+    return max((o.radius for o in scenario.obstacles), default=1.0)
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stdout, flush=True)
+
+
+async def run_fleet(
+    config: RunConfig,
+    *,
+    say: Callable[[str], None] = _say,
+    signals: list[int] | None = None,
+) -> int:
+    """Fly the fleet (module docstring); returns the exit code. ``signals`` collects the
+    signal that interrupted the run (set by :func:`run_command`)."""
+    scenario = load_scenario(config.scenario)
+    options = MissionOptions(unit_m=config.unit_m)
+    unit_m = options.unit_for(scenario)
+    frame = LocalFrame.of(scenario, unit_m)
+    radius = config.obstacle_radius or default_obstacle_radius(scenario)
+    wall0 = time.monotonic()
+    meta: dict[str, Any] = {
+        "scenario": scenario.name,
+        "scenario_ref": config.scenario,
+        "algorithm": config.algorithm,
+        "seed": config.seed,
+        "avoidance": config.avoidance,
+        "obstacle_radius": radius,
+        "threat_buffer": config.threat_buffer,
+        **config.extra_meta,
+    }
+    async with MavlinkConnection(
+        list(config.connect), source_system=config.source_system, tlog_dir=config.tlog_dir
+    ) as conn:
+        vehicles = await discover_fleet(conn, count=config.vehicles, timeout_s=config.timeout_s)
+        names = ", ".join(f"{v.sysid} ({v.autopilot_name})" for v in vehicles)
+        say(f"companion: {len(vehicles)} vehicle(s): {names}")
+        t0 = time.monotonic()
+        fleet_plan = await plan_fleet(
+            scenario,
+            len(vehicles),
+            algorithm=config.algorithm,
+            seed=config.seed,
+            iterations=config.iterations,
+            threat_buffer=config.threat_buffer,
+        )
+        flown_scenario = scenario.with_uav_count(len(vehicles))
+        meta["planning"] = {
+            "wall_time_s": round(time.monotonic() - t0, 3),
+            "feasible": fleet_plan.feasible,
+            "min_separation": fleet_plan.min_separation
+            if math.isfinite(fleet_plan.min_separation)
+            else None,
+        }
+        say(
+            f"companion: planned {len(fleet_plan.uavs)} UAV(s) with {config.algorithm} "
+            f"in {time.monotonic() - t0:.1f} s (feasible: {fleet_plan.feasible})"
+        )
+        missions = await build_missions(
+            conn, vehicles, fleet_plan, options, scenario=flown_scenario
+        )
+        await upload_all(conn, vehicles, missions)
+        say(f"companion: uploaded {sum(len(m.wire) for m in missions)} mission items")
+        reflect = (
+            config.reflections
+            if config.reflections is not None
+            else any(o.motion == "sweep" for o in flown_scenario.obstacles)
+        )
+        meta["reflections"] = reflect
+        params = AvoidanceParams(
+            speed=flown_scenario.uavs.speed,
+            separation=flown_scenario.uavs.separation,
+            binn=config.binn,
+            enabled=config.avoidance,
+        )
+        flight = FleetFlight(
+            conn,
+            vehicles,
+            missions,
+            frame=frame,
+            params=params,
+            world=world_of(flown_scenario),
+            obstacle_radius=radius,
+            use_range_sensor=config.range_sensor,
+            reflect_in=flown_scenario.space if reflect else None,
+        )
+        exit_code = EXIT_NOT_REACHED
+        completed = False
+        try:
+            async with flight:
+                await start_all(conn, vehicles, missions)
+                start_s = flight.clock.now()
+                say(f"companion: missions started at vehicle time {start_s:.1f} s")
+                limit = config.time_limit_s or _time_limit(missions, params.speed)
+                completed = await flight.wait(time_limit_s=start_s + limit)
+                if not completed:
+                    await flight.stop_vehicles(config.on_exit)
+        except asyncio.CancelledError:
+            meta["interrupted"] = True
+            exit_code = EXIT_SIGINT if signals and signals[-1] == signal.SIGINT else EXIT_SIGTERM
+            with contextlib.suppress(BaseException):
+                await asyncio.shield(flight.stop_vehicles(config.on_exit))
+            raise
+        finally:
+            meta.setdefault("interrupted", False)
+            meta["wall_time_s"] = round(time.monotonic() - wall0, 3)
+            goal_radius = params.goal_radius
+            report = fleet_report(flight, meta=meta, goal_radius=goal_radius)
+            if not meta["interrupted"]:
+                all_reached = all(v["reached_goal"] for v in report["vehicles"])
+                exit_code = EXIT_OK if completed and all_reached else EXIT_NOT_REACHED
+            report["exit_code"] = exit_code
+            report["outcome"] = _outcome(report, completed)
+            if config.report is not None:
+                write_report(config.report, report)
+            _summary(report, say)
+    return exit_code
+
+
+def _time_limit(missions, speed: float) -> float:
+    """Default flight time limit (vehicle s): twice the slowest planned flight plus two
+    minutes (as :mod:`mission.flight`)."""
+    longest = 0.0
+    for m in missions:
+        legs = math.fsum(
+            float(((m.route[i + 1] - m.route[i]) ** 2).sum()) ** 0.5
+            for i in range(len(m.route) - 1)
+        )
+        longest = max(longest, m.departure_s + legs / speed)
+    return 2.0 * longest + 120.0
+
+
+def _outcome(report: dict[str, Any], completed: bool) -> str:
+    if report.get("interrupted"):
+        return "interrupted"
+    if not completed:
+        return "time limit"
+    reached = sum(v["reached_goal"] for v in report["vehicles"])
+    return f"{reached} of {len(report['vehicles'])} reached their goals"
+
+
+def _summary(report: dict[str, Any], say: Callable[[str], None]) -> None:
+    for v in report["vehicles"]:
+        eps = v["avoidance_episodes"]
+        say(
+            f"companion: vehicle {v['sysid']}: {'reached its goal' if v['reached_goal'] else 'did NOT reach its goal'}, "
+            f"{v['distance_m']:.1f} m flown, {len(eps)} avoidance episode(s), "
+            f"{v['setpoints_sent']} setpoints"
+        )
+    say(f"companion: {report['outcome']} (exit {report['exit_code']})")
+
+
+def run_command(make: Callable[[list[int]], Any]) -> int:
+    """Run ``make(signals)`` (a coroutine factory) with SIGINT and SIGTERM cancelling it; the
+    signal is appended to ``signals`` first. Expected failures become :class:`CommandError`
+    with their exit code (:func:`companion.mission_cli.run_cli` maps them)."""
+    from companion.fleet_setup import FleetSetupError
+    from companion.mission_cli import run_cli
+
+    received: list[int] = []
+
+    async def main() -> int:
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+
+        def on_signal(sig: int) -> None:
+            received.append(sig)
+            assert task is not None
+            task.cancel()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, on_signal, sig)
+        try:
+            return await make(received)
+        except asyncio.CancelledError:
+            code = EXIT_SIGINT if received and received[-1] == signal.SIGINT else EXIT_SIGTERM
+            raise CommandError(
+                "interrupted" if code == EXIT_SIGINT else "terminated", code
+            ) from None
+        except (FleetSetupError, ValueError) as exc:
+            if isinstance(exc, CommandError):
+                raise
+            raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    loop.remove_signal_handler(sig)
+
+    return run_cli(main)

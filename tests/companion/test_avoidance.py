@@ -1,0 +1,168 @@
+"""The avoidance supervisor's decisions, driven by a fake clock and a simple vehicle model.
+
+The model flies like an autopilot while the supervisor follows (straight to the next route
+vertex at the cruise speed) and like a position controller (gain 1/s plus the velocity
+feed-forward) towards the streamed setpoint while it avoids, so the episode's effect on the flight can be measured:
+with avoidance the vehicle keeps clear of the obstacle and rejoins its route; without, the same
+flight runs into it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision, Phase
+from mission.binn import Obstacles, StaticWorld
+from mission.scenario import Space, Threat
+
+ROUTE = np.array([[0.0, 50.0, 10.0], [40.0, 50.0, 10.0], [80.0, 50.0, 10.0], [120.0, 50.0, 10.0]])
+SPEED = 1.7
+RADIUS = 4.0
+CROSS_X = 60.0
+OBSTACLE_SPEED = 3.0
+DT = 0.05
+WORLD = StaticWorld(space=Space((150.0, 100.0, 30.0)))
+
+
+def obstacle_at(t: float) -> Obstacles:
+    """A sphere crossing the route southwards at x = 60 just when the vehicle gets there."""
+    meet = CROSS_X / SPEED
+    y = 50.0 + OBSTACLE_SPEED * (meet - t)
+    return Obstacles(
+        np.array([[CROSS_X, y, 10.0]]), np.array([[0.0, -OBSTACLE_SPEED, 0.0]]), np.array([RADIUS])
+    )
+
+
+def fly(params: AvoidanceParams, seconds: float = 90.0):
+    sup = AvoidanceSupervisor(ROUTE, params, WORLD)
+    pos = ROUTE[0].copy()
+    vel = np.zeros(3)
+    decisions = []
+    handback_at = math.inf
+    closest = math.inf
+    for k in range(round(seconds / DT)):
+        t = k * DT
+        obstacles = obstacle_at(t)
+        sup.observe(t, pos, vel)
+        decision = sup.check(t, obstacles, ["obstacle 1"])
+        if decision is not Decision.NONE:
+            decisions.append((t, decision))
+        if decision is Decision.END:
+            handback_at = t + 0.3  # the mode switch takes a moment
+        if sup.phase is Phase.RESUMING and t >= handback_at:
+            sup.handed_back(t)
+        if sup.phase in (Phase.AVOIDING, Phase.RESUMING):
+            target = sup.setpoint(t)
+            sup.record_setpoint(t, target)
+            vel = sup.setpoint_velocity(t) + (target - pos) * 1.0
+            cap = 2.5 * SPEED
+            if np.linalg.norm(vel) > cap:
+                vel *= cap / np.linalg.norm(vel)
+        elif sup.phase is not Phase.DONE:
+            to = ROUTE[sup.resume_vertex()] - pos
+            vel = to / max(np.linalg.norm(to), 1e-9) * SPEED
+        else:
+            vel = np.zeros(3)
+        pos = pos + vel * DT
+        closest = min(
+            closest, float(np.linalg.norm(pos - obstacle_at(t + DT).positions[0])) - RADIUS
+        )
+    return sup, decisions, closest, pos
+
+
+def test_a_crossing_obstacle_is_avoided_and_the_route_rejoined() -> None:
+    sup, decisions, closest, end = fly(AvoidanceParams(speed=SPEED, separation=2.0))
+    assert [d for _, d in decisions][:2] == [Decision.START, Decision.END]
+    start_t = decisions[0][0]
+    meet = CROSS_X / SPEED
+    assert start_t < meet - 3.0  # warned well before the vehicle would reach the crossing
+    assert closest > 0.5  # never touched the obstacle
+    episode = sup.episodes[0]
+    assert episode.reason == "obstacle 1" and episode.rejoined
+    assert episode.end_s is not None and episode.handback_s is not None
+    assert episode.resume_vertex in (2, 3)  # resumes beyond the crossing, never backwards
+    assert len(episode.steps) >= 2  # BINN ran once per period
+    t = np.array([row[0] for row in episode.setpoints])
+    assert np.all(np.diff(t) <= 0.05 + 1e-9)  # the stream ran at 20 Hz throughout
+    assert sup.phase is Phase.DONE and np.linalg.norm(end[:2] - ROUTE[-1, :2]) < 1.5
+
+
+def test_without_avoidance_the_same_flight_hits_the_obstacle() -> None:
+    sup, decisions, closest, _ = fly(AvoidanceParams(speed=SPEED, separation=2.0, enabled=False))
+    assert decisions == [] and sup.episodes == []
+    assert sup.threats_seen >= 1 and sup.first_threat[1] == "obstacle 1"
+    assert closest < 0.0
+
+
+@pytest.mark.parametrize("lead", [0.0, 1.0])
+def test_the_setpoint_moves_along_the_binn_step(lead: float) -> None:
+    params = AvoidanceParams(speed=SPEED, separation=2.0, setpoint_lead_s=lead)
+    sup = AvoidanceSupervisor(ROUTE, params, WORLD)
+    pos = np.array([50.0, 50.0, 10.0])
+    sup.observe(0.0, ROUTE[0], np.zeros(3))  # at the start: following
+    sup.observe(10.0, pos, np.array([SPEED, 0.0, 0.0]))
+    near = Obstacles(
+        np.array([[56.0, 54.0, 10.0]]), np.array([[0.0, -3.0, 0.0]]), np.array([RADIUS])
+    )
+    assert sup.check(10.0, near, ["o"]) is Decision.START
+    first = sup.setpoint(10.0)
+    assert np.linalg.norm(first - pos) == pytest.approx(SPEED * lead)  # a lead ahead, if any
+    velocity = sup.setpoint_velocity(10.0)
+    assert np.linalg.norm(velocity) == pytest.approx(SPEED)  # the step's feed-forward
+    later = sup.setpoint(10.5)
+    assert np.allclose(later - first, velocity * 0.5)
+    assert sup.next_update_s == pytest.approx(11.0)
+    assert sup.check(10.5, near, ["o"]) is Decision.NONE  # the next BINN update is not due
+
+
+def test_planned_track_goes_straight_to_the_next_vertex_from_off_the_route() -> None:
+    sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=2.0, separation=2.0))
+    sup.observe(0.0, ROUTE[0], np.zeros(3))
+    sup.observe(1.0, np.array([30.0, 52.0, 10.0]), np.zeros(3))
+    sup.check(1.0, Obstacles.none(), [])
+    track = sup.planned_track(12.0)
+    assert np.allclose(track[0], [0.0, 30.0, 52.0, 10.0])
+    assert np.allclose(track[1, 1:], ROUTE[1])
+    assert track[1, 0] == pytest.approx(np.hypot(10.0, 2.0) / 2.0)
+    assert track[-1, 0] == pytest.approx(12.0)  # cut at the horizon
+
+
+def test_rejoining_waits_until_the_leg_to_the_vertex_misses_the_threat_zones() -> None:
+    world = StaticWorld(threats=(Threat((35.0, 47.0, 0.0), 9.0),))
+    sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=2.0, separation=2.0), world)
+    sup.observe(0.0, ROUTE[0], np.zeros(3))
+    sup.observe(1.0, np.array([25.0, 46.0, 4.0]), np.zeros(3))
+    sup.check(1.0, Obstacles.none(), [])
+    assert not sup.rejoin_leg_clear()  # straight to (40, 50, 10) cuts the hemisphere
+    sup.observe(2.0, np.array([25.0, 52.0, 10.0]), np.zeros(3))
+    assert sup.rejoin_leg_clear()
+
+
+def test_the_supervisor_waits_for_the_take_off_and_stops_at_the_goal() -> None:
+    sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=SPEED, separation=2.0))
+    sup.observe(0.0, ROUTE[0] - [0, 0, 5.0], np.zeros(3))  # still climbing
+    assert sup.phase is Phase.WAITING
+    assert sup.check(0.0, obstacle_at(CROSS_X / SPEED), ["o"]) is Decision.NONE
+    sup.observe(1.0, ROUTE[0], np.zeros(3))
+    assert sup.phase is Phase.FOLLOW
+    for x in np.linspace(0.0, 119.5, 400):
+        sup.observe(2.0, np.array([x, 50.0, 10.0]), np.zeros(3))
+        sup.check(2.0, Obstacles.none(), [])
+    assert sup.phase is Phase.DONE
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("speed", 0.0),
+        ("setpoint_rate_hz", 10.0),
+        ("setpoint_lead_s", -1.0),
+        ("max_episode_s", math.inf),
+    ],
+)
+def test_bad_params_name_the_field(field: str, value: float) -> None:
+    kwargs = {"speed": 1.0, "separation": 2.0, field: value}
+    with pytest.raises(ValueError, match=field):
+        AvoidanceParams(**kwargs)
