@@ -14,7 +14,7 @@ It mirrors the episode logic of the offline simulation (:mod:`mission.flight`):
   at the cruise speed) comes within its radius plus the safety margin. Obstacles move at
   constant velocity, except where the caller knows their future (another vehicle of the fleet
   flying its own plan: a threat when :func:`timed_min_distance` between both planned tracks is
-  below the separation). A threat starts an episode: :attr:`Decision.START`.
+  below the separation plus ``uav_margin``). A threat starts an episode: :attr:`Decision.START`.
 - **Avoid.** Every ``binn.period_s`` the BINN step (:func:`mission.binn.binn_step`) is run from
   the vehicle's current position towards a rejoin point ``rejoin_lookahead_cells`` steps ahead on
   the route, with the route stretch up to it enhanced and the visible obstacles and the static
@@ -25,7 +25,7 @@ It mirrors the episode logic of the offline simulation (:mod:`mission.flight`):
   end of each step (PX4 and ArduPilot add a position target's velocity to their position
   controller's output, as the emulator does). ``setpoint_lead_s`` (default 0) puts the position
   ahead instead, a carrot for controllers that ignore the feed-forward.
-- **Rejoin.** An update at which the vehicle is within one step of the route, nothing
+- **Rejoin.** An update at which the vehicle is within one (local) step of the route, nothing
   threatens its planned track from there, and the straight leg the autopilot will fly to the
   next route vertex keeps out of the threat zones and above the ground
   (:meth:`AvoidanceSupervisor.rejoin_leg_clear`) ends the episode (:attr:`Decision.END` with the route
@@ -89,7 +89,11 @@ class AvoidanceParams:
 
     ``speed`` is the cruise speed, ``separation`` the distance the fleet keeps (other vehicles
     are obstacles whose reach is ``separation + uav_margin``, as in :mod:`mission.flight`).
-    ``enabled`` False only watches (threats are counted, never acted on: ``--no-avoidance``).
+    ``avoid_speed_factor``: the local steps are flown at this multiple of the cruise speed
+    (1.5: an obstacle sweeping along the route at 3 units/s must not simply overtake a UAV that
+    cruises at 1.7; multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its
+    MPC_XY_CRUISE by default, the emulator's 2.5 times). ``enabled`` False only watches (threats
+    are counted, never acted on: ``--no-avoidance``).
     """
 
     speed: float
@@ -98,11 +102,12 @@ class AvoidanceParams:
     uav_margin: float = 0.5
     rejoin_lookahead_cells: float = 3.0
     max_episode_s: float = 120.0
-    setpoint_rate_hz: float = 20.0
+    setpoint_rate_hz: float = 25.0
     setpoint_lead_s: float = 0.0
     prestream_s: float = 0.25
     start_tolerance: float = 1.0
     goal_radius: float = 1.0
+    avoid_speed_factor: float = 1.5
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -114,6 +119,7 @@ class AvoidanceParams:
             "setpoint_rate_hz",
             "start_tolerance",
             "goal_radius",
+            "avoid_speed_factor",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -131,6 +137,11 @@ class AvoidanceParams:
     def step(self) -> float:
         """Distance flown per update period (units)."""
         return self.speed * self.binn.period_s
+
+    @property
+    def local_step(self) -> float:
+        """Length of one BINN step (units): the avoidance speed times the update period."""
+        return self.speed * self.avoid_speed_factor * self.binn.period_s
 
     @property
     def uav_radius(self) -> float:
@@ -159,6 +170,14 @@ class Episode:
     takeover_s: float | None = None
     handback_s: float | None = None
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def setpoint_rate_hz(self) -> float | None:
+        """Setpoints per vehicle second over the stream (None with fewer than two)."""
+        if len(self.setpoints) < 2:
+            return None
+        span = self.setpoints[-1][0] - self.setpoints[0][0]
+        return (len(self.setpoints) - 1) / span if span > 0 else None
 
     @property
     def max_setpoint_gap_s(self) -> float:
@@ -322,7 +341,7 @@ class AvoidanceSupervisor:
         off = self._advance()
         if rejoin:
             if (
-                off <= p.step
+                off <= max(p.step, p.local_step)
                 and not self._threats(obstacles, futures).any()
                 and self.rejoin_leg_clear()
             ):
@@ -338,7 +357,7 @@ class AvoidanceSupervisor:
             obstacles.positions[mask], obstacles.velocities[mask], obstacles.radii[mask]
         )
         step = binn_step(
-            UavState(self.position, self.velocity, p.speed),
+            UavState(self.position, self.velocity, p.speed * p.avoid_speed_factor),
             nearby,
             p.binn,
             target=self.route.at(s_target),
@@ -460,9 +479,10 @@ class AvoidanceSupervisor:
                 if theirs is None:
                     mask[i] = False
                     continue
-                # Both fly plans that keep the separation: a threat only if they would not.
+                # Both fly plans: a threat when they would come within the separation plus the
+                # margin (the same reach the local steps keep from other vehicles).
                 gap = timed_min_distance(future, theirs)
-                mask[i] = bool(seen[i]) and gap < self.params.separation
+                mask[i] = bool(seen[i]) and gap < self.params.separation + self.params.uav_margin
         return mask
 
 

@@ -163,8 +163,8 @@ class VehicleAvoidance:
                 break
             self._send_setpoint(now)
             next_s += period
-            if next_s < now:
-                next_s = now + period  # fell behind: no burst of stale setpoints
+            if next_s < now - period:
+                next_s = now + period  # fell behind by more than a slot: no burst of stale ones
 
     # -- mode switches -----------------------------------------------------------------------
 

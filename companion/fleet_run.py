@@ -80,6 +80,7 @@ class RunConfig:
     range_sensor: bool = True
     threat_buffer: float = DEFAULT_THREAT_BUFFER
     reflections: bool | None = None
+    avoid_speed_factor: float = 1.5
     binn: BinnParams = field(default_factory=BinnParams)
     extra_meta: dict[str, Any] = field(default_factory=dict)
 
@@ -178,6 +179,7 @@ async def run_fleet(
             separation=flown_scenario.uavs.separation,
             binn=config.binn,
             enabled=config.avoidance,
+            avoid_speed_factor=config.avoid_speed_factor,
         )
         flight = FleetFlight(
             conn,

@@ -47,14 +47,8 @@ def _round(rows: Any, digits: int = 4) -> Any:
 
 def episode_report(episode: Episode, resume_seq: int | None) -> dict[str, Any]:
     end = episode.end_s
-    duration = (
-        end
-        if end is not None
-        else episode.setpoints[-1][0]
-        if episode.setpoints
-        else episode.start_s
-    ) - episode.start_s
     count = len(episode.setpoints)
+    rate = episode.setpoint_rate_hz
     return {
         "index": episode.index,
         "start_s": round(episode.start_s, 3),
@@ -67,7 +61,7 @@ def episode_report(episode: Episode, resume_seq: int | None) -> dict[str, Any]:
         "handback_s": None if episode.handback_s is None else round(episode.handback_s, 3),
         "setpoint_count": count,
         "max_setpoint_gap_s": round(episode.max_setpoint_gap_s, 4),
-        "setpoint_rate_hz": round(count / duration, 2) if duration > 0 else None,
+        "setpoint_rate_hz": None if rate is None else round(rate, 2),
         "setpoints": _round(episode.setpoints),
         "steps": _round(episode.steps),
         "notes": list(episode.notes),

@@ -95,6 +95,13 @@ def register_run(sub: argparse._SubParsersAction) -> None:
         help="predict obstacles at constant velocity only, even when the scenario's sweep",
     )
     p.add_argument(
+        "--avoid-speed-factor",
+        type=float,
+        default=1.5,
+        metavar="F",
+        help="fly avoidance steps at F times the cruise speed (default 1.5)",
+    )
+    p.add_argument(
         "--threat-buffer",
         type=float,
         default=1.0,
@@ -160,6 +167,7 @@ def run_command_handler(args: argparse.Namespace) -> int:
             source_system=args.source_system,
             range_sensor=not args.no_range_sensor,
             threat_buffer=args.threat_buffer,
+            avoid_speed_factor=args.avoid_speed_factor,
             reflections=False if args.no_reflections else None,
             binn=BinnParams(),
         )

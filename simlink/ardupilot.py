@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from simlink.autopilot import (
     RESULT_ACCEPTED,
     RESULT_FAILED,
@@ -162,7 +164,7 @@ class ArduPilotAutopilot(Autopilot):
         if self.mode is not Mode.OFFBOARD or self.landed or not self.armed:
             return False
         sp = self.setpoint
-        if sp is not None and not math.isnan(sp.velocity).all() and math.isnan(sp.position).all():
+        if sp is not None and not np.isnan(sp.velocity).all() and np.isnan(sp.position).all():
             self.set_timer("guided_velocity", GUIDED_VELOCITY_TIMEOUT_S)
         else:
             self.cancel_timer("guided_velocity")

@@ -108,9 +108,10 @@ def test_the_setpoint_moves_along_the_binn_step(lead: float) -> None:
     )
     assert sup.check(10.0, near, ["o"]) is Decision.START
     first = sup.setpoint(10.0)
-    assert np.linalg.norm(first - pos) == pytest.approx(SPEED * lead)  # a lead ahead, if any
+    dash = SPEED * params.avoid_speed_factor  # local steps fly faster than the cruise
+    assert np.linalg.norm(first - pos) == pytest.approx(dash * lead)  # a lead ahead, if any
     velocity = sup.setpoint_velocity(10.0)
-    assert np.linalg.norm(velocity) == pytest.approx(SPEED)  # the step's feed-forward
+    assert np.linalg.norm(velocity) == pytest.approx(dash)  # the step's feed-forward
     later = sup.setpoint(10.5)
     assert np.allclose(later - first, velocity * 0.5)
     assert sup.next_update_s == pytest.approx(11.0)
