@@ -87,8 +87,10 @@ class Decision(StrEnum):
 class AvoidanceParams:
     """How the supervisor decides; distances in units, speeds in units/s, times in seconds.
 
-    ``speed`` is the cruise speed, ``separation`` the distance the fleet keeps (other vehicles
-    are obstacles whose reach is ``separation + uav_margin``, as in :mod:`mission.flight`).
+    ``speed`` is the cruise speed, ``separation`` the distance the fleet keeps. Two vehicles on
+    their plans conflict when their planned tracks come within ``separation + uav_margin``;
+    in local steps (and when off its plan) another vehicle is a sphere whose reach is
+    ``separation + uav_avoid_margin``: wider, because both may turn within a step.
     ``avoid_speed_factor``: the local steps are flown at this multiple of the cruise speed
     (1.5: an obstacle sweeping along the route at 3 units/s must not simply overtake a UAV that
     cruises at 1.7; multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its
@@ -100,6 +102,7 @@ class AvoidanceParams:
     separation: float
     binn: BinnParams = field(default_factory=BinnParams)
     uav_margin: float = 0.5
+    uav_avoid_margin: float = 1.5
     rejoin_lookahead_cells: float = 3.0
     max_episode_s: float = 120.0
     setpoint_rate_hz: float = 25.0
@@ -124,7 +127,7 @@ class AvoidanceParams:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"AvoidanceParams.{name} must be positive, got {value!r}")
-        for name in ("uav_margin", "setpoint_lead_s", "prestream_s"):
+        for name in ("uav_margin", "uav_avoid_margin", "setpoint_lead_s", "prestream_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"AvoidanceParams.{name} must be >= 0, got {value!r}")
@@ -146,8 +149,8 @@ class AvoidanceParams:
     @property
     def uav_radius(self) -> float:
         """Radius other vehicles are given as obstacles (their reach with the step's safety
-        margin is ``separation + uav_margin``)."""
-        return max(self.separation + self.uav_margin - self.binn.safety_margin, 0.0)
+        margin is ``separation + uav_avoid_margin``)."""
+        return max(self.separation + self.uav_avoid_margin - self.binn.safety_margin, 0.0)
 
 
 @dataclass

@@ -14,7 +14,7 @@ report), and writes into ``--out``:
 
 Defaults (``DEMO_*``): PX4 personality, ``paper:dynamic-1``, 6 vehicles, ``--unit-m 5`` (the
 150 x 100 x 20 km case flown as 750 x 500 x 100 m: cruise 8.5 m/s, obstacles of radius 40 m at
-15 m/s) at ``--speedup 5``. Exit 0 when every vehicle reached its goal and the referee saw no
+15 m/s) at ``--speedup 4``. Exit 0 when every vehicle reached its goal and the referee saw no
 collision, 5 otherwise (other codes as ``companion run``).
 """
 
@@ -42,7 +42,7 @@ READY_PREFIX = "SIMLINK READY "
 DEMO_SCENARIO = "paper:dynamic-1"
 DEMO_VEHICLES = 6
 DEMO_UNIT_M = 5.0
-DEMO_SPEEDUP = 5.0
+DEMO_SPEEDUP = 4.0
 ADSB_RANGE_UNITS = 50.0
 """The emulated ADS-B receiver's range (units): beyond the supervisor's 40-unit sensor range
 plus the obstacle radius, so that every obstacle the BINN may see is reported."""

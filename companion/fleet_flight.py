@@ -16,13 +16,14 @@ message at once (no queues between a report and the decision it triggers):
 
 Every vehicle avoids the tracked obstacles and the other airborne vehicles of the fleet (spheres
 of :attr:`~companion.avoidance.AvoidanceParams.uav_radius`, at their last reported position
-extrapolated with their velocity). Whether another vehicle that flies its mission threatens is
+extrapolated with their velocity -- for a vehicle that avoids, the velocity of the setpoints
+streamed to it, its intention for the next second). Whether another vehicle that flies its mission threatens is
 judged on its planned track (its supervisor's
 :meth:`~companion.avoidance.AvoidanceSupervisor.planned_track`), which the companion knows:
 predicting it at constant velocity would raise false alarms wherever routes bend. Right of way
-follows the planner's priorities (UAV 1 planned first): only the vehicle with the higher
-system id starts an episode for a conflict between two vehicles, so two vehicles never dodge
-each other at the same time.
+follows the planner's priorities (UAV 1 planned first): between two vehicles that both fly
+their plans, only the one with the higher system id starts an episode, so they never dodge each
+other at the same time; a vehicle off its plan (avoiding) is everybody's obstacle.
 """
 
 from __future__ import annotations
@@ -65,6 +66,9 @@ MESSAGE_TYPES = (
 )
 OBSTACLE_SAMPLE_S = 0.5
 """Interval (vehicle s) of the obstacle tracks kept for the report and the plots."""
+POSITION_CHECK_S = 0.25
+"""A following vehicle re-checks for threats on its own position reports at most this often
+(vehicle s); every obstacle report still triggers a check at once."""
 STATUSTEXT_KEPT = 200
 """STATUSTEXTs kept per vehicle for the report."""
 
@@ -141,6 +145,7 @@ class FleetFlight:
         if latest is not None and not self.clock.synced:
             self.clock.observe(latest.time_boot_ms)
         self._dirty: set[int] = set()
+        self._checked: dict[int, float] = {}
         self._planned_cache: dict[tuple[int, float], np.ndarray | None] = {}
         self._finished = asyncio.Event()
         self._task: asyncio.Task | None = None
@@ -251,19 +256,27 @@ class FleetFlight:
             if not others:
                 return found, labels, {}
             pos = np.array([t.position_at(now_s) for _, t in others])
-            vel = np.array([t.velocity for _, t in others])
+            vel = np.array([self._intended_velocity(s, t, now_s) for s, t in others])
             fleet = Obstacles(pos, vel, np.full(len(others), self.params.uav_radius))
             futures: dict[int, np.ndarray | None] = {}
             for k, (s, _) in enumerate(others):
-                if s > sysid:
-                    futures[len(found) + k] = None  # lower priority: it gives way to us
-                    continue
                 planned = self._planned_track(s, now_s)
-                if planned is not None:
-                    futures[len(found) + k] = planned
+                if planned is None:
+                    continue  # off its plan (avoiding, taking off): constant velocity
+                # On its plan: a lower-priority vehicle gives way to us; we give way to a
+                # higher-priority one, judged on where its plan takes it.
+                futures[len(found) + k] = None if s > sysid else planned
             return found.concat(fleet), labels + [f"uav {s}" for s, _ in others], futures
 
         return obstacles
+
+    def _intended_velocity(self, sysid: int, track: VehicleTrack, now_s: float) -> np.ndarray:
+        """Where a vehicle is going: the velocity of the setpoints we stream to it while it
+        avoids (its next second), else the velocity it reports."""
+        sup = self.supervisors[sysid]
+        if sup.phase in (Phase.AVOIDING, Phase.RESUMING):
+            return sup.setpoint_velocity(now_s)
+        return track.velocity
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
         """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan
@@ -303,6 +316,7 @@ class FleetFlight:
         now = self.clock.now()
         dirty, self._dirty = self._dirty, set()
         for sysid in sorted(dirty):
+            self._checked[sysid] = now
             try:
                 self.links[sysid].check(now)
             except Exception:
@@ -320,9 +334,7 @@ class FleetFlight:
                 return  # no time to put on it yet
             now = self.clock.now()
             obs = adsb_observation(msg, self.frame, radius=self.obstacle_radius, received_s=now)
-            if obs is not None and self.tracker.update(
-                obs.track_id, obs.source, obs.time_s, obs.position, obs.velocity, obs.radius
-            ):
+            if obs is not None and self.tracker.observe(obs):
                 self._record_obstacle(obs.track_id, obs.source, now)
                 self._check_following()
             return
@@ -340,7 +352,10 @@ class FleetFlight:
             sup = self.supervisors[src]
             if track.position is not None and sup.phase is not Phase.DONE:
                 sup.observe(now, track.position, track.velocity)
-                self._dirty.add(src)
+                if sup.phase is not Phase.FOLLOW or now - self._checked.get(src, -1e9) >= (
+                    POSITION_CHECK_S
+                ):
+                    self._dirty.add(src)
         elif kind == "ATTITUDE":
             if src == self.reference_sysid:
                 self.clock.observe(msg.time_boot_ms)
@@ -400,9 +415,7 @@ class FleetFlight:
         )
         changed = False
         for obs in observations:
-            if self.tracker.update(
-                obs.track_id, obs.source, obs.time_s, obs.position, obs.velocity, obs.radius
-            ):
+            if self.tracker.observe(obs):
                 self._record_obstacle(obs.track_id, obs.source, now)
                 changed = True
         if changed:

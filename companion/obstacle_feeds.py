@@ -38,23 +38,11 @@ import numpy as np
 
 from companion.dialect import Message, mavlink
 from companion.local_frame import LocalFrame
+from companion.tracker import Observation
 
 ADSB_SOURCE = "adsb"
 RANGE_SOURCE = "range"
 UINT16_MAX = 65535
-
-
-@dataclass(frozen=True, eq=False)
-class Observation:
-    """One obstacle seen at ``time_s``: ``position`` (3,) units, ``velocity`` (3,) units/s,
-    ``radius`` units, reported by ``source`` under ``track_id``."""
-
-    track_id: str
-    source: str
-    time_s: float
-    position: np.ndarray
-    velocity: np.ndarray
-    radius: float
 
 
 def adsb_track_id(icao_address: int) -> str:

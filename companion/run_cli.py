@@ -122,7 +122,7 @@ def register_demo(sub: argparse._SubParsersAction) -> None:
         description=(
             "Start the built-in emulator (python -m simlink) and fly it with the companion over "
             "UDP loopback; write both reports, the tlogs and a plot of planned versus flown "
-            "tracks. Defaults: PX4, paper:dynamic-1, 6 vehicles, 5 m per unit, speed-up 5."
+            "tracks. Defaults: PX4, paper:dynamic-1, 6 vehicles, 5 m per unit, speed-up 4."
         ),
         epilog=RUN_EPILOG,
     )

@@ -28,10 +28,9 @@ DEFAULT_STALE_AFTER_S = 3.0
 
 
 @dataclass(frozen=True, eq=False)
-class Track:
-    """One obstacle as last observed: ``position`` (3,) units at ``time_s``, ``velocity`` (3,)
-    units/s, ``radius`` units; ``source`` of that observation and every ``sources`` that ever
-    reported this id."""
+class Observation:
+    """One obstacle seen at ``time_s``: ``position`` (3,) units, ``velocity`` (3,) units/s,
+    ``radius`` units, reported by ``source`` under ``track_id``."""
 
     track_id: str
     source: str
@@ -39,6 +38,13 @@ class Track:
     position: np.ndarray
     velocity: np.ndarray
     radius: float
+
+
+@dataclass(frozen=True, eq=False)
+class Track(Observation):
+    """One obstacle as last observed (the newest :class:`Observation` of its id), and every
+    ``sources`` that ever reported this id."""
+
     sources: frozenset[str] = field(default_factory=frozenset)
 
     def position_at(self, t_s: float) -> np.ndarray:
@@ -135,6 +141,12 @@ class ObstacleTracker:
         self.stats.updates += 1
         self.version += 1
         return True
+
+    def observe(self, obs: Observation) -> bool:
+        """:meth:`update` with an :class:`Observation`."""
+        return self.update(
+            obs.track_id, obs.source, obs.time_s, obs.position, obs.velocity, obs.radius
+        )
 
     def remove(self, track_id: str) -> bool:
         if self._tracks.pop(track_id, None) is None:

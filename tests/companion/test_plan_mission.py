@@ -206,3 +206,17 @@ def test_planned_uav_without_resampling_uses_waypoints():
         planned_route(S, uav, MissionOptions(resample=False)), UAV.waypoints
     )
     assert GeoPoint(1.0, 2.0, 3.0).alt_m == 3.0
+
+
+def test_the_clearance_is_waived_near_take_off_and_landing_as_the_planner_does():
+    # 1 unit above flat ground: below the 2-unit clearance. Within 5 units (horizontally) of the
+    # take-off point that is allowed, as in mission.cost; 10 units away it is not.
+    rest = planned_route(S, UAV)[1:]
+    near = np.vstack([[[10.0, 10.0, 3.0], [13.0, 10.0, 1.0], [16.0, 10.0, 3.0]], rest])
+    validate_route(S, near)
+    assert check_legs(S, near[:2], exempt_centers=near[[0, -1]]).ok.all()
+    far = near.copy()
+    far[1:3] = [[20.0, 10.0, 1.0], [23.0, 10.0, 3.0]]
+    with pytest.raises(MissionValidationError, match="below the clearance 2"):
+        validate_route(S, far)
+    assert not check_legs(S, near[:2]).ok[0]  # without exemption centres the rule is strict

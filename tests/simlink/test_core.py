@@ -218,3 +218,56 @@ def test_adsb_and_obstacle_distance_report_the_obstacles() -> None:
     hits = [d for d in od.distances if d <= od.max_distance]
     assert min(hits) == pytest.approx(200, abs=3)  # 2 m, in cm
     assert od.distances.count(od.max_distance + 1) > 36  # most of the circle is free
+
+
+def test_a_leg_is_flown_along_the_straight_line_in_3d() -> None:
+    """With a leg start, climb and horizontal motion stay in proportion (PX4 and ArduPilot fly
+    the line between waypoints); without one, the channels are independent."""
+    start = np.array([[0.0, 0.0, 10.0], [0.0, 0.0, 10.0]])
+    target = np.array([40.0, 0.0, 20.0])
+    state = State.at_rest(start)
+    cmd = Command.idle(2)
+    cmd.powered[:] = True
+    cmd.target_position[:] = target
+    cmd.speed_limit[:] = 4.0
+    cmd.track_start[0] = start[0]  # vehicle 0 flies the leg, vehicle 1 has none
+    worst = [0.0, 0.0]
+    for _ in range(600):
+        state, _ = step(state, cmd, LIMITS, 0.05, flat)
+        for i in range(2):
+            p = state.position[i]
+            off_line = abs(p[2] - (10.0 + 10.0 * p[0] / 40.0))  # height above the line at x
+            worst[i] = max(worst[i], off_line)
+    assert np.allclose(state.position, target, atol=0.1)
+    assert worst[0] < 0.3  # on the line (within the cross-track correction's lag)
+    assert worst[1] > 3.0  # climbs first, then flies level: far off the line
+
+
+def test_ardupilot_guided_follows_a_stream_of_setpoints_with_feed_forward() -> None:
+    emu = Emulator(
+        EmulatorConfig(
+            vehicles=1, autopilot="ardupilot", unit_m=1.0, endpoints={0: ["tcpin://127.0.0.1:9"]}
+        )
+    )
+    ap = emu.autopilots[0]
+    ap._send = lambda msg, route: None
+    ap.arm()
+    ap.flight.takeoff(ap.flight.position[2] + 10.0, tolerance_m=0.1)
+    for _ in range(400):
+        emu.step()
+    assert ap.request_mode_number(4) == mavlink.MAV_RESULT_ACCEPTED  # GUIDED
+    here = ap.flight.position.copy()
+    lla = emu.world.to_geodetic
+    mask = 0b0000110111000000  # position and velocity, no acceleration, no yaw
+    for k in range(40):  # 2 s of setpoints at 20 Hz moving east at 2 m/s
+        target = here + np.array([2.0 * 0.05 * k, 0.0, 0.0])
+        lat, lon, alt = lla(target)
+        msg = mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mavlink.MAV_FRAME_GLOBAL_INT, mask, round(lat * 1e7), round(lon * 1e7),
+            alt, 0.0, 2.0, 0.0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+        ap.handle(msg, (0, None))
+        emu.step()
+    assert np.allclose(emu.world.command.target_position[0], target, atol=0.01)
+    assert emu.world.command.target_velocity[0, 0] == pytest.approx(2.0)  # east, feed-forward
+    assert ap.flight.velocity[0] > 1.0  # moving with the stream, not holding the first point
