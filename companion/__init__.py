@@ -11,7 +11,13 @@ See ``docs/companion.md``.
 from companion.connection import LinkEvent, LinkStats, MavlinkConnection, NoVehicleError
 from companion.items import GeoPoint, Mission, MissionItem, from_wire, to_wire
 from companion.mission_files import read_mission_file, write_mission_file
-from companion.plan_file import MissionFileError, PlanFile, PlannedUav, load_plan_file
+from companion.plan_file import (
+    MissionFileError,
+    PlanFile,
+    PlannedUav,
+    load_plan_file,
+    plan_uav,
+)
 from companion.plan_mission import (
     MissionOptions,
     MissionValidationError,
@@ -90,6 +96,7 @@ __all__ = [
     "from_wire",
     "load_plan_file",
     "parse_url",
+    "plan_uav",
     "planned_route",
     "read_mission_file",
     "route_to_mission",

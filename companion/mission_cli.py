@@ -22,7 +22,7 @@ from companion.connection import MavlinkConnection, NoVehicleError
 from companion.dialect import mavlink
 from companion.items import GeoPoint, Mission, MissionItem, from_wire, stores_home_as_item0, to_wire
 from companion.mission_files import mission_format_for, read_mission_file, write_mission_file
-from companion.plan_file import MissionFileError, PlanFile, PlannedUav
+from companion.plan_file import MissionFileError, plan_uav
 from companion.plan_mission import (
     MissionOptions,
     MissionValidationError,
@@ -45,6 +45,7 @@ from companion.urls import LinkUrlError
 from companion.vehicle import Vehicle
 from mission.cli import CommandError
 from mission.commands.link import EXIT_BAD_INPUT, EXIT_REFUSED, EXIT_TIMEOUT
+from mission.planning import Plan, UavPlan
 from mission.scenario import Scenario, ScenarioError, load_scenario
 
 T = TypeVar("T")
@@ -150,19 +151,19 @@ class _Job:
     """One mission to upload: to vehicle ``sysid`` (None: the only one heard)."""
 
     sysid: int | None
-    uav: PlannedUav | None = None
+    uav: UavPlan | None = None
     mission: Mission | None = None
     vehicle: Vehicle | None = None
     wire: list[MissionItem] | None = None
 
 
-def _plan_jobs(plan: PlanFile, args: argparse.Namespace) -> list[_Job]:
+def _plan_jobs(plan: Plan, args: argparse.Namespace) -> list[_Job]:
     if args.uav is not None:
-        return [_Job(args.sysid if args.sysid is not None else None, plan.uav(args.uav))]
+        return [_Job(args.sysid if args.sysid is not None else None, plan_uav(plan, args.uav))]
     if args.sysid is not None:
         ids = {u.id for u in plan.uavs}
         if args.sysid in ids:
-            return [_Job(args.sysid, plan.uav(args.sysid))]
+            return [_Job(args.sysid, plan_uav(plan, args.sysid))]
         if len(plan.uavs) == 1:
             return [_Job(args.sysid, plan.uavs[0])]
         raise MissionFileError(
@@ -185,10 +186,18 @@ def _options(args: argparse.Namespace) -> MissionOptions:
 async def _upload(args: argparse.Namespace) -> int:
     loaded = read_mission_file(args.file)
     options = _options(args)
-    check_scenario: Scenario | None = load_scenario(args.scenario) if args.scenario else None
     retries = _retries(args)
     routes: dict[int, Any] = {}
-    if isinstance(loaded, PlanFile):
+    check_scenario: Scenario | None = None
+    if isinstance(loaded, Plan):
+        if args.scenario:
+            raise CommandError(
+                "--scenario applies to .plan/.waypoints files; a plan.json is checked against "
+                "the scenario it was planned in, which it carries",
+                EXIT_BAD_INPUT,
+            )
+        # The plan's own scenario (as planned: UAV count, home, terrain, threats) is used for
+        # the geodesy and for every check, never a built-in of the same name.
         scenario = loaded.scenario
         jobs = _plan_jobs(loaded, args)
         for job in jobs:
@@ -204,6 +213,7 @@ async def _upload(args: argparse.Namespace) -> int:
     else:
         if args.uav is not None:
             raise CommandError("--uav only applies to plan.json files", EXIT_BAD_INPUT)
+        check_scenario = load_scenario(args.scenario) if args.scenario else None
         scenario = check_scenario
         jobs = [_Job(args.sysid, mission=loaded)]
 

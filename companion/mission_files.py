@@ -29,7 +29,8 @@ from typing import Any
 
 from companion.dialect import mavlink
 from companion.items import LEGACY_TO_INT_FRAME, GeoPoint, Mission, MissionItem
-from companion.plan_file import MissionFileError, PlanFile, plan_from_dict
+from companion.plan_file import MissionFileError, plan_from_dict
+from mission.planning import Plan
 
 WPL_HEADER = "QGC WPL 110"
 QGC_FIRMWARE = {mavlink.MAV_AUTOPILOT_PX4: 12, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: 3}
@@ -70,8 +71,8 @@ def _float_out(value: float) -> float | None:
 # -- detection -----------------------------------------------------------------------------------
 
 
-def read_mission_file(path: str | Path) -> PlanFile | Mission:
-    """Read a plan.json (-> :class:`PlanFile`), a QGroundControl ``.plan`` or a ``QGC WPL``
+def read_mission_file(path: str | Path) -> Plan | Mission:
+    """Read a plan.json (-> :class:`mission.planning.Plan`), a QGroundControl ``.plan`` or a ``QGC WPL``
     ``.waypoints`` file (-> :class:`Mission`), recognised by content, not by name."""
     p = Path(path)
     try:
@@ -85,7 +86,7 @@ def read_mission_file(path: str | Path) -> PlanFile | Mission:
     return parse_mission_text(text, origin=str(p))
 
 
-def parse_mission_text(text: str, *, origin: str) -> PlanFile | Mission:
+def parse_mission_text(text: str, *, origin: str) -> Plan | Mission:
     """Parse mission-file ``text`` of any supported format (see :func:`read_mission_file`)."""
     stripped = text.lstrip()
     if stripped.startswith("QGC WPL"):

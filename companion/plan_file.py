@@ -1,25 +1,30 @@
-"""The ``plan.json`` written by ``mission plan``: a scenario and every UAV's planned path.
+"""The ``plan.json`` written by ``mission plan``, read with :func:`mission.planning.load_plan`.
 
-Keys read here: ``scenario`` (the full scenario as ``Scenario.to_dict()`` gives it),
-``scenario_ref``, ``algorithm``, ``seed``, and ``uavs``: a list of ``{"id": 1..N, "waypoints":
-[[x, y, z], ...] (start and goal included), "trajectory": [[x, y, z], ...] (dense, optional),
-"departure_s": s (optional)}``, all in scenario units, ENU. Other keys are ignored.
-
-This reader will give way to ``mission.planning.load_plan`` once the planner lands; it checks
-only what the companion needs and names the offending key on any problem.
+The planner's reader parses the file into a :class:`mission.planning.Plan` (the scenario the
+plan was made in, embedded in full, and one :class:`~mission.planning.UavPlan` per UAV, in
+scenario units, ENU). On top of it the companion checks what uploading needs: UAV ids are
+distinct positive integers (they are matched to MAVLink system ids), every UAV has at least two
+finite waypoints and a finite trajectory, and departures are not negative. Every problem is one
+:class:`MissionFileError` naming the file, the field and the problem.
 """
 
 from __future__ import annotations
 
-import json
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mission.scenario import Scenario, ScenarioError, scenario_from_dict
+from mission.planning import Plan, UavPlan, load_plan
+from mission.planning import plan_from_dict as planning_plan_from_dict
+from mission.scenario import ScenarioError
+
+PlanFile = Plan
+"""The companion's earlier name for a loaded plan.json (now the planner's :class:`Plan`)."""
+PlannedUav = UavPlan
+"""The companion's earlier name for one UAV's plan (now the planner's :class:`UavPlan`)."""
 
 
 class MissionFileError(ValueError):
@@ -27,112 +32,56 @@ class MissionFileError(ValueError):
     and the problem."""
 
 
-@dataclass(frozen=True)
-class PlannedUav:
-    """One UAV's plan: ``waypoints`` ``(n, 3)`` (start first, goal last) and an optional dense
-    ``trajectory`` ``(m, 3)``, in scenario units; ``departure_s`` after the mission start."""
-
-    id: int
-    waypoints: np.ndarray
-    trajectory: np.ndarray | None
-    departure_s: float = 0.0
+def plan_uav(plan: Plan, uav_id: int) -> UavPlan:
+    """The UAV ``uav_id`` of ``plan``; :class:`MissionFileError` listing the ids if absent."""
+    for u in plan.uavs:
+        if u.id == uav_id:
+            return u
+    ids = ", ".join(str(u.id) for u in plan.uavs)
+    raise MissionFileError(f"the plan has no UAV {uav_id} (UAVs: {ids})")
 
 
-@dataclass(frozen=True)
-class PlanFile:
-    """A parsed plan.json."""
-
-    scenario: Scenario
-    uavs: tuple[PlannedUav, ...]
-    scenario_ref: str = ""
-    algorithm: str = ""
-    seed: int | None = None
-
-    def uav(self, uav_id: int) -> PlannedUav:
-        for u in self.uavs:
-            if u.id == uav_id:
-                return u
-        ids = ", ".join(str(u.id) for u in self.uavs)
-        raise MissionFileError(f"the plan has no UAV {uav_id} (UAVs: {ids})")
-
-
-def _points(value: Any, where: str, origin: str, min_count: int) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise MissionFileError(f"{origin}: {where}: must be a list of [x, y, z] points") from None
-    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < min_count:
-        raise MissionFileError(
-            f"{origin}: {where}: must be a list of at least {min_count} [x, y, z] points, "
-            f"got shape {list(arr.shape)}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise MissionFileError(f"{origin}: {where}: contains NaN or infinite coordinates")
-    return arr
+def check_plan(plan: Plan, origin: str) -> Plan:
+    """Raise :class:`MissionFileError` unless ``plan`` can be turned into missions."""
+    if not plan.uavs:
+        raise MissionFileError(f"{origin}: uavs: the plan has no UAVs")
+    seen: set[int] = set()
+    for i, u in enumerate(plan.uavs):
+        where = f"{origin}: uavs[{i}]"
+        if u.id < 1:
+            raise MissionFileError(f"{where}.id: must be a positive integer, got {u.id}")
+        if u.id in seen:
+            raise MissionFileError(f"{where}.id: UAV {u.id} appears twice")
+        seen.add(u.id)
+        if len(u.waypoints) < 2:
+            raise MissionFileError(
+                f"{where}.waypoints: needs at least 2 points (start and goal), got {len(u.waypoints)}"
+            )
+        for name in ("waypoints", "trajectory"):
+            if not np.all(np.isfinite(getattr(u, name))):
+                raise MissionFileError(f"{where}.{name}: contains NaN or infinite coordinates")
+        if not (math.isfinite(u.departure_s) and u.departure_s >= 0):
+            raise MissionFileError(
+                f"{where}.departure_s: must be a number >= 0, got {u.departure_s}"
+            )
+    return plan
 
 
-def plan_from_dict(data: Mapping[str, Any], *, origin: str = "plan.json") -> PlanFile:
-    """Validate and build a :class:`PlanFile` from parsed JSON."""
-    if not isinstance(data, Mapping):
+def plan_from_dict(data: Mapping[str, Any], *, origin: str = "plan.json") -> Plan:
+    """Parse plan.json content already read as JSON (see the module docstring)."""
+    if not isinstance(data, dict):
         raise MissionFileError(f"{origin}: a plan must be a JSON object")
-    for key in ("scenario", "uavs"):
-        if key not in data:
-            raise MissionFileError(f"{origin}: missing required key {key!r}")
     try:
-        scenario = scenario_from_dict(data["scenario"], origin=f"{origin}: scenario")
+        plan = planning_plan_from_dict(data, origin=origin)
     except ScenarioError as exc:
         raise MissionFileError(str(exc)) from None
-    uavs_data = data["uavs"]
-    if not isinstance(uavs_data, list) or not uavs_data:
-        raise MissionFileError(f"{origin}: uavs: must be a non-empty list")
-    uavs = []
-    seen: set[int] = set()
-    for i, u in enumerate(uavs_data):
-        where = f"uavs[{i}]"
-        if not isinstance(u, Mapping):
-            raise MissionFileError(f"{origin}: {where}: must be an object")
-        uid = u.get("id")
-        if isinstance(uid, bool) or not isinstance(uid, int) or uid < 1:
-            raise MissionFileError(f"{origin}: {where}.id: must be a positive integer, got {uid!r}")
-        if uid in seen:
-            raise MissionFileError(f"{origin}: {where}.id: UAV {uid} appears twice")
-        seen.add(uid)
-        if "waypoints" not in u:
-            raise MissionFileError(f"{origin}: {where}.waypoints: missing")
-        waypoints = _points(u["waypoints"], f"{where}.waypoints", origin, 2)
-        trajectory = None
-        if u.get("trajectory") is not None:
-            trajectory = _points(u["trajectory"], f"{where}.trajectory", origin, 2)
-        dep = u.get("departure_s", 0.0)
-        if (
-            isinstance(dep, bool)
-            or not isinstance(dep, int | float)
-            or not np.isfinite(dep)
-            or dep < 0
-        ):
-            raise MissionFileError(
-                f"{origin}: {where}.departure_s: must be a number >= 0, got {dep!r}"
-            )
-        uavs.append(PlannedUav(uid, waypoints, trajectory, float(dep)))
-    seed = data.get("seed")
-    return PlanFile(
-        scenario=scenario,
-        uavs=tuple(uavs),
-        scenario_ref=str(data.get("scenario_ref", "")),
-        algorithm=str(data.get("algorithm", "")),
-        seed=seed if isinstance(seed, int) and not isinstance(seed, bool) else None,
-    )
+    return check_plan(plan, origin)
 
 
-def load_plan_file(path: str | Path) -> PlanFile:
-    """Read a plan.json; raises :class:`MissionFileError`."""
-    p = Path(path)
+def load_plan_file(path: str | Path) -> Plan:
+    """Read a plan.json with :func:`mission.planning.load_plan`; raises :class:`MissionFileError`."""
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MissionFileError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{p}: cannot read: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise MissionFileError(f"{p}: not valid JSON: {exc}") from None
-    return plan_from_dict(data, origin=str(p))
+        plan = load_plan(path)
+    except ScenarioError as exc:
+        raise MissionFileError(str(exc)) from None
+    return check_plan(plan, str(path))

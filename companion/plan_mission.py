@@ -31,9 +31,9 @@ import numpy as np
 
 from companion.dialect import mavlink
 from companion.items import GeoPoint, Mission, MissionItem
-from companion.plan_file import PlannedUav
 from companion.route import check_legs, resample_route
 from mission.geo import enu_to_geodetic, geodetic_to_enu
+from mission.planning import UavPlan
 from mission.scenario import Scenario
 
 ALTITUDE_FRAMES = {
@@ -95,7 +95,7 @@ class ItemPosition:
 
 
 def planned_route(
-    scenario: Scenario, uav: PlannedUav, options: MissionOptions = MissionOptions()
+    scenario: Scenario, uav: UavPlan, options: MissionOptions = MissionOptions()
 ) -> np.ndarray:
     """The ENU route (units) to fly for ``uav``: its waypoints, resampled against the
     scenario's constraints along its trajectory (see :mod:`companion.route`)."""

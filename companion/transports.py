@@ -31,6 +31,8 @@ from companion.urls import Endpoint, LinkUrlError
 PeerKey = Hashable
 MAX_TCP_WRITE_BUFFER = 1 << 20
 """Bytes queued to one TCP peer beyond which further packets to it are dropped."""
+CLOSE_WAIT_S = 1.0
+"""Longest wait in close() for the event loop to release a UDP socket."""
 
 
 class LinkOpenError(OSError):
@@ -129,6 +131,10 @@ def _resolve_bind(endpoint: Endpoint) -> tuple[str, int]:
 class _UdpProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: _UdpBase) -> None:
         self.owner = owner
+        self.closed = asyncio.Event()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed.set()
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         self.owner._received(data, addr)
@@ -141,6 +147,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 class _UdpBase(Transport):
     _transport: asyncio.DatagramTransport | None = None
+    _protocol: _UdpProtocol | None = None
 
     def _received(self, data: bytes, addr: tuple) -> None:
         self.stats.bytes_in += len(data)
@@ -171,6 +178,11 @@ class _UdpBase(Transport):
         await super().close()
         if self._transport is not None:
             self._transport.close()
+            if self._protocol is not None:
+                # asyncio closes the socket one loop iteration later; wait for it so that the
+                # port can be bound again as soon as close() returns.
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._protocol.closed.wait(), CLOSE_WAIT_S)
         self._set_state(False, "closed")
 
 
@@ -199,7 +211,7 @@ class UdpInTransport(_UdpBase):
         loop = asyncio.get_running_loop()
         family = socket.AF_INET6 if ":" in self.endpoint.host else socket.AF_INET
         try:
-            self._transport, _ = await loop.create_datagram_endpoint(
+            self._transport, self._protocol = await loop.create_datagram_endpoint(
                 lambda: _UdpProtocol(self), local_addr=_resolve_bind(self.endpoint), family=family
             )
         except OSError as exc:
@@ -224,7 +236,7 @@ class UdpOutTransport(_UdpBase):
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         try:
-            self._transport, _ = await loop.create_datagram_endpoint(
+            self._transport, self._protocol = await loop.create_datagram_endpoint(
                 lambda: _UdpProtocol(self), remote_addr=(self.endpoint.host, self.endpoint.port)
             )
         except OSError as exc:

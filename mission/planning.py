@@ -382,48 +382,54 @@ def plan_to_dict(p: Plan) -> dict[str, Any]:
 def plan_from_dict(data: dict[str, Any], *, origin: str = "<plan>") -> Plan:
     """Inverse of :func:`plan_to_dict`; raises :class:`ScenarioError` naming the bad field."""
 
-    def need(obj: dict[str, Any], key: str, where: str) -> Any:
+    def need(
+        obj: dict[str, Any], key: str, where: str, convert: Callable[[Any], Any] = _same
+    ) -> Any:
         if not isinstance(obj, dict) or key not in obj:
             raise ScenarioError(f"{origin}: {where}{key}: missing required field")
-        return obj[key]
+        try:
+            return convert(obj[key])
+        except (KeyError, TypeError, ValueError) as exc:
+            detail = f"missing key {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
+            raise ScenarioError(f"{origin}: {where}{key}: malformed: {detail}") from None
 
-    try:
-        scenario = scenario_from_dict(need(data, "scenario", ""), origin=f"{origin}: scenario")
-        uavs = []
-        for i, u in enumerate(need(data, "uavs", "")):
-            where = f"uavs[{i}]."
-            uavs.append(
-                UavPlan(
-                    id=int(need(u, "id", where)),
-                    waypoints=_points(need(u, "waypoints", where)),
-                    trajectory=_points(need(u, "trajectory", where)),
-                    times=np.asarray(need(u, "times", where), dtype=float),
-                    length=float(need(u, "length", where)),
-                    cost=float(need(u, "cost", where)),
-                    cost_terms={k: float(need(u, "cost_terms", where)[k]) for k in TERMS},
-                    feasible=bool(need(u, "feasible", where)),
-                    margins={k: _none_to_inf(need(u, "margins", where)[k]) for k in MARGINS},
-                    departure_s=float(need(u, "departure_s", where)),
-                )
+    scenario = scenario_from_dict(need(data, "scenario", ""), origin=f"{origin}: scenario")
+    uavs_data = need(data, "uavs", "")
+    if not isinstance(uavs_data, list):
+        raise ScenarioError(f"{origin}: uavs: expected a list of UAV plans")
+    uavs = []
+    for i, u in enumerate(uavs_data):
+        where = f"uavs[{i}]."
+        uavs.append(
+            UavPlan(
+                id=need(u, "id", where, int),
+                waypoints=need(u, "waypoints", where, _points),
+                trajectory=need(u, "trajectory", where, _points),
+                times=need(u, "times", where, _floats),
+                length=need(u, "length", where, float),
+                cost=need(u, "cost", where, float),
+                cost_terms=need(u, "cost_terms", where, lambda d: {k: float(d[k]) for k in TERMS}),
+                feasible=need(u, "feasible", where, bool),
+                margins=need(
+                    u, "margins", where, lambda d: {k: _none_to_inf(d[k]) for k in MARGINS}
+                ),
+                departure_s=need(u, "departure_s", where, float),
             )
-        return Plan(
-            scenario=scenario,
-            scenario_ref=str(need(data, "scenario_ref", "")),
-            algorithm=str(need(data, "algorithm", "")),
-            seed=int(need(data, "seed", "")),
-            iterations=int(need(data, "iterations", "")),
-            evaluations=int(need(data, "evaluations", "")),
-            wall_time_s=float(need(data, "wall_time_s", "")),
-            convergence=np.asarray(need(data, "convergence", ""), dtype=float),
-            min_separation=_none_to_inf(need(data, "min_separation", "")),
-            uavs=uavs,
-            population=int(data.get("population", 0)),
-            encoding=str(data.get("encoding", "axis")),
         )
-    except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, ScenarioError):
-            raise
-        raise ScenarioError(f"{origin}: malformed plan: {exc}") from None
+    return Plan(
+        scenario=scenario,
+        scenario_ref=need(data, "scenario_ref", "", str),
+        algorithm=need(data, "algorithm", "", str),
+        seed=need(data, "seed", "", int),
+        iterations=need(data, "iterations", "", int),
+        evaluations=need(data, "evaluations", "", int),
+        wall_time_s=need(data, "wall_time_s", "", float),
+        convergence=need(data, "convergence", "", _floats),
+        min_separation=need(data, "min_separation", "", _none_to_inf),
+        uavs=uavs,
+        population=need(data, "population", "", int) if "population" in data else 0,
+        encoding=need(data, "encoding", "", str) if "encoding" in data else "axis",
+    )
 
 
 def plan_json(p: Plan) -> bytes:
@@ -480,6 +486,14 @@ def _finite_or_none(v: float) -> float | None:
 
 def _none_to_inf(v: Any) -> float:
     return math.inf if v is None else float(v)
+
+
+def _same(v: Any) -> Any:
+    return v
+
+
+def _floats(v: Any) -> np.ndarray:
+    return np.asarray(v, dtype=float)
 
 
 def _points(v: Any) -> np.ndarray:

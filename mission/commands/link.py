@@ -66,7 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Upload a mission to a vehicle. FILE is a plan.json from `mission plan`, a "
         "QGroundControl .plan or a 'QGC WPL 110' .waypoints file, recognised by content. Plans "
         "are converted to take-off, waypoints and land items, resampled so that straight legs "
-        "keep the plan's constraints, and validated against the scenario before anything is sent.",
+        "keep the plan's constraints, and validated against the scenario embedded in the plan "
+        "(its home, terrain and threats) before anything is sent.",
         epilog=EPILOG,
     )
     _link_options(p)
@@ -100,7 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scenario",
         metavar="S",
-        help=".plan/.waypoints: check the mission against this scenario (built-in name or TOML) before uploading",
+        help=".plan/.waypoints: check the mission against this scenario (built-in name or TOML) "
+        "before uploading (a plan.json is always checked against the scenario it carries)",
     )
     p.set_defaults(func=_upload)
 

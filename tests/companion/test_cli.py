@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from companion import cli as companion_cli
 from companion.items import GeoPoint, MissionItem
 from companion.mission_files import read_mission_file
-from companion.plan_file import load_plan_file
+from companion.plan_file import load_plan_file, plan_uav
 from companion.plan_mission import planned_route, route_to_mission
 from mission import cli as mission_cli
 from tests.companion.peer import VehiclePeer
@@ -76,7 +76,7 @@ def test_upload_a_waypoints_file_with_the_companion_console(vehicle):
 def test_upload_a_plan_json_converts_and_validates(vehicle):
     peer, url = vehicle
     plan = load_plan_file(DATA / "golden-plan.json")
-    route = planned_route(plan.scenario, plan.uav(1))
+    route = planned_route(plan.scenario, plan_uav(plan, 1))
     peer.home = (473977420, 85455940, 488_000)
     assert (
         mission_cli.main(

@@ -19,7 +19,8 @@ from companion.mission_files import (
     waypoints_text,
     write_mission_file,
 )
-from companion.plan_file import MissionFileError, PlanFile
+from companion.plan_file import MissionFileError, plan_uav
+from mission.planning import Plan
 
 DATA = Path(__file__).parent / "data"
 REL = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -107,19 +108,19 @@ def test_format_is_detected_by_content_not_name(tmp_path):
     assert read_mission_file(disguised) == EXPECTED
     plan = tmp_path / "fleet.plan"
     plan.write_text((DATA / "golden-plan.json").read_text())
-    assert isinstance(read_mission_file(plan), PlanFile)
+    assert isinstance(read_mission_file(plan), Plan)
 
 
 def test_golden_plan_json():
     plan = read_mission_file(DATA / "golden-plan.json")
-    assert isinstance(plan, PlanFile)
+    assert isinstance(plan, Plan)
     assert plan.scenario.name == "Small test world" and plan.scenario.unit_m == 10.0
     assert plan.algorithm == "hho-pd" and plan.seed == 7
     (uav,) = plan.uavs
     assert uav.id == 1 and uav.waypoints.shape == (4, 3) and uav.trajectory.shape == (7, 3)
     np.testing.assert_array_equal(uav.waypoints[-1], [90.0, 90.0, 4.0])
     with pytest.raises(MissionFileError, match="no UAV 3"):
-        plan.uav(3)
+        plan_uav(plan, 3)
 
 
 def _edited(name: str, **changes) -> str:
@@ -176,15 +177,27 @@ WPL = (DATA / "golden.waypoints").read_text()
         (WPL.replace("\t1\n2\t", "\n2\t", 1), "expected 12 tab-separated fields, got 11"),
         (WPL.replace("\n3\t", "\n7\t"), "index 7 out of sequence"),
         (WPL.replace("20.5", "high"), "fields must be numbers"),
-        (_plan_json(uavs=[]), "uavs: must be a non-empty list"),
+        (_plan_json(uavs=[]), "uavs: the plan has no UAVs"),
+        (_plan_json(uavs={}), "uavs: expected a list of UAV plans"),
+        (_plan_json(uavs__0__times=None), r"uavs\[0\].times: missing required field"),
+        (_plan_json(uavs__0__id="one"), r"uavs\[0\].id: malformed: invalid literal"),
+        (_plan_json(uavs__0__margins={}), r"uavs\[0\].margins: malformed: missing key 'terrain'"),
+        (_plan_json(seed="x"), "seed: malformed"),
         (_plan_json(uavs__0__id=0), r"uavs\[0\].id: must be a positive integer"),
         (
             _plan_json(uavs__0__waypoints=[[1, 2, 3]]),
-            r"uavs\[0\].waypoints: must be a list of at least 2",
+            r"uavs\[0\].waypoints: needs at least 2 points",
         ),
-        (_plan_json(uavs__0__waypoints=[[1, 2], [3, 4]]), r"uavs\[0\].waypoints: must be a list"),
+        (
+            _plan_json(uavs__0__waypoints=[[1, 2], [3, 4]]),
+            r"uavs\[0\].waypoints: malformed: expected a list of \[x, y, z\] points",
+        ),
+        (
+            _plan_json(uavs=json.loads(_plan_json())["uavs"] * 2),
+            r"uavs\[1\].id: UAV 1 appears twice",
+        ),
         (_plan_json(scenario__unit_m=-1), r"scenario: unit_m: must be positive"),
-        (_plan_json(scenario=None), "missing required key 'scenario'"),
+        (_plan_json(scenario=None), "scenario: missing required field"),
     ],
 )
 def test_malformed_files_fail_with_one_clear_error(text, message):

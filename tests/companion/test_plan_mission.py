@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.items import GeoPoint
-from companion.plan_file import PlannedUav, load_plan_file
+from companion.plan_file import load_plan_file, plan_uav
 from companion.plan_mission import (
     MissionOptions,
     MissionValidationError,
@@ -28,7 +28,7 @@ from mission.geo import enu_to_geodetic
 DATA = Path(__file__).parent / "data"
 PLAN = load_plan_file(DATA / "golden-plan.json")
 S = PLAN.scenario
-UAV = PLAN.uav(1)
+UAV = plan_uav(PLAN, 1)
 
 
 def test_check_legs_finds_each_kind_of_violation():
@@ -201,8 +201,7 @@ def test_error_message_lists_a_few_problems_and_counts_the_rest():
 
 
 def test_planned_uav_without_resampling_uses_waypoints():
-    uav = PlannedUav(1, UAV.waypoints, UAV.trajectory)
     np.testing.assert_array_equal(
-        planned_route(S, uav, MissionOptions(resample=False)), UAV.waypoints
+        planned_route(S, UAV, MissionOptions(resample=False)), UAV.waypoints
     )
     assert GeoPoint(1.0, 2.0, 3.0).alt_m == 3.0
