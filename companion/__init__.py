@@ -49,6 +49,8 @@ from companion.protocols.mission import (
     MissionTransferError,
     MissionUpload,
     SetCurrentItem,
+    VerifiedUpload,
+    stored_as_sent,
 )
 from companion.streams import MessageStream, StreamClosed
 from companion.transports import Backoff, LinkOpenError
@@ -92,6 +94,7 @@ __all__ = [
     "SetCurrentItem",
     "StreamClosed",
     "Vehicle",
+    "VerifiedUpload",
     "WaitFor",
     "from_wire",
     "load_plan_file",
@@ -100,6 +103,7 @@ __all__ = [
     "planned_route",
     "read_mission_file",
     "route_to_mission",
+    "stored_as_sent",
     "to_wire",
     "validate_mission",
     "validate_route",

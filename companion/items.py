@@ -162,14 +162,19 @@ class MissionItem:
 
     @classmethod
     def from_message(cls, msg: mavlink.MAVLink_message) -> MissionItem:
-        """From a ``MISSION_ITEM_INT`` or a legacy float ``MISSION_ITEM`` (whose global frames
-        are converted to their ``_INT`` form with coordinates scaled by 1e7)."""
+        """From a ``MISSION_ITEM_INT`` or a legacy float ``MISSION_ITEM``; global frames always
+        come out in their ``_INT`` form (5, 6, 11) with degE7 coordinates.
+
+        A legacy MISSION_ITEM's float degrees are scaled by 1e7. A MISSION_ITEM_INT may carry
+        the float frame numbers (0, 3, 10): ArduPilot reports every downloaded item that way,
+        and MAVSDK uploads QGroundControl files that way; both PX4 and ArduPilot read its
+        coordinates as degE7 all the same, so only the frame number is translated."""
+        frame = LEGACY_TO_INT_FRAME.get(msg.frame, msg.frame)
         if msg.get_type() == "MISSION_ITEM":
-            frame = LEGACY_TO_INT_FRAME.get(msg.frame, msg.frame)
             scale = 1e7 if frame in GLOBAL_INT_FRAMES else 1.0
             x, y = round(msg.x * scale), round(msg.y * scale)
         else:
-            frame, x, y = msg.frame, msg.x, msg.y
+            x, y = msg.x, msg.y
         return cls(
             command=msg.command,
             frame=frame,

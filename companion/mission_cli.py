@@ -38,7 +38,7 @@ from companion.protocols.mission import (
     MissionClear,
     MissionDownload,
     MissionTransferError,
-    MissionUpload,
+    VerifiedUpload,
 )
 from companion.transports import LinkOpenError
 from companion.urls import LinkUrlError
@@ -264,12 +264,19 @@ async def _upload(args: argparse.Namespace) -> int:
             vehicle = job.vehicle
             assert vehicle is not None and job.wire is not None
             t0 = time.monotonic()
-            await conn.run(
-                MissionUpload(job.wire, conn.addressing(vehicle), retries=retries), vehicle
+            upload = VerifiedUpload(
+                job.wire,
+                conn.addressing(vehicle),
+                retries=retries,
+                skip_first=stores_home_as_item0(vehicle.autopilot),
+            )
+            await conn.run(upload, vehicle)
+            checked = (
+                " (final ack lost; confirmed by download)" if upload.verified_by_download else ""
             )
             _say(
                 f"vehicle {vehicle.sysid} ({vehicle.autopilot_name}): uploaded {len(job.wire)} mission items "
-                f"in {time.monotonic() - t0:.2f} s"
+                f"in {time.monotonic() - t0:.2f} s{checked}"
             )
     return 0
 

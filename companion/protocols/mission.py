@@ -16,6 +16,10 @@ Upload (``MISSION_COUNT`` -> vehicle requests each item -> ``MISSION_ACK``):
   first ack was lost). ``retries`` consecutive timeouts without progress fail the upload.
 - A ``MISSION_ACK`` with an error at any point fails it with :class:`MissionTransferError`
   carrying the :class:`MavMissionResult`; the vehicle keeps its old mission.
+- One case is ambiguous: the vehicle's final ACCEPTED is lost, we repeat the last item, and
+  the vehicle, whose transfer is over, answers with an error (ArduPilot: MAV_MISSION_ERROR for
+  any item outside a transfer) or not at all. The error is then marked ``unconfirmed``;
+  :class:`VerifiedUpload` downloads the mission and succeeds if the vehicle holds what was sent.
 Download (``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> we request each item -> we ack):
 - the list request is resent every ``timeout_s``; each item request every ``item_timeout_s``;
   ``retries`` consecutive timeouts fail.
@@ -29,14 +33,17 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
+from typing import Any
 
 from companion.dialect import Message, mavlink
-from companion.items import MissionItem
+from companion.items import LEGACY_TO_INT_FRAME, MissionItem
 from companion.protocols.base import Addressing, Machine, ProtocolError
 
 DEFAULT_TIMEOUT_S = 1.5
 DEFAULT_ITEM_TIMEOUT_S = 0.25
 DEFAULT_RETRIES = 10
+ALTITUDE_MATCH_M = 0.01
+"""Altitude difference (m) within which a downloaded item matches the one uploaded."""
 
 
 class MavMissionResult(enum.IntEnum):
@@ -71,7 +78,10 @@ class MissionTransferError(ProtocolError):
     """A mission upload, download or clear failed.
 
     ``result`` is the vehicle's :class:`MavMissionResult` when it refused, ``None`` when the
-    transfer timed out (then ``timed_out`` is True) or broke the protocol.
+    transfer timed out (then ``timed_out`` is True) or broke the protocol. ``unconfirmed`` (uploads
+    only): every item had been requested and sent, and only the vehicle's final ACCEPTED is in
+    doubt (it was lost, and the repeated last item was answered with an error or not at all), so
+    the vehicle may hold the new mission; :class:`VerifiedUpload` settles it by downloading.
     """
 
     def __init__(
@@ -81,10 +91,12 @@ class MissionTransferError(ProtocolError):
         *,
         result: MavMissionResult | int | None = None,
         timed_out: bool = False,
+        unconfirmed: bool = False,
     ) -> None:
         self.operation = operation
         self.result = result
         self.timed_out = timed_out
+        self.unconfirmed = unconfirmed
         if result is not None:
             name = result.name if isinstance(result, MavMissionResult) else str(result)
             text = f"mission {operation} refused by the vehicle: MAV_MISSION_{name}"
@@ -180,6 +192,19 @@ class MissionUpload(_MissionMachine):
         """Longest time without a request for a new item before the upload fails, however
         often the vehicle repeats its requests."""
         self._stall_deadline = 0.0
+        self.last_item_resent = False
+        """The last item was sent again after every item had been requested (its ack was late
+        or lost)."""
+
+    def _all_requested(self) -> bool:
+        return len(self.requested) == len(self.items)
+
+    def _timeout(self, detail: str) -> list[Message]:
+        return self._fail(
+            MissionTransferError(
+                "upload", detail, timed_out=True, unconfirmed=self._all_requested()
+            )
+        )
 
     def _count(self) -> Message:
         return mavlink.MAVLink_mission_count_message(
@@ -207,8 +232,17 @@ class MissionUpload(_MissionMachine):
         kind = msg.get_type()
         if kind == "MISSION_ACK":
             if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-                return self._refused(msg.type)
-            if len(self.requested) == len(self.items):
+                # After a repeated last item an error may only mean "no transfer in progress"
+                # (ArduPilot answers any item outside a transfer with MAV_MISSION_ERROR).
+                return self._fail(
+                    MissionTransferError(
+                        "upload",
+                        "",
+                        result=MavMissionResult.of(msg.type),
+                        unconfirmed=self.last_item_resent,
+                    )
+                )
+            if self._all_requested():
                 return self._finish(len(self.items))
             # An ACCEPTED ack before all items were requested is a stale ack of an earlier
             # transaction (or a confused peer): ignore it; timeouts bound the wait.
@@ -242,6 +276,8 @@ class MissionUpload(_MissionMachine):
         if not self._retry(now, self.timeout_s, f"request or ack after item {self._last_sent}"):
             return []
         self.deadline = min(self.deadline, self._stall_deadline)
+        if self._all_requested() and self._last_sent == len(self.items) - 1:
+            self.last_item_resent = True
         return [self._item(self._last_sent)]
 
 
@@ -327,6 +363,117 @@ class MissionDownload(_MissionMachine):
         if not self._retry(now, self.item_timeout_s, f"MISSION_ITEM_INT {seq}"):
             return []
         return [self._request(seq)]
+
+
+def stored_as_sent(
+    sent: Sequence[MissionItem], stored: Sequence[MissionItem], *, skip_first: bool = False
+) -> bool:
+    """True when a downloaded mission ``stored`` is the uploaded ``sent``, as autopilots store
+    items: same count, and per item the same command, global frame (float and ``_INT``
+    numbering alike), latitude/longitude (degE7) and altitude within 1 cm (ArduPilot keeps
+    centimetres). Parameters are not compared: autopilots keep only those a command uses.
+    ``skip_first``: ignore item 0 (ArduPilot's home, which it overwrites)."""
+    if len(sent) != len(stored):
+        return False
+    start = 1 if skip_first else 0
+    for a, b in zip(sent[start:], stored[start:], strict=True):
+        if (
+            a.command != b.command
+            or LEGACY_TO_INT_FRAME.get(a.frame, a.frame)
+            != LEGACY_TO_INT_FRAME.get(b.frame, b.frame)
+            or (a.x, a.y) != (b.x, b.y)
+            or not abs(a.z - b.z) <= ALTITUDE_MATCH_M
+        ):
+            return False
+    return True
+
+
+class VerifiedUpload(Machine[int]):
+    """:class:`MissionUpload`, and when it ends :attr:`~MissionTransferError.unconfirmed` (the
+    final ack was lost and the vehicle answered the repeated last item with an error, as
+    ArduPilot does, or not at all), a :class:`MissionDownload` that decides: if the vehicle
+    holds the items sent (:func:`stored_as_sent`) the upload succeeded, else the upload's
+    error stands. The outcome is the number of items, like MissionUpload's.
+
+    ``skip_first``: item 0 is ArduPilot's home, which the vehicle replaces with its own.
+    """
+
+    message_types = MissionUpload.message_types | MissionDownload.message_types
+
+    def __init__(
+        self,
+        items: Sequence[MissionItem],
+        addr: Addressing,
+        *,
+        skip_first: bool = False,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        item_timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        super().__init__()
+        self.upload = MissionUpload(items, addr, mission_type=mission_type, timeout_s=timeout_s,
+                                    item_timeout_s=item_timeout_s, retries=retries)  # fmt: skip
+        self._download_args = {
+            "mission_type": mission_type,
+            "timeout_s": timeout_s,
+            "item_timeout_s": item_timeout_s,
+            "retries": retries,
+        }
+        self.addr = addr
+        self.skip_first = skip_first
+        self.download: MissionDownload | None = None
+        """The checking download, if the upload ended unconfirmed."""
+        self._doubt: MissionTransferError | None = None
+
+    @property
+    def verified_by_download(self) -> bool:
+        """True when the upload's success was established by the checking download."""
+        return self.done and not self.failed and self.download is not None
+
+    def _current(self) -> Machine[Any]:
+        return self.download if self.download is not None else self.upload
+
+    def start(self, now: float) -> list[Message]:
+        out = self.upload.start(now)
+        self.deadline = self.upload.deadline
+        return out
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        cur = self._current()
+        if self.done or not cur.wants(msg):
+            return []
+        return cur.handle(msg, now) + self._settle(now)
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done:
+            return []
+        return self._current().poll(now) + self._settle(now)
+
+    def _settle(self, now: float) -> list[Message]:
+        cur = self._current()
+        if not cur.done:
+            self.deadline = cur.deadline
+            return []
+        if self.download is None:
+            try:
+                return self._finish(self.upload.outcome())
+            except MissionTransferError as exc:
+                if not exc.unconfirmed:
+                    return self._fail(exc)
+                self._doubt = exc
+            self.download = MissionDownload(self.addr, **self._download_args)
+            out = self.download.start(now)
+            self.deadline = self.download.deadline
+            return out
+        assert self._doubt is not None
+        try:
+            stored = self.download.outcome()
+        except MissionTransferError:
+            return self._fail(self._doubt)
+        if stored_as_sent(self.upload.items, stored, skip_first=self.skip_first):
+            return self._finish(len(self.upload.items))
+        return self._fail(self._doubt)
 
 
 class _Resending(_MissionMachine):

@@ -3,7 +3,9 @@
 Behaviour taken from PX4's mavlink_mission.cpp: on MISSION_COUNT it requests item 0 and
 re-requests the expected item every 250 ms; out-of-sequence items are ignored; after the last
 item it stores the mission and acks ACCEPTED; a repeated last item while idle is acked ACCEPTED
-again; it gives up after 5 s without items. A refused upload keeps the stored mission.
+again (``reack_last_item``; ArduPilot answers MAV_MISSION_ERROR instead, as it does for any item
+outside a transfer); it gives up after 5 s without items. A refused upload keeps the stored
+mission.
 Download: MISSION_COUNT on MISSION_REQUEST_LIST, MISSION_ITEM_INT for each request.
 """
 
@@ -18,9 +20,17 @@ PROTOCOL_TIMEOUT_S = 5.0
 
 
 class MissionServer:
-    def __init__(self, stored=(), *, refuse: int | None = None, sysid: int = 1) -> None:
+    def __init__(
+        self,
+        stored=(),
+        *,
+        refuse: int | None = None,
+        sysid: int = 1,
+        reack_last_item: bool = True,
+    ) -> None:
         self.stored = list(stored)
         self.refuse = refuse
+        self.reack_last_item = reack_last_item
         self.sysid = sysid
         self.state = "idle"
         self.incoming: list = []
@@ -55,7 +65,7 @@ class MissionServer:
             return [self._request(0)]
         if kind == "MISSION_ITEM_INT":
             if self.state != "getlist":
-                if msg.seq == self.just_finished_count - 1:
+                if self.reack_last_item and msg.seq == self.just_finished_count - 1:
                     return [self._ack(0)]
                 return [self._ack(mav2.MAV_MISSION_ERROR)]
             if msg.seq != self.expected:
