@@ -33,6 +33,12 @@ RELATIVE_FRAMES = frozenset(
 TERRAIN_FRAMES = frozenset(
     {mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
 )
+FLOAT_TO_INT_FRAME = {
+    mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+INT_TO_FLOAT_FRAME = {v: k for k, v in FLOAT_TO_INT_FRAME.items()}
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,12 @@ class MissionItem:
 
     def as_seq(self, seq: int, current: int = 0) -> MissionItem:
         return replace(self, seq=seq, current=current)
+
+    def reported_in(self, int_frames: bool) -> MissionItem:
+        """This item with its global frame numbered as ``_INT`` (5/6/11) or float (0/3/10)."""
+        table = FLOAT_TO_INT_FRAME if int_frames else INT_TO_FLOAT_FRAME
+        frame = table.get(self.frame, self.frame)
+        return self if frame == self.frame else replace(self, frame=frame)
 
     def _fields(self, x: float, y: float) -> tuple:
         return (

@@ -12,9 +12,15 @@ out and leaves the previous mission in place.
 
 The two personalities differ as the real autopilots do (see :class:`TransferPolicy`):
 PX4 requests items with MISSION_REQUEST_INT (falling back to MISSION_REQUEST when the client
-sends legacy MISSION_ITEMs), silently ignores out-of-order items and re-requests; ArduPilot
-requests with MISSION_REQUEST, answers an out-of-order item with MAV_MISSION_INVALID_SEQUENCE,
-serves item 0 as the home position and cancels a stalled upload with an ACK.
+sends legacy MISSION_ITEMs), silently ignores out-of-order items and re-requests, and acks a
+repeated last item again after an upload completed (its final ack may have been lost);
+ArduPilot requests with MISSION_REQUEST, answers an out-of-order item with
+MAV_MISSION_INVALID_SEQUENCE and any item outside a transfer (a repeated last item included)
+with MAV_MISSION_ERROR, serves item 0 as the home position and cancels a stalled upload with an
+ACK. Downloads report global frames as the real autopilots do: PX4 in the numbering of the
+request (``_INT`` frames 5/6 for MISSION_REQUEST_INT, float frames 0/3 for MISSION_REQUEST),
+ArduPilot always in the float numbering 0/3/10 (its ``mission_cmd_to_mavlink_int``), with
+degE7 coordinates in MISSION_ITEM_INT either way.
 """
 
 from __future__ import annotations
@@ -46,6 +52,10 @@ class TransferPolicy:
     accepted_frames: frozenset[int]
     retry_s: float
     busy_result: int
+    reack_repeated_last_item: bool
+    download_int_frames: bool | None
+    """Frame numbering of downloaded global items: True ``_INT`` (5/6/11), False float (0/3/10),
+    None that of the request message (MISSION_REQUEST_INT: ``_INT``)."""
 
     @classmethod
     def px4(cls, retry_s: float = 0.25) -> TransferPolicy:
@@ -66,6 +76,8 @@ class TransferPolicy:
             ),
             retry_s=retry_s,
             busy_result=mavlink.MAV_MISSION_ERROR,
+            reack_repeated_last_item=True,
+            download_int_frames=None,
         )
 
     @classmethod
@@ -79,6 +91,8 @@ class TransferPolicy:
             accepted_frames=frozenset(GLOBAL_FRAMES | {mavlink.MAV_FRAME_MISSION}),
             retry_s=retry_s,
             busy_result=mavlink.MAV_MISSION_DENIED,
+            reack_repeated_last_item=False,
+            download_int_frames=False,
         )
 
 
@@ -242,7 +256,11 @@ class MissionProtocol:
         mtype = int(getattr(msg, "mission_type", MISSION))
         up = self._upload
         if up is None:
-            if self._last_done == (src_sys, src_comp, int(msg.seq) + 1):
+            if self.policy.reack_repeated_last_item and self._last_done == (
+                src_sys,
+                src_comp,
+                int(msg.seq) + 1,
+            ):
                 # The client did not get our final ACK and repeated the last item (PX4 re-ACKs).
                 return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_ACCEPTED, mtype, route)]
             return [self._ack(src_sys, src_comp, mavlink.MAV_MISSION_ERROR, mtype, route)]
@@ -336,8 +354,13 @@ class MissionProtocol:
                 else mavlink.MAV_MISSION_ERROR
             )
             return [self._ack(src_sys, src_comp, code, mtype, route)]
-        item = items[seq]
-        if msg.get_type() == "MISSION_REQUEST_INT":
+        int_request = msg.get_type() == "MISSION_REQUEST_INT"
+        item = items[seq].reported_in(
+            int_request
+            if self.policy.download_int_frames is None
+            else self.policy.download_int_frames
+        )
+        if int_request:
             return [(item.to_item_int(src_sys, src_comp), route)]
         return [(item.to_item_float(src_sys, src_comp), route)]
 

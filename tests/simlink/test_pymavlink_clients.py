@@ -44,7 +44,8 @@ def test_legacy_mission_item_upload_out_of_order_and_stalled_count_keep_old_miss
         first = c.download()
         # float32 latitude of the legacy message: about 4e-6 degrees of resolution
         assert [m.x * 1e-7 for m in first] == pytest.approx([p[0] for p in pts], abs=1e-5)
-        assert all(m.frame == 3 and m.z == pytest.approx(6.0) for m in first)
+        # PX4 reports items in the frame numbering of the request (MISSION_REQUEST_INT: 6)
+        assert all(m.frame == 6 and m.z == pytest.approx(6.0) for m in first)
 
         # An out-of-order item is ignored (PX4) and the item is requested again.
         ts = c.conn.target_system
