@@ -392,4 +392,7 @@ def write_mission_file(
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise MissionFileError(f"{p}: cannot write: {exc}") from None
+    except BaseException:  # Ctrl-C or cancellation mid-write: leave no temporary file behind
+        tmp.unlink(missing_ok=True)
+        raise
     return fmt
