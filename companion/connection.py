@@ -24,17 +24,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
 from companion.protocols.base import Addressing, Machine
-from companion.streams import MessageStream
+from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
 from companion.transports import Backoff, PeerKey, Transport, make_transport
 from companion.urls import Endpoint, parse_url
@@ -149,6 +150,7 @@ class MavlinkConnection:
         self._codec_out = new_codec(source_system, source_component)
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
+        self._drivers: list[_MachineDriver[Any]] = []
         self._event_streams: list[MessageStream[LinkEvent]] = []
         self._tlogs: dict[int, TlogWriter] = {}
         self._tasks: list[asyncio.Task] = []
@@ -191,6 +193,8 @@ class MavlinkConnection:
         await self._close_transports()
         for sub in list(self._subs):
             sub.stream.close()
+        for driver in list(self._drivers):
+            driver.closed()
         for stream in list(self._event_streams):
             stream.close()
         for writer in self._tlogs.values():
@@ -271,6 +275,9 @@ class MavlinkConnection:
         for sub in self._subs:
             if sub.matches(msg, kind):
                 sub.stream.put(msg)
+        for driver in list(self._drivers):
+            if driver.sysid == sysid:
+                driver.feed(msg)
 
     def _discover(self, heartbeat: Message, now: float) -> Vehicle:
         vehicle = Vehicle(heartbeat, now)
@@ -474,19 +481,76 @@ class MavlinkConnection:
     async def run(self, machine: Machine[T], vehicle: Vehicle) -> T:
         """Drive ``machine`` against ``vehicle`` on this connection's clock until it is done;
         returns its outcome or raises its typed error. Every wait is bounded by the machine's
-        deadline."""
-        with self.messages(sysid=vehicle.sysid, maxsize=max(self.queue_size, 10000)) as stream:
-            self.send_all(machine.start(self.clock()), vehicle)
-            while not machine.done:
-                deadline = machine.deadline
-                if deadline is None:
-                    raise RuntimeError(f"{type(machine).__name__} is running without a deadline")
-                msg = await stream.get_or_none(max(0.0, deadline - self.clock()))
-                now = self.clock()
-                out: list[Message] = []
-                if msg is not None and machine.wants(msg):
-                    out += machine.handle(msg, now)
-                if not machine.done and machine.deadline is not None and now >= machine.deadline:
-                    out += machine.poll(now)
-                self.send_all(out, vehicle)
+        deadline.
+
+        Messages from the vehicle are fed to the machine in the receive callback itself, and
+        its answers are sent from there, so a reply costs no scheduling of a task (a mission
+        transfer is one round trip per item). The coroutine only wakes for the machine's
+        deadlines, when it is done, or when the connection closes."""
+        driver = _MachineDriver(self, machine, vehicle)
+        self._drivers.append(driver)
+        try:
+            return await driver.drive()
+        finally:
+            self._drivers.remove(driver)
+
+
+class _MachineDriver(Generic[T]):
+    """Runs one protocol machine for :meth:`MavlinkConnection.run`."""
+
+    def __init__(self, conn: MavlinkConnection, machine: Machine[T], vehicle: Vehicle) -> None:
+        self.conn = conn
+        self.machine = machine
+        self.vehicle = vehicle
+        self.sysid = vehicle.sysid
+        self._wake = asyncio.Event()
+        self._sleeping_until = math.inf
+        self._error: BaseException | None = None
+
+    def feed(self, msg: Message) -> None:
+        """A message from the vehicle, in the receive callback."""
+        machine = self.machine
+        if machine.done or self._error is not None or not machine.wants(msg):
+            return
+        try:
+            now = self.conn.clock()
+            out = machine.handle(msg, now)
+            if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                out += machine.poll(now)
+            self.conn.send_all(out, self.vehicle)
+        except Exception as exc:  # a broken machine must fail its run, not the receive path
+            self._error = exc
+        deadline = machine.deadline
+        if (
+            machine.done
+            or self._error is not None
+            or (deadline is not None and deadline < self._sleeping_until)
+        ):
+            self._wake.set()
+
+    def closed(self) -> None:
+        """The connection closed under the machine."""
+        if self._error is None:
+            self._error = StreamClosed("the connection closed while a protocol machine ran")
+        self._wake.set()
+
+    async def drive(self) -> T:
+        machine, conn = self.machine, self.conn
+        conn.send_all(machine.start(conn.clock()), self.vehicle)
+        while not machine.done and self._error is None:
+            deadline = machine.deadline
+            if deadline is None:
+                raise RuntimeError(f"{type(machine).__name__} is running without a deadline")
+            wait_s = deadline - conn.clock()
+            if wait_s > 0:
+                self._wake.clear()
+                self._sleeping_until = deadline
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(wait_s):
+                        await self._wake.wait()
+                self._sleeping_until = math.inf
+                continue
+            conn.send_all(machine.poll(conn.clock()), self.vehicle)
+        if self._error is not None:
+            raise self._error
         return machine.outcome()
