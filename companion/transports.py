@@ -31,8 +31,12 @@ from companion.urls import Endpoint, LinkUrlError
 PeerKey = Hashable
 MAX_TCP_WRITE_BUFFER = 1 << 20
 """Bytes queued to one TCP peer beyond which further packets to it are dropped."""
-CLOSE_WAIT_S = 1.0
-"""Longest wait in close() for the event loop to release a UDP socket."""
+UDP_RECV_BUFFER = 65535
+"""Bytes read per datagram (the largest UDP payload)."""
+MAX_DATAGRAMS_PER_READ = 64
+"""Datagrams read per wake-up of a UDP socket before other work gets its turn."""
+TCP_RECV_BUFFER = 65536
+"""Bytes read from a TCP connection at a time."""
 
 
 class LinkOpenError(OSError):
@@ -128,26 +132,57 @@ def _resolve_bind(endpoint: Endpoint) -> tuple[str, int]:
     return (endpoint.host, endpoint.port)
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: _UdpBase) -> None:
-        self.owner = owner
-        self.closed = asyncio.Event()
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        self.closed.set()
-
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
-        self.owner._received(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable and the like: the peer is not there (yet); keep going.
-        self.owner.stats.send_errors += 1
-        self.owner.stats.last_error = str(exc)
-
-
 class _UdpBase(Transport):
-    _transport: asyncio.DatagramTransport | None = None
-    _protocol: _UdpProtocol | None = None
+    """A non-blocking UDP socket read from the event loop with ``add_reader``.
+
+    asyncio's own datagram transport receives into a fresh 256 KiB buffer for every datagram,
+    which costs tens of microseconds per packet; a mission transfer is one round trip per
+    item, so this reads into one preallocated buffer instead (every datagram pending when the
+    socket becomes readable, at most ``MAX_DATAGRAMS_PER_READ`` at a time so other work is not
+    starved) and sends with plain non-blocking ``sendto``."""
+
+    _sock: socket.socket | None = None
+    _loop: asyncio.AbstractEventLoop | None = None
+
+    async def _open_socket(self, *, bind: bool) -> None:
+        loop = asyncio.get_running_loop()
+        host, port = _resolve_bind(self.endpoint)
+        what = "bind UDP port" if bind else "open UDP socket"
+        try:
+            infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+            family, kind, proto, _, address = infos[0]
+            sock = socket.socket(family, kind, proto)
+        except OSError as exc:
+            raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
+        try:
+            sock.setblocking(False)
+            if bind:
+                sock.bind(address)
+            else:
+                sock.connect(address)
+        except OSError as exc:
+            sock.close()
+            raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
+        self._sock, self._loop = sock, loop
+        self._buffer = bytearray(UDP_RECV_BUFFER)
+        self._view = memoryview(self._buffer)
+        loop.add_reader(sock.fileno(), self._read_ready)
+
+    def _read_ready(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            try:
+                n, addr = sock.recvfrom_into(self._buffer)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                # ICMP port unreachable and the like: the peer is not there (yet); keep going.
+                self.stats.send_errors += 1
+                self.stats.last_error = str(exc)
+                continue
+            self._received(bytes(self._view[:n]), addr)
 
     def _received(self, data: bytes, addr: tuple) -> None:
         self.stats.bytes_in += len(data)
@@ -159,14 +194,18 @@ class _UdpBase(Transport):
         pass
 
     def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
-        if self._transport is None or self._transport.is_closing():
+        sock = self._sock
+        if sock is None or self._closing:
             self.stats.send_dropped += 1
             return
         try:
             if addr is None:
-                self._transport.sendto(data)
+                sock.send(data)
             else:
-                self._transport.sendto(data, addr)
+                sock.sendto(data, addr)
+        except (BlockingIOError, InterruptedError):
+            self.stats.send_dropped += 1  # the socket's send buffer is full: drop, never wait
+            return
         except OSError as exc:
             self.stats.send_errors += 1
             self.stats.last_error = str(exc)
@@ -176,13 +215,11 @@ class _UdpBase(Transport):
 
     async def close(self) -> None:
         await super().close()
-        if self._transport is not None:
-            self._transport.close()
-            if self._protocol is not None:
-                # asyncio closes the socket one loop iteration later; wait for it so that the
-                # port can be bound again as soon as close() returns.
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._protocol.closed.wait(), CLOSE_WAIT_S)
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(sock.fileno())
+            sock.close()  # released at once: the port can be bound again right away
         self._set_state(False, "closed")
 
 
@@ -199,25 +236,16 @@ class UdpInTransport(_UdpBase):
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._transport is None:
+        if self._sock is None:
             return None
-        host, port = self._transport.get_extra_info("sockname")[:2]
+        host, port = self._sock.getsockname()[:2]
         return (host, port)
 
     def _note_peer(self, peer: tuple[str, int]) -> None:
         self._peers[peer] = None
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        family = socket.AF_INET6 if ":" in self.endpoint.host else socket.AF_INET
-        try:
-            self._transport, self._protocol = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=_resolve_bind(self.endpoint), family=family
-            )
-        except OSError as exc:
-            raise LinkOpenError(
-                f"{self.name}: cannot bind UDP port: {exc.strerror or exc}"
-            ) from None
+        await self._open_socket(bind=True)
         self._set_state(True, "bound")
 
     def send(self, data: bytes, peer: PeerKey | None) -> None:
@@ -234,15 +262,7 @@ class UdpOutTransport(_UdpBase):
         return [(self.endpoint.host, self.endpoint.port)]
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            self._transport, self._protocol = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), remote_addr=(self.endpoint.host, self.endpoint.port)
-            )
-        except OSError as exc:
-            raise LinkOpenError(
-                f"{self.name}: cannot open UDP socket: {exc.strerror or exc}"
-            ) from None
+        await self._open_socket(bind=False)
         self._set_state(True, "open")
 
     def _received(self, data: bytes, addr: tuple) -> None:
@@ -254,8 +274,9 @@ class UdpOutTransport(_UdpBase):
         self._sendto(data, None)
 
 
-class _StreamProtocol(asyncio.Protocol):
-    """One TCP connection; ``key`` identifies it as a peer."""
+class _StreamProtocol(asyncio.BufferedProtocol):
+    """One TCP connection; ``key`` identifies it as a peer. Reads into one preallocated buffer
+    (asyncio's plain protocols get a fresh 256 KiB buffer for every read)."""
 
     def __init__(self, owner: _TcpOwner, key: PeerKey | None = None) -> None:
         self.owner = owner
@@ -263,6 +284,8 @@ class _StreamProtocol(asyncio.Protocol):
         self.closed = asyncio.Event()
         self.key: PeerKey = key if key is not None else id(self)
         self._fixed_key = key is not None
+        self._buffer = bytearray(TCP_RECV_BUFFER)
+        self._view = memoryview(self._buffer)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
@@ -274,6 +297,12 @@ class _StreamProtocol(asyncio.Protocol):
         if peername and not self._fixed_key:
             self.key = ("tcp", peername[0], peername[1])
         self.owner._peer_up(self)
+
+    def get_buffer(self, sizehint: int) -> memoryview:
+        return self._view
+
+    def buffer_updated(self, nbytes: int) -> None:
+        self.data_received(bytes(self._view[:nbytes]))
 
     def data_received(self, data: bytes) -> None:
         self.owner.stats.bytes_in += len(data)
