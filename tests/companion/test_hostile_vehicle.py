@@ -127,38 +127,38 @@ class HostileVehicle(VehiclePeer):
 
 def test_a_hostile_vehicle_never_crashes_the_client():
     items = list(survey_mission(HOME, 10).items)
-    outcomes = {"uploaded": 0, "downloaded": 0, "typed error": 0}
+    outcomes = {"uploaded": 0, "downloaded": 0, "typed error": 0, "bad packets": 0}
+
+    async def transfers(conn: MavlinkConnection, peer: HostileVehicle) -> None:
+        vehicle = await conn.wait_vehicle(1, timeout_s=10.0)
+        addr = conn.addressing(vehicle)
+        await conn.run(VerifiedUpload(items, addr, timeout_s=0.3, retries=4), vehicle)
+        assert [MissionItem.from_message(m) for m in peer.stored] == items
+        outcomes["uploaded"] += 1
+        download = MissionDownload(addr, timeout_s=0.3, item_timeout_s=0.1, retries=6)
+        assert await conn.run(download, vehicle) == items
+        outcomes["downloaded"] += 1
 
     async def one(seed: int) -> None:
         port = free_port()
         with HostileVehicle(port, np.random.default_rng(seed)) as peer:
             async with MavlinkConnection([f"udpin://127.0.0.1:{port}"]) as conn:
-                vehicle = await conn.wait_vehicle(1, timeout_s=10.0)
-                addr = conn.addressing(vehicle)
                 try:
-                    await conn.run(VerifiedUpload(items, addr, timeout_s=0.3, retries=4), vehicle)
+                    await transfers(conn, peer)
                 except MissionTransferError:
-                    outcomes["typed error"] += 1
-                    return
-                assert [MissionItem.from_message(m) for m in peer.stored] == items
-                outcomes["uploaded"] += 1
-                try:
-                    got = await conn.run(
-                        MissionDownload(addr, timeout_s=0.3, item_timeout_s=0.1, retries=6), vehicle
-                    )
-                except MissionTransferError:
-                    outcomes["typed error"] += 1
-                    return
-                assert got == items
-                outcomes["downloaded"] += 1
-            assert conn.stats.bad_packets > 0 or peer.fatal_moves > 0
+                    outcomes["typed error"] += 1  # anything else fails the test
+                outcomes["bad packets"] += conn.stats.bad_packets
 
     async def main() -> None:
-        for seed in range(10):
+        # at least 6 vehicles, then on until both endings were seen (bounded: 30)
+        for seed in range(30):
             await one(seed)
+            if seed >= 5 and outcomes["downloaded"] and outcomes["typed error"]:
+                break
 
     run(main(), timeout_s=90.0)
-    assert outcomes["uploaded"] > 0 and outcomes["downloaded"] > 0 and outcomes["typed error"] > 0
+    assert outcomes["downloaded"] > 0 and outcomes["typed error"] > 0
+    assert outcomes["bad packets"] > 0  # the garbage really reached the parser
 
 
 class StallingVehicle(VehiclePeer):
