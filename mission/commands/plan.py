@@ -1,12 +1,14 @@
 """``mission plan``: plan a scenario's UAVs and write plan.json (and optionally its figure).
 
 Exit status: 0 when every UAV's plan is feasible, 3 when the files were written but some plan
-is infeasible (a warning names the UAVs), 2 for bad arguments or input (one line on stderr).
+is infeasible (a warning names the UAVs), 2 for bad arguments or input (one line on stderr),
+130 on Ctrl-C and 143 on SIGTERM (nothing written).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -40,6 +42,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    """SIGTERM: unwind like Ctrl-C (temporary files removed, nothing half-written)."""
+    raise SystemExit(128 + signum)
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.algorithm not in ALGORITHMS:
         raise CommandError(
             f"--algorithm: must be one of {', '.join(ALGORITHMS)}, got {args.algorithm!r}"

@@ -314,3 +314,37 @@ def test_floor_respects_the_exemption_disks():
     got = f.lookup(x, y)
     assert got[0] == pytest.approx(0.5) and got[1] == pytest.approx(0.5)  # exempt: the ground
     assert np.all(got[3:] == pytest.approx(5.5))  # five units out and beyond: full clearance
+
+
+def heightmap_scenario(tmp_path, cell=2.0):
+    """static-1 with its ground sampled every ``cell`` units into a .npy heightmap."""
+    xs = np.arange(0.0, 150.0 + cell, cell)
+    ys = np.arange(0.0, 100.0 + cell, cell)
+    heights = STATIC_1.terrain_model().height(xs[None, :], ys[:, None])
+    np.save(tmp_path / "ground.npy", heights)
+    data = copy.deepcopy(STATIC_1.to_dict())
+    data["terrain"] = {"kind": "heightmap", "file": "ground.npy", "cell": cell}
+    return scenario_from_dict(data, source_dir=tmp_path)
+
+
+def test_floor_certifies_heightmap_terrain(tmp_path):
+    s = heightmap_scenario(tmp_path)
+    c = cost_for(s)
+    floor, ground = c.floor, s.terrain_model()
+    assert floor.cell == 2.0
+    rng = np.random.default_rng(8)
+    n = 20000
+    a = rng.uniform([0, 0, 0], [150, 100, 20], (n, 3))
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    b = np.clip(a + direction * rng.uniform(0, 1.0, (n, 1)), 0, [150, 100, 20])
+    a[:, 2] = floor.lookup(a[:, 0], a[:, 1])
+    b[:, 2] = floor.lookup(b[:, 0], b[:, 1])
+    t = np.linspace(0.0, 1.0, 41)
+    pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+    clearance = pts[..., 2] - ground.height(pts[..., 0], pts[..., 1])
+    far = np.ones(pts.shape[:2], dtype=bool)
+    for centre in (c.start, c.goal):
+        far &= np.hypot(pts[..., 0] - centre[0], pts[..., 1] - centre[1]) >= 5.0
+    assert np.all(clearance >= -1e-12)
+    assert np.all(clearance[far] >= 5.0 - 1e-12)

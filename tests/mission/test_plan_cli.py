@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -192,3 +194,37 @@ def test_out_that_is_a_directory_is_refused(tmp_path: Path, capsys):
     target.mkdir()
     assert main(["plan", "--scenario", "paper:static-1", "--out", str(target), "--quiet"]) == 2
     assert "is a directory" in capsys.readouterr().err
+
+
+def test_sigterm_stops_planning_and_writes_nothing(tmp_path: Path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    args = [
+        "plan",
+        "--scenario",
+        "paper:static-1",
+        "--uavs",
+        "6",
+        "--iterations",
+        "2000",
+        "--out",
+        "p.json",
+        "--plot",
+        "p.png",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission", *args],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(2.0)  # imports done, planning under way (a six-UAV plan of 2000 iterations)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode in (143, -signal.SIGTERM), err
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

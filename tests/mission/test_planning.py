@@ -244,3 +244,11 @@ def test_loading_a_plan_keeps_the_scenario_it_was_planned_in():
     p = plan(s, seed=1, uav_count=2, iterations=3, population=5)
     assert p.scenario.uavs.count == 2 and p.scenario.obstacles == s.obstacles
     assert p.scenario_ref == s.name
+
+
+def test_planning_over_a_heightmap(tmp_path: Path):
+    from tests.mission.test_cost import heightmap_scenario
+
+    p = plan(heightmap_scenario(tmp_path), seed=3, iterations=120)
+    assert p.feasible
+    check_independently(p)
