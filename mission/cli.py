@@ -16,7 +16,11 @@ from collections.abc import Sequence
 from mission import __version__
 from mission.scenario import ScenarioError
 
-COMMAND_MODULES = ("mission.commands.scenarios", "mission.commands.plan")
+COMMAND_MODULES = (
+    "mission.commands.scenarios",
+    "mission.commands.plan",
+    "mission.commands.link",
+)
 
 EXIT_USAGE = 2
 
