@@ -223,6 +223,7 @@ class PathCost:
         length = leg.sum(axis=1)
         z = comps[2]
         zsum = (leg * (z[:, 1:] + z[:, :-1])).sum(axis=1)  # twice the integral of z ds
+        np.maximum(zsum, 0.0, out=zsum)  # only paths leaving the space go below z = 0
 
         # Margins in units, one row per constraint (climb: the worst leg's spare rise).
         margins = np.empty((6, p))

@@ -20,7 +20,8 @@ Conventions (``docs/planning.md``):
   ``R2`` (``inf`` for one UAV); the other margins are those of the path report.
 * Seeds: UAV i's optimizer uses the i-th child of ``numpy.random.SeedSequence(seed)``; if its
   best path is infeasible, it is planned again (up to ``max_attempts`` runs) from the next
-  children of that child. ``evaluations`` counts every run; ``convergence`` shows the run kept.
+  children of that child; the best run is kept. ``evaluations`` counts every run;
+  ``convergence`` shows the run kept.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from mission.cost import MARGINS, TERMS, CostParams, PathCost
+from mission.cost import MARGINS, TERMS, CostParams, PathCost, PathReport
 from mission.fleet import landing_points, spawn_points
 from mission.optim import ALGORITHMS, Termination, make_optimizer
 from mission.paths import ENCODINGS, PathEncoding, densify
@@ -47,6 +48,14 @@ from mission.tracks import TimedTrack, fleet_min_separation, min_separation
 PLAN_FORMAT = "binn-hho-plan/1"
 TRAJECTORY_SPACING = 1.0
 """Largest distance (units) between consecutive points of a plan's trajectory."""
+
+DEFAULT_OPTIMIZER_OPTIONS: dict[str, dict[str, Any]] = {
+    "hho-pd": {"dives": "stacked"},
+    "hho": {"dives": "stacked"},
+}
+"""Hyper-parameters the planner passes unless told otherwise: HHO's rapid dives are evaluated in
+the same objective call as the other moves (one call per iteration instead of two; the moves and
+the acceptance rule are the paper's, the Z candidates of every diver are evaluated)."""
 
 ProgressCallback = Callable[[int, int], object]
 """``progress(iterations_done, iterations_total)`` over all UAVs."""
@@ -83,10 +92,6 @@ class UavPlan:
     feasible: bool
     margins: dict[str, float]
     departure_s: float
-
-    def track(self, speed: float) -> TimedTrack:
-        """This flight on the plan's clock at ``speed`` units/s."""
-        return TimedTrack(self.waypoints, speed, self.departure_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,7 +169,8 @@ def plan(
         max_attempts: runs per UAV: a UAV whose best path is infeasible is planned again
             from a fresh population (seeded from its own seed), at most this many times.
         optimizer_options: hyper-parameters for :func:`mission.optim.make_optimizer`
-            (e.g. ``{"k": 6}`` or ``{"dives": "stacked"}`` for HHO-PD).
+            (e.g. ``{"k": 6}``), on top of :data:`DEFAULT_OPTIMIZER_OPTIONS` (pass
+            ``{"dives": "sequential"}`` for the paper's evaluation count).
 
     Raises:
         ValueError: an argument is invalid (the message names it).
@@ -200,13 +206,15 @@ def plan(
     starts, goals = spawn_points(scenario), landing_points(scenario)
     path_encoding = PathEncoding.for_dimension(scenario.planner.dimension, kind=encoding)
     seeds = np.random.SeedSequence(int(seed)).spawn(count)
-    optimizer = make_optimizer(algorithm, **dict(optimizer_options or {}))
+    options = dict(DEFAULT_OPTIMIZER_OPTIONS.get(algorithm, {}))
+    options.update(optimizer_options or {})
+    optimizer = make_optimizer(algorithm, **options)
     speed = scenario.uavs.speed
 
     report_progress, close_progress = _progress(progress, count, termination)
     tracks: list[TimedTrack] = []
-    reports = []
-    histories = []
+    reports: list[PathReport] = []
+    histories: list[np.ndarray] = []
     evaluations = 0
     iterations_done = 0
     started = time.perf_counter()
@@ -222,10 +230,10 @@ def plan(
                 departure_s=departure,
                 params=cost_params,
             )
-            done_before = i
+            result = None
             for attempt in range(max_attempts):
                 rng = np.random.default_rng(seeds[i] if attempt == 0 else seeds[i].spawn(1)[0])
-                result = optimizer.minimize(
+                run = optimizer.minimize(
                     cost,
                     cost.lower,
                     cost.upper,
@@ -233,11 +241,14 @@ def plan(
                     termination=termination,
                     rng=rng,
                     initial=cost.codec.initial_population(rng, population),
-                    callback=lambda done, _best, k=done_before: report_progress(k, done),
+                    callback=lambda done, _best, k=i: report_progress(k, done),
                 )
-                evaluations += result.evaluations
+                evaluations += run.evaluations
+                if result is None or run.best_cost < result.best_cost:
+                    result = run
                 if result.best_cost <= cost.feasible_cost_bound:
                     break  # feasible (every infeasible path costs more than the bound)
+            assert result is not None
             vertices = cost.codec.decode(result.best_x[None])[0]
             reports.append(cost.report(vertices))
             tracks.append(TimedTrack(vertices, speed, departure))
@@ -310,7 +321,9 @@ def _sum_histories(histories: list[np.ndarray]) -> np.ndarray:
     return total
 
 
-def _uav_plans(scenario: Scenario, tracks: list[TimedTrack], reports: list) -> list[UavPlan]:
+def _uav_plans(
+    scenario: Scenario, tracks: list[TimedTrack], reports: list[PathReport]
+) -> list[UavPlan]:
     r2 = scenario.uavs.separation
     plans = []
     for i, (track, rep) in enumerate(zip(tracks, reports, strict=True)):

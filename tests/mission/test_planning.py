@@ -252,3 +252,13 @@ def test_planning_over_a_heightmap(tmp_path: Path):
     p = plan(heightmap_scenario(tmp_path), seed=3, iterations=120)
     assert p.feasible
     check_independently(p)
+
+
+def test_an_infeasible_run_is_retried_and_the_best_run_kept():
+    once = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=1)
+    assert not once.feasible  # two iterations of four hawks: hopeless on purpose
+    again = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=3)
+    assert again.evaluations > once.evaluations  # the retries are counted
+    assert again.uavs[0].cost <= once.uavs[0].cost
+    first_attempt_only = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=1)
+    np.testing.assert_array_equal(first_attempt_only.uavs[0].waypoints, once.uavs[0].waypoints)
