@@ -9,6 +9,7 @@ Prints:
   and best final cost; then the optimizer run alone on the same objective, split into the time
   spent inside the objective and the optimizer's own steps, and the objective's time per call
   and per path;
+* six UAVs with the planner's defaults: median wall time of three plans;
 * mealpy 3's ``OriginalHHO`` minimizing the same objective one path per call (its interface),
   with the same population and epochs: median wall time, mean final cost, and the ratio of
   median wall times (mealpy / ours) measured in this process.
@@ -56,15 +57,16 @@ def bench_plan(
     ref: str, runs: int, population: int, iterations: int, dives: str
 ) -> dict[str, list[float]]:
     """``mission.planning.plan`` end to end (set-up, optimizer, report), seeds 0 .. runs-1."""
-    out: dict[str, list[float]] = {"wall_s": [], "cost": [], "feasible": []}
+    out: dict[str, list[float]] = {"wall_s": [], "cpu_s": [], "cost": [], "feasible": []}
     options = {"dives": dives}
     plan(ref, seed=1000, population=population, iterations=iterations, optimizer_options=options)
     for seed in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         p = plan(
             ref, seed=seed, population=population, iterations=iterations, optimizer_options=options
         )
         out["wall_s"].append(time.perf_counter() - t0)
+        out["cpu_s"].append(time.process_time() - c0)
         out["cost"].append(p.uavs[0].cost)
         out["feasible"].append(p.feasible)
     return out
@@ -108,7 +110,7 @@ def bench_mealpy(
         return None
     s = load_scenario(ref)
     cost = PathCost(s, s.uavs.starts()[0], s.uavs.goals()[0])
-    out: dict[str, list[float]] = {"plan_s": [], "cost": []}
+    out: dict[str, list[float]] = {"plan_s": [], "cpu_s": [], "cost": []}
     for seed in range(runs):
         problem = {
             "obj_func": lambda x: float(cost(x[None, :])[0]),
@@ -117,9 +119,10 @@ def bench_mealpy(
             "log_to": None,
         }
         model = HHO.OriginalHHO(epoch=iterations, pop_size=population)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         best = model.solve(problem, seed=seed)
         out["plan_s"].append(time.perf_counter() - t0)
+        out["cpu_s"].append(time.process_time() - c0)
         out["cost"].append(float(best.target.fitness))
     return out
 
@@ -141,7 +144,8 @@ def main() -> None:
         med = statistics.median(ours["wall_s"])
         results[dives] = (med, ours)
         print(
-            f"ours ({dives} dives) plan(): median {med * 1e3:6.1f} ms over {args.runs} runs; "
+            f"ours ({dives} dives) plan(): median {med * 1e3:6.1f} ms over {args.runs} runs "
+            f"(CPU {statistics.median(ours['cpu_s']) * 1e3:.1f} ms); "
             f"mean cost {np.mean(ours['cost']):.4f}, best {np.min(ours['cost']):.4f}, "
             f"feasible {sum(ours['feasible'])}/{args.runs}"
         )
@@ -157,6 +161,17 @@ def main() -> None:
         )
     med, ours = results["sequential"]
 
+    fleet = []
+    for seed in range(3):
+        t0 = time.perf_counter()
+        p = plan(args.scenario, seed=seed, uav_count=6, population=n, iterations=t)
+        fleet.append((time.perf_counter() - t0, p.feasible, p.min_separation))
+    print(
+        f"six UAVs (default settings): median {statistics.median(f[0] for f in fleet):.2f} s "
+        f"over 3 runs, feasible {sum(f[1] for f in fleet)}/3, closest approach "
+        f"{min(f[2] for f in fleet):.4f} (R2 = {load_scenario(args.scenario).uavs.separation})"
+    )
+
     theirs = bench_mealpy(args.scenario, args.mealpy_runs, n, t)
     if theirs is None:
         return
@@ -164,14 +179,18 @@ def main() -> None:
     bound = PathCost(s, s.uavs.starts()[0], s.uavs.goals()[0]).feasible_cost_bound
     tmed = statistics.median(theirs["plan_s"])
     print(
-        f"mealpy OriginalHHO: median {tmed * 1e3:7.1f} ms over {args.mealpy_runs} runs; "
+        f"mealpy OriginalHHO: median {tmed * 1e3:7.1f} ms over {args.mealpy_runs} runs "
+        f"(CPU {statistics.median(theirs['cpu_s']) * 1e3:.1f} ms); "
         f"mean cost {np.mean(theirs['cost']):.4f}, best {np.min(theirs['cost']):.4f}, "
         f"feasible {sum(c <= bound for c in theirs['cost'])}/{args.mealpy_runs}"
     )
+    tcpu = statistics.median(theirs["cpu_s"])
     for dives, (med, ours) in results.items():
+        cpu = statistics.median(ours["cpu_s"])
         print(
-            f"ratio mealpy / ours ({dives}): {tmed / med:.1f}x slower; mean cost "
-            f"{np.mean(theirs['cost']):.4f} (mealpy) vs {np.mean(ours['cost']):.4f} (ours)"
+            f"ratio mealpy / ours ({dives}): {tmed / med:.1f}x slower (CPU time "
+            f"{tcpu / cpu:.1f}x); mean cost {np.mean(theirs['cost']):.4f} (mealpy) vs "
+            f"{np.mean(ours['cost']):.4f} (ours)"
         )
 
 
