@@ -29,7 +29,8 @@ def plan_figure(plan: Plan) -> Figure:
     FigureCanvasAgg(fig)
     colors = [UAV_COLORS[i % len(UAV_COLORS)] for i in range(len(plan.uavs))]
 
-    ax = fig.add_subplot(1, 3, 1)
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.15, 1.15, 0.8), wspace=0.08)
+    ax = fig.add_subplot(grid[0, 0])
     levels = np.linspace(float(ground.min()), float(ground.max()), 12)
     contour = ax.contourf(xs, ys, ground, levels=levels, cmap="terrain", alpha=0.85)
     ax.contour(xs, ys, ground, levels=levels, colors="k", linewidths=0.3, alpha=0.5)
@@ -50,7 +51,7 @@ def plan_figure(plan: Plan) -> Figure:
     ax.set_title(f"{s.name}: map")
     ax.legend(loc="upper left", fontsize=7, ncols=2)
 
-    ax3 = fig.add_subplot(1, 3, 2, projection="3d")
+    ax3 = fig.add_subplot(grid[0, 1], projection="3d")
     step = max(1, round(3.0 / TERRAIN_CELL))
     gx, gy = np.meshgrid(xs[::step], ys[::step])
     ax3.plot_surface(gx, gy, ground[::step, ::step], cmap="terrain", alpha=0.55, lw=0)
@@ -61,12 +62,14 @@ def plan_figure(plan: Plan) -> Figure:
         t = u.trajectory
         ax3.plot(t[:, 0], t[:, 1], t[:, 2], color=c, lw=1.8)
     ax3.set(xlim=(0, size_x), ylim=(0, size_y), zlim=(0, size_z))
+    ax3.set_zticks([0.0, size_z / 2.0, size_z])
+    ax3.tick_params(labelsize=7)
     ax3.set(xlabel="x", ylabel="y", zlabel="z")
     ax3.set_box_aspect((size_x, size_y, 2.0 * size_z))
     ax3.view_init(elev=35, azim=-60)
     ax3.set_title("3D view")
 
-    axc = fig.add_subplot(1, 3, 3)
+    axc = fig.add_subplot(grid[0, 2])
     its = np.arange(1, len(plan.convergence) + 1)
     axc.plot(its, plan.convergence, color="C3", lw=1.6)
     axc.set(
