@@ -1,0 +1,5 @@
+"""``python -m companion.mqtt``."""
+
+from companion.mqtt.cli import main
+
+raise SystemExit(main())
