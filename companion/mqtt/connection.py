@@ -135,7 +135,7 @@ class ConnectionStats:
     """The most recent backoff delays, oldest first."""
 
 
-class _DropOldestQueue(asyncio.Queue):  # type: ignore[type-arg]
+class DropOldestQueue(asyncio.Queue):  # type: ignore[type-arg]
     """aiomqtt's incoming queue: when full, drop the oldest message instead of the newest."""
 
     def __init__(self, maxsize: int, on_drop: Callable[[], None]) -> None:
@@ -147,6 +147,31 @@ class _DropOldestQueue(asyncio.Queue):  # type: ignore[type-arg]
             self.get_nowait()
             self._on_drop()
         super().put_nowait(item)
+
+
+class _LastError(logging.Handler):
+    """Keeps paho's last error line: a TLS alert after the handshake (e.g. "certificate
+    required") is only logged by paho, and the connection attempt then merely times out."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.text = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.text = record.getMessage()
+
+
+async def stop_task(task: asyncio.Task[Any], *, timeout_s: float = 10.0) -> None:
+    """Cancel ``task`` and wait until it is done, cancelling again every 50 ms: on Python 3.11
+    ``asyncio.wait_for`` (used inside aiomqtt) can swallow a cancellation that races with the
+    awaited result, which would leave a background loop running and its TaskGroup waiting."""
+    deadline = time.monotonic() + timeout_s
+    while not task.done():
+        if time.monotonic() > deadline:
+            log.error("MQTT: task %s did not stop within %g s", task.get_name(), timeout_s)
+            return
+        task.cancel()
+        await asyncio.wait({task}, timeout=0.05)
 
 
 def _topic_levels(topic_filter: str) -> tuple[str, ...]:
@@ -215,6 +240,10 @@ class BrokerConnection:
         self.stats = ConnectionStats()
         self._rng = rng if rng is not None else np.random.default_rng()
         self._ssl = settings.ssl_context()  # fails early, naming a bad TLS file
+        self._paho_errors = _LastError()
+        self._paho_log = logging.Logger("companion.mqtt.paho", logging.WARNING)
+        self._paho_log.parent = _paho_log
+        self._paho_log.addHandler(self._paho_errors)
         self._handlers: list[tuple[str, tuple[str, ...], Handler]] = []
         self._hooks: list[ConnectHook] = []
         self._client: aiomqtt.Client | None = None
@@ -224,6 +253,7 @@ class BrokerConnection:
         self._reported_fatal: set[str] = set()
         self._handler_failed = False
         self._outage_since: float | None = None
+        self._closing = False
         self._stack: contextlib.AsyncExitStack | None = None
         self._task: asyncio.Task[None] | None = None
 
@@ -321,10 +351,11 @@ class BrokerConnection:
 
     async def _close(self, *exc_info: Any) -> bool | None:
         stack, self._stack = self._stack, None
-        if self._task is not None:
-            self._task.cancel()
+        self._closing = True
         if stack is None:
             return None
+        if self._task is not None:
+            await stop_task(self._task)
         return await stack.__aexit__(*exc_info)
 
     # --- the background task -------------------------------------------------------------
@@ -338,6 +369,10 @@ class BrokerConnection:
                 await self._session()
                 error_text = "the broker closed the connection"
             except (aiomqtt.MqttError, OSError, TimeoutError) as exc:
+                task = asyncio.current_task()
+                if self._closing or (task is not None and task.cancelling()):
+                    # aiomqtt's exit can turn our cancellation into an MqttError: stop anyway
+                    raise asyncio.CancelledError from exc
                 error_text = self._describe(exc)
                 fatal = self._fatal_error(exc)
                 if fatal is not None and first:
@@ -399,8 +434,9 @@ class BrokerConnection:
             tls_context=self._ssl,
             queue_type=self._make_queue,  # type: ignore[arg-type]
             max_queued_incoming_messages=self.queue_size,
-            logger=_paho_log,
+            logger=self._paho_log,
         )
+        self._paho_errors.text = ""
         async with contextlib.AsyncExitStack() as stack:
             async with asyncio.timeout(2.0 * self.connect_timeout_s):
                 await stack.enter_async_context(client)
@@ -425,8 +461,8 @@ class BrokerConnection:
             async for message in client.messages:
                 self._dispatch(message.topic.value, message.payload)
 
-    def _make_queue(self, maxsize: int) -> _DropOldestQueue:
-        return _DropOldestQueue(maxsize, self._count_overflow)
+    def _make_queue(self, maxsize: int) -> DropOldestQueue:
+        return DropOldestQueue(maxsize, self._count_overflow)
 
     def _count_overflow(self) -> None:
         self.stats.queue_overflow += 1
@@ -479,6 +515,8 @@ class BrokerConnection:
                 message = f"the MQTT broker {s.display_url} refused the connection: {reason} (code {code})"
             return BrokerRefusedError(message, code)
         text = str(exc)
+        if "SSL" not in text and "SSL" in self._paho_errors.text:
+            text = self._paho_errors.text.removeprefix("failed to receive on socket: ")
         if s.tls is not None and ("SSL" in text or "certificate" in text.lower() or "TLS" in text):
             return BrokerTlsError(
                 f"TLS with the MQTT broker {s.display_url} failed: {text.splitlines()[0][:200]} "

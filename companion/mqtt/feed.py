@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
-from companion.mqtt.connection import BrokerConnection
+from companion.mqtt.connection import BrokerConnection, stop_task
 from companion.mqtt.schema import (
     DEFAULT_LIMITS,
     Limits,
@@ -239,7 +239,7 @@ class TrackFeed:
         self._closing = False
         stack = contextlib.AsyncExitStack()
         group = await stack.enter_async_context(asyncio.TaskGroup())
-        group.create_task(self._expiry_loop(), name="mqtt track expiry")
+        self._expiry_task = group.create_task(self._expiry_loop(), name="mqtt track expiry")
         self._stack = stack
         return self
 
@@ -250,8 +250,8 @@ class TrackFeed:
         self._streams.clear()
         if stack is None:
             return None
-        self._wake.set()
         self._closing = True
+        await stop_task(self._expiry_task)
         return await stack.__aexit__(*exc_info)
 
     async def _expiry_loop(self) -> None:

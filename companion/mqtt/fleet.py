@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.mqtt.connection import BrokerConnection, WillMessage
+from companion.mqtt.connection import BrokerConnection, WillMessage, stop_task
 from companion.mqtt.schema import NAME, TopicLayout, encode_fleet, encode_status
 from companion.mqtt.tracks import Frame
 from mission.geo import enu_to_geodetic
@@ -131,6 +131,8 @@ class FleetPublisher:
         self._mono = monotonic
         self._states: dict[str, tuple[VehicleState, float, float]] = {}
         self._stack: contextlib.AsyncExitStack | None = None
+        self._online_for = -1
+        """``connection.stats.connects`` when we last said we are online."""
         connection.add_connect_hook(self._announce_online)
 
     def update(self, state: VehicleState) -> None:
@@ -177,6 +179,7 @@ class FleetPublisher:
         return sent
 
     async def _announce_online(self) -> None:
+        self._online_for = self.connection.stats.connects
         payload = encode_status(
             companion=self.companion_id, online=True, session=self.session, time_unix=self._wall()
         )
@@ -203,7 +206,7 @@ class FleetPublisher:
         group = await stack.enter_async_context(asyncio.TaskGroup())
         self._task = group.create_task(self._loop(), name="mqtt fleet publisher")
         self._stack = stack
-        if self.connection.connected:
+        if self.connection.connected and self._online_for != self.connection.stats.connects:
             await self._announce_online()
         return self
 
@@ -211,13 +214,16 @@ class FleetPublisher:
         stack, self._stack = self._stack, None
         if stack is None:
             return None
-        self._task.cancel()
-        result = await stack.__aexit__(*exc_info)
-        payload = encode_status(
-            companion=self.companion_id, online=False, session=self.session, time_unix=self._wall()
-        )
-        with contextlib.suppress(Exception):
+        try:
+            await stop_task(self._task)
+            return await stack.__aexit__(*exc_info)
+        finally:
+            payload = encode_status(
+                companion=self.companion_id,
+                online=False,
+                session=self.session,
+                time_unix=self._wall(),
+            )
             await self.connection.publish(
                 self.layout.status(self.companion_id), payload, qos=1, retain=True
             )
-        return result

@@ -131,3 +131,13 @@ def test_vehicle_state_validation_and_thinning():
         VehicleState("uav1", (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.5, plan[::-1])
     with pytest.raises(ValueError, match="radius"):
         VehicleState("uav1", (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.0)
+
+
+def test_the_incoming_queue_drops_its_oldest_message_when_full():
+    from companion.mqtt.connection import DropOldestQueue
+
+    dropped = []
+    q = DropOldestQueue(3, lambda: dropped.append(1))
+    for i in range(5):
+        q.put_nowait(i)
+    assert [q.get_nowait() for _ in range(3)] == [2, 3, 4] and len(dropped) == 2
