@@ -89,6 +89,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--body-radius-m", type=float, default=0.5)
     p.add_argument("--max-wall-rate-hz", type=float, default=30.0)
     p.add_argument("--transfer-timeout-s", type=float, default=5.0)
+    p.add_argument(
+        "--mqtt",
+        default=None,
+        metavar="URL",
+        help="publish ground-truth obstacle tracks to mqtt://[user:pass@]host:port/prefix (or mqtts://); "
+        "add --adsb-rate-hz 0 to have obstacles only over MQTT",
+    )
+    p.add_argument(
+        "--mqtt-rate-hz", type=float, default=5.0, help="track messages per obstacle per second"
+    )
+    p.add_argument("--mqtt-ca", default=None, metavar="FILE", help="CA file for mqtts://")
+    p.add_argument(
+        "--mqtt-insecure", action="store_true", help="mqtts:// without the host-name check"
+    )
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -119,6 +133,10 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         body_radius_m=args.body_radius_m,
         max_wall_rate_hz=args.max_wall_rate_hz,
         transfer_timeout_s=args.transfer_timeout_s,
+        mqtt_url=args.mqtt,
+        mqtt_rate_hz=args.mqtt_rate_hz,
+        mqtt_ca_file=args.mqtt_ca,
+        mqtt_insecure=args.mqtt_insecure,
     )
 
 

@@ -19,6 +19,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +35,8 @@ from simlink.autopilot import Autopilot
 from simlink.flight import Contact
 from simlink.kinematics import VehicleProfile
 from simlink.mavlink_codec import MAVLinkMessage, Packer, mavlink
+from simlink.mqtt import BrokerTarget, TruthPublisher
+from simlink.mqtt import stop as stop_mqtt
 from simlink.px4 import PX4Autopilot
 from simlink.referee import Referee
 from simlink.telemetry import Telemetry
@@ -76,6 +79,11 @@ class EmulatorConfig:
     body_radius_m: float = 0.5
     transfer_timeout_s: float = 5.0
     track_interval_s: float = 0.5
+    mqtt_url: str | None = None
+    """Publish ground-truth obstacle tracks to this broker (see :mod:`simlink.mqtt`)."""
+    mqtt_rate_hz: float = 5.0
+    mqtt_ca_file: str | None = None
+    mqtt_insecure: bool = False
 
     def __post_init__(self) -> None:
         if self.autopilot not in PERSONALITIES:
@@ -91,6 +99,7 @@ class EmulatorConfig:
             "body_radius_m",
             "transfer_timeout_s",
             "track_interval_s",
+            "mqtt_rate_hz",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -179,6 +188,19 @@ class Emulator:
         self._stopped_wall: float | None = None
         self.steps = 0
         self.dropped_packets = 0
+        self.mqtt: TruthPublisher | None = None
+        self._mqtt_task: asyncio.Task[None] | None = None
+        if config.mqtt_url is not None:
+            target = BrokerTarget.parse(
+                config.mqtt_url, ca_file=config.mqtt_ca_file, insecure=config.mqtt_insecure
+            )
+            self.mqtt = TruthPublisher(
+                self.world,
+                target,
+                rate_hz=config.mqtt_rate_hz,
+                rng=np.random.default_rng([config.seed, 0x6D717474]),
+                client_id=f"simlink-{os.getpid()}-{id(self) & 0xFFFF:04x}",
+            )
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -190,6 +212,8 @@ class Emulator:
         await self.stop()
 
     async def start(self) -> None:
+        if self.mqtt is not None:
+            await self.mqtt.check()
         try:
             for i, specs in enumerate(self.specs):
                 for j, spec in enumerate(specs):
@@ -201,8 +225,13 @@ class Emulator:
             raise
         self._started_wall = time.monotonic()
         self._task = asyncio.create_task(self._run(), name="simlink")
+        if self.mqtt is not None:
+            self._mqtt_task = asyncio.create_task(self.mqtt.run(), name="simlink mqtt")
 
     async def stop(self) -> None:
+        if self._mqtt_task is not None:
+            await stop_mqtt(self._mqtt_task)
+            self._mqtt_task = None
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

@@ -8,7 +8,8 @@
         await conn.publish("binn-hho/obstacles/r1", b"{...}")
 
 The connection is an async context manager that owns its background task in a TaskGroup. It
-reconnects forever with exponential backoff and jitter (:class:`Backoff`), re-subscribes and runs
+reconnects forever with exponential backoff and jitter (the MAVLink link's
+:class:`companion.transports.Backoff`), re-subscribes and runs
 its connect hooks after each reconnect. Handlers run synchronously in the reader task, one
 message at a time, and must be quick; an exception in a handler is counted and logged once.
 
@@ -27,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
@@ -40,6 +40,7 @@ from aiomqtt.exceptions import MqttConnectError
 from paho.mqtt.reasoncodes import ReasonCode
 
 from companion.mqtt.settings import BrokerSettings
+from companion.transports import Backoff
 
 log = logging.getLogger("companion.mqtt")
 _paho_log = logging.getLogger("companion.mqtt.paho")
@@ -82,27 +83,6 @@ class BrokerTlsError(BrokerError):
 
 class BrokerUnavailableError(BrokerError):
     """The broker could not be reached in time (only with ``require_connection=True``)."""
-
-
-@dataclass(frozen=True)
-class Backoff:
-    """Reconnect delays: ``min(max_s, min_s * 2**attempt) * U[0.5, 1)`` seconds (attempt 0, 1, ...).
-
-    Same policy and signature as the MAVLink link's backoff.
-    """
-
-    min_s: float = 0.5
-    max_s: float = 10.0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.min_s) and self.min_s > 0):
-            raise ValueError(f"Backoff.min_s must be positive, got {self.min_s}")
-        if not (math.isfinite(self.max_s) and self.max_s >= self.min_s):
-            raise ValueError(f"Backoff.max_s must be >= min_s, got {self.max_s} < {self.min_s}")
-
-    def delay(self, attempt: int, rng: np.random.Generator) -> float:
-        base = min(self.max_s, self.min_s * 2.0 ** min(attempt, 30))
-        return base * float(rng.uniform(0.5, 1.0))
 
 
 @dataclass(frozen=True)

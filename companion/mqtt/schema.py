@@ -414,17 +414,22 @@ def check_fresh(report: TrackReport, now_unix: float, ttl_s: float) -> None:
         )
 
 
+def _expect(obj: dict[str, Any], key: str, expected: str) -> None:
+    """The string field ``key`` must equal the topic's ``expected`` level (``ID_MISMATCH``)."""
+    value = _string(obj, key)
+    if value != expected:
+        raise PayloadRejected(
+            RejectKind.ID_MISMATCH,
+            f"payload {key} {value[:80]!r} differs from the topic's {expected!r}",
+        )
+
+
 def decode_obstacle(
     track_id: str, payload: bytes, now_unix: float, limits: Limits = DEFAULT_LIMITS
 ) -> TrackReport:
     """Decode the payload received on ``P/obstacles/{track_id}`` (``track_id`` already checked)."""
     obj = _load_object(payload)
-    body_id = _string(obj, "id")
-    if body_id != track_id:
-        raise PayloadRejected(
-            RejectKind.ID_MISMATCH,
-            f"payload id {body_id[:80]!r} differs from the topic's {track_id!r}",
-        )
+    _expect(obj, "id", track_id)
     source = _string(obj, "source")
     if not NAME.fullmatch(source):
         raise PayloadRejected(
@@ -439,13 +444,8 @@ def decode_fleet(
 ) -> TrackReport:
     """Decode the payload received on ``P/fleet/{companion}/{vehicle}`` (names already checked)."""
     obj = _load_object(payload)
-    for key, expected in (("companion", companion), ("vehicle", vehicle)):
-        value = _string(obj, key)
-        if value != expected:
-            raise PayloadRejected(
-                RejectKind.ID_MISMATCH,
-                f"payload {key} {value[:80]!r} differs from the topic's {expected!r}",
-            )
+    _expect(obj, "companion", companion)
+    _expect(obj, "vehicle", vehicle)
     time_unix, frame, position, velocity, radius_m, ttl_s = _kinematics(obj, now_unix, limits)
     trajectory = _trajectory(_field(obj, "trajectory"), frame, limits)
     return TrackReport(
@@ -506,12 +506,7 @@ def _trajectory(rows: Any, frame: str, limits: Limits) -> np.ndarray:
 def decode_status(companion: str, payload: bytes) -> StatusReport:
     """Decode the payload received on ``P/status/{companion}``."""
     obj = _load_object(payload)
-    value = _string(obj, "companion")
-    if value != companion:
-        raise PayloadRejected(
-            RejectKind.ID_MISMATCH,
-            f"payload companion {value[:80]!r} differs from the topic's {companion!r}",
-        )
+    _expect(obj, "companion", companion)
     online = _field(obj, "online")
     if not isinstance(online, bool):
         raise PayloadRejected(RejectKind.WRONG_TYPE, "'online' must be true or false")
