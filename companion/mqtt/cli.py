@@ -19,14 +19,19 @@ import logging
 import os
 import signal
 import sys
-from collections.abc import Coroutine, Sequence
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from companion.mqtt.connection import Backoff, BrokerConnection, BrokerError
-from companion.mqtt.feed import TrackFeed
+from companion.mqtt.feed import FeedOptions, TrackFeed
+from companion.mqtt.schema import Limits
 from companion.mqtt.settings import BrokerSettings, BrokerUrlError, TlsOptions, parse_broker_url
+from companion.mqtt.telemetry import MqttTelemetry
 from companion.mqtt.tracks import Frame, ObstacleTrack, TrackEvent
-from mission.scenario import ScenarioError, load_scenario
+from mission.scenario import Scenario, ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
 
@@ -65,6 +70,67 @@ def settings_from_args(url: str, args: argparse.Namespace) -> BrokerSettings:
     settings = parse_broker_url(url, tls=tls)
     settings.ssl_context()  # name an unreadable TLS file now, not at the first connection
     return settings
+
+
+def add_mqtt_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--mqtt URL``, ``--mqtt-id``, ``--mqtt-fleet-rate-hz`` and the TLS options, for a
+    command that flies vehicles (``companion run``)."""
+    parser.add_argument(
+        "--mqtt",
+        metavar="URL",
+        default=None,
+        help="obstacle tracks and fleet state over MQTT: mqtt://[user:pass@]host:port/prefix or mqtts://",
+    )
+    parser.add_argument(
+        "--mqtt-id",
+        default=None,
+        help="this companion's id on the broker (unique per companion; default companion-PID)",
+    )
+    parser.add_argument(
+        "--mqtt-fleet-rate-hz",
+        type=float,
+        default=5.0,
+        help="fleet-state messages per vehicle per second",
+    )
+    add_tls_arguments(parser)
+
+
+def limits_for(scenario: Scenario, frame: Frame) -> Limits:
+    """Validation limits wide enough for ``scenario`` flown in ``frame`` (the paper's cases at
+    kilometre scale have obstacles at thousands of m/s)."""
+    base = Limits()
+    speeds = [float(np.linalg.norm(o.velocity)) for o in scenario.obstacles] + [scenario.uavs.speed]
+    radii = [o.radius for o in scenario.obstacles] or [0.0]
+    return replace(
+        base,
+        max_speed_m_s=max(base.max_speed_m_s, 10.0 * max(speeds) * frame.unit_m),
+        max_radius_m=max(base.max_radius_m, 10.0 * max(radii) * frame.unit_m),
+        max_enu_m=max(base.max_enu_m, 10.0 * max(scenario.space.size) * frame.unit_m),
+    )
+
+
+def telemetry_from_args(
+    args: argparse.Namespace,
+    *,
+    scenario: Scenario,
+    frame: Frame,
+    clock: Callable[[], float],
+    on_event: Callable[[TrackEvent], None] | None,
+) -> MqttTelemetry | None:
+    """The :class:`MqttTelemetry` asked for by :func:`add_mqtt_arguments` (``None`` without
+    ``--mqtt``); raises :class:`BrokerUrlError` or ``ValueError`` naming a bad option."""
+    if args.mqtt is None:
+        return None
+    companion_id = args.mqtt_id or f"companion-{os.getpid()}"
+    return MqttTelemetry(
+        settings_from_args(args.mqtt, args),
+        frame=frame,
+        companion_id=companion_id,
+        clock=clock,
+        on_event=on_event,
+        feed_options=FeedOptions(limits=limits_for(scenario, frame)),
+        fleet_rate_hz=args.mqtt_fleet_rate_hz,
+    )
 
 
 def run_until_signal(main: Coroutine[Any, Any, int]) -> int:
@@ -129,7 +195,12 @@ async def watch(args: argparse.Namespace) -> int:
         backoff=Backoff(0.2, 5.0),
         connect_timeout_s=args.connect_timeout,
     )
-    feed = TrackFeed(connection, frame=frame, companion_id=args.id)
+    feed = TrackFeed(
+        connection,
+        frame=frame,
+        companion_id=args.id,
+        options=FeedOptions(limits=limits_for(scenario, frame)),
+    )
     tracks_seen = 0
     try:
         async with connection, feed:
