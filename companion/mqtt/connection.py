@@ -295,8 +295,8 @@ class BrokerConnection:
     # --- lifecycle -----------------------------------------------------------------------
 
     async def __aenter__(self) -> BrokerConnection:
-        if self._stack is not None:
-            raise RuntimeError("BrokerConnection is not reentrant")
+        if self._task is not None:
+            raise RuntimeError("a BrokerConnection can be entered once; make a new one")
         stack = contextlib.AsyncExitStack()
         group = await stack.enter_async_context(asyncio.TaskGroup())
         self._stack = stack
