@@ -180,6 +180,7 @@ class TruthPublisher:
                 try:
                     await self._publish_forever(client)
                 finally:
+                    _retrieve_disconnect_reason(client)
                     with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
                         await client.__aexit__(None, None, None)
             except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
@@ -199,6 +200,18 @@ class TruthPublisher:
                 self.published += 1
             next_tick = max(next_tick + self.period_s, time.monotonic())
             await asyncio.sleep(next_tick - time.monotonic())
+
+
+def _retrieve_disconnect_reason(client: aiomqtt.Client) -> None:
+    """aiomqtt keeps why the connection dropped in a future that only its message iterator
+    reads; a publish-only client must read it, or asyncio reports it as never retrieved."""
+    disconnected = getattr(client, "_disconnected", None)
+    if (
+        isinstance(disconnected, asyncio.Future)
+        and disconnected.done()
+        and not disconnected.cancelled()
+    ):
+        disconnected.exception()
 
 
 async def stop(task: asyncio.Task[None], timeout_s: float = 10.0) -> None:
