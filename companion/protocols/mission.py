@@ -13,9 +13,13 @@ Upload (``MISSION_COUNT`` -> vehicle requests each item -> ``MISSION_ACK``):
   out-of-order requests are answered with the item asked for: the vehicle drives the transfer.
 - After sending an item we wait ``timeout_s`` for the next request or the final ack; on timeout we
   resend the last item sent (PX4 answers a repeated last item with a fresh ACCEPTED ack when its
-  first ack was lost). ``retries`` consecutive timeouts without progress fail the upload.
+  first ack was lost; mid-transfer the resend makes up for a lost item when the vehicle's own
+  re-request was lost too). ``retries`` consecutive timeouts without progress fail the upload.
 - A ``MISSION_ACK`` with an error at any point fails it with :class:`MissionTransferError`
-  carrying the :class:`MavMissionResult`; the vehicle keeps its old mission.
+  carrying the :class:`MavMissionResult`; the vehicle keeps its old mission. The exception is
+  MAV_MISSION_INVALID_SEQUENCE, ArduPilot's answer to an item it did not expect (a resent item
+  it already had, or one answering a duplicated request): its transfer goes on and it asks
+  again, so that ack is ignored (counted in ``sequence_nacks``).
 - One case is ambiguous: the vehicle's final ACCEPTED is lost, we repeat the last item, and
   the vehicle, whose transfer is over, answers with an error (ArduPilot: MAV_MISSION_ERROR for
   any item outside a transfer) or not at all. The error is then marked ``unconfirmed``;
@@ -195,6 +199,8 @@ class MissionUpload(_MissionMachine):
         self.last_item_resent = False
         """The last item was sent again after every item had been requested (its ack was late
         or lost)."""
+        self.sequence_nacks = 0
+        """MAV_MISSION_INVALID_SEQUENCE acks received (and ignored)."""
 
     def _all_requested(self) -> bool:
         return len(self.requested) == len(self.items)
@@ -231,6 +237,11 @@ class MissionUpload(_MissionMachine):
             return []
         kind = msg.get_type()
         if kind == "MISSION_ACK":
+            if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                # ArduPilot's answer to an item it did not expect (a late or duplicate copy of
+                # one we sent twice); its transfer goes on and it asks again.
+                self.sequence_nacks += 1
+                return []
             if msg.type != mavlink.MAV_MISSION_ACCEPTED:
                 # After a repeated last item an error may only mean "no transfer in progress"
                 # (ArduPilot answers any item outside a transfer with MAV_MISSION_ERROR).
@@ -277,7 +288,9 @@ class MissionUpload(_MissionMachine):
             return []
         self.deadline = min(self.deadline, self._stall_deadline)
         if self._all_requested() and self._last_sent == len(self.items) - 1:
-            self.last_item_resent = True
+            self.last_item_resent = True  # only the final ack can be missing; PX4 re-acks
+        # Both our item and the vehicle's next request may have been lost: sending the item
+        # again helps in the first case and draws a harmless INVALID_SEQUENCE in the second.
         return [self._item(self._last_sent)]
 
 

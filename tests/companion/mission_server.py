@@ -5,7 +5,8 @@ re-requests the expected item every 250 ms; out-of-sequence items are ignored; a
 item it stores the mission and acks ACCEPTED; a repeated last item while idle is acked ACCEPTED
 again (``reack_last_item``; ArduPilot answers MAV_MISSION_ERROR instead, as it does for any item
 outside a transfer); it gives up after 5 s without items. A refused upload keeps the stored
-mission.
+mission. ``nack_out_of_order`` and ``retry_s=1.0`` make it ArduPilot-like in the middle of a
+transfer too: an unexpected item gets MAV_MISSION_INVALID_SEQUENCE and the transfer goes on.
 Download: MISSION_COUNT on MISSION_REQUEST_LIST, MISSION_ITEM_INT for each request.
 """
 
@@ -27,10 +28,14 @@ class MissionServer:
         refuse: int | None = None,
         sysid: int = 1,
         reack_last_item: bool = True,
+        nack_out_of_order: bool = False,
+        retry_s: float = RETRY_S,
     ) -> None:
         self.stored = list(stored)
         self.refuse = refuse
         self.reack_last_item = reack_last_item
+        self.nack_out_of_order = nack_out_of_order
+        self.retry_s = retry_s
         self.sysid = sysid
         self.state = "idle"
         self.incoming: list = []
@@ -61,7 +66,7 @@ class MissionServer:
                 return [self._request(self.expected)]
             self.state, self.count, self.expected, self.incoming = "getlist", msg.count, 0, []
             self.last_recv = now
-            self.deadline = now + RETRY_S
+            self.deadline = now + self.retry_s
             return [self._request(0)]
         if kind == "MISSION_ITEM_INT":
             if self.state != "getlist":
@@ -69,6 +74,8 @@ class MissionServer:
                     return [self._ack(0)]
                 return [self._ack(mav2.MAV_MISSION_ERROR)]
             if msg.seq != self.expected:
+                if self.nack_out_of_order:  # ArduPilot: a NACK, the transfer goes on
+                    return [self._ack(mav2.MAV_MISSION_INVALID_SEQUENCE)]
                 return []
             self.incoming.append(msg)
             self.expected += 1
@@ -79,7 +86,7 @@ class MissionServer:
                 self.deadline = None
                 self.just_finished_count = self.count
                 return [self._ack(0)]
-            self.deadline = now + RETRY_S
+            self.deadline = now + self.retry_s
             return [self._request(self.expected)]
         if kind == "MISSION_REQUEST_LIST":
             return [self._out(mav2.MAVLink_mission_count_message(*OWN, len(self.stored), 0))]
@@ -106,5 +113,5 @@ class MissionServer:
         if now - self.last_recv > PROTOCOL_TIMEOUT_S:
             self.state, self.deadline = "idle", None
             return []
-        self.deadline = now + RETRY_S
+        self.deadline = now + self.retry_s
         return [self._request(self.expected)]

@@ -95,16 +95,20 @@ def test_unconfirmed_upload_fails_when_the_vehicle_kept_its_old_mission():
     assert err.value.unconfirmed and up.download is not None and up.download.outcome() == old
 
 
+def ardupilot_like() -> MissionServer:
+    return MissionServer(reack_last_item=False, nack_out_of_order=True, retry_s=1.0)
+
+
 def test_through_20_percent_loss_an_ardupilot_like_vehicle_ends_with_the_mission_sent():
     mission = items(30)
     plain_failures = verified_by_download = 0
     for seed in range(20):
-        server = MissionServer(reack_last_item=False)
+        server = ardupilot_like()
         plain = MissionUpload(mission, ADDR)
         simulate(plain, server, np.random.default_rng(seed), loss=0.2)
         if plain.failed:
             plain_failures += 1
-        server = MissionServer(reack_last_item=False)
+        server = ardupilot_like()
         up = VerifiedUpload(mission, ADDR)
         simulate(up, server, np.random.default_rng(seed), loss=0.2)
         assert up.outcome() == 30, f"seed {seed}"
@@ -146,3 +150,17 @@ def test_an_item_int_with_a_float_frame_number_is_read_as_its_int_frame():
     item = MissionItem.from_message(msg)
     assert item.frame == REL and (item.x, item.y) == (473977420, 85455940)
     assert item.has_position and item.lat_deg == pytest.approx(47.397742)
+
+
+def test_an_invalid_sequence_nack_mid_transfer_is_not_a_refusal():
+    up = MissionUpload(items(3), ADDR)
+    up.start(0.0)
+    up.handle(request_int(0), 0.1)
+    (resent,) = up.poll(1.7)  # the request for item 1 was lost: item 0 goes out again
+    assert resent.seq == 0
+    assert up.handle(mission_ack(mav2.MAV_MISSION_INVALID_SEQUENCE), 1.8) == []
+    assert not up.done and up.sequence_nacks == 1
+    up.handle(request_int(1), 2.0)  # ArduPilot asks again on its own
+    up.handle(request_int(2), 2.1)
+    up.handle(mission_ack(mav2.MAV_MISSION_ACCEPTED), 2.2)
+    assert up.outcome() == 3
