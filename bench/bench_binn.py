@@ -14,7 +14,7 @@ simulator (``mission.flight``) on the same inputs:
 
 All figures come from one process run; the machine is shared, so compare ratios rather than
 absolute times. Run from the repository root: ``python bench/bench_binn.py [--encounters 400]
-[--seed 1] [--no-scenarios] [--iterations 60]``.
+[--seed 1] [--no-scenarios] [--iterations 200] [--plan-seed 2]``.
 """
 
 from __future__ import annotations
@@ -116,14 +116,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--encounters", type=int, default=400)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--iterations", type=int, default=60, help="planner iterations")
+    ap.add_argument("--iterations", type=int, default=200, help="planner iterations")
+    ap.add_argument("--plan-seed", type=int, default=2, help="planner seed (tests use 2)")
     ap.add_argument("--no-scenarios", action="store_true")
     args = ap.parse_args()
     params = BinnParams()
     bench_step_calls(params)
     bench_encounters(args.encounters, args.seed, params)
     if not args.no_scenarios:
-        bench_scenarios(args.iterations, args.seed, params)
+        bench_scenarios(args.iterations, args.plan_seed, params)
 
 
 if __name__ == "__main__":

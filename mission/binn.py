@@ -313,24 +313,28 @@ def grid_frame(heading: np.ndarray, fallback: np.ndarray | None = None) -> np.nd
     if f is None:
         f = _unit(fallback) if fallback is not None else None
         if f is None:
-            f = np.array([1.0, 0.0, 0.0])
-    u = _unit(np.array([-f[1], f[0], 0.0]))
-    if u is None:
+            f = (1.0, 0.0, 0.0)
+    fx, fy, fz = f
+    horizontal = math.hypot(fx, fy)
+    if horizontal > 1e-9:
+        ux, uy = -fy / horizontal, fx / horizontal
+    else:
         side = None
         if fallback is not None:
             fb = np.asarray(fallback, dtype=float)
             side = _unit(np.array([-fb[1], fb[0], 0.0]))
-        u = side if side is not None else np.array([0.0, 1.0, 0.0])
-    w = np.array([f[1] * u[2] - f[2] * u[1], f[2] * u[0] - f[0] * u[2], f[0] * u[1] - f[1] * u[0]])
-    return np.stack([f, u, w])
+        ux, uy = (side[0], side[1]) if side is not None else (0.0, 1.0)
+    # w = f x u with u horizontal (u_z = 0).
+    w = (-fz * uy, fz * ux, fx * uy - fy * ux)
+    return np.array([[fx, fy, fz], [ux, uy, 0.0], w])
 
 
-def _unit(v: np.ndarray | None) -> np.ndarray | None:
+def _unit(v: np.ndarray | None) -> tuple[float, float, float] | None:
     if v is None:
         return None
-    a = np.asarray(v, dtype=float)
-    n = math.sqrt(float(a @ a))
-    return a / n if n > 1e-12 else None
+    x, y, z = (float(c) for c in v)
+    n = math.sqrt(x * x + y * y + z * z)
+    return (x / n, y / n, z / n) if n > 1e-12 else None
 
 
 def closest_approach(
@@ -485,14 +489,26 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _reference_samples(period: float, horizon: float) -> np.ndarray:
-    """Times (s) at which the continuation of a candidate is checked against the static world:
-    every period from 2T to 2T + ``horizon``."""
+def _static_times(period: float, horizon: float) -> np.ndarray:
+    """Times (s) at which a candidate is checked against the static world: its step's end T,
+    then its continuation every period from 2T to 2T + ``horizon``."""
     count = max(1, math.ceil(horizon / period - 1e-9)) + 1
-    times = 2.0 * period + period * np.arange(count)
-    times[-1] = min(times[-1], 2.0 * period + horizon)
+    later = 2.0 * period + period * np.arange(count)
+    later[-1] = min(later[-1], 2.0 * period + horizon)
+    times = np.concatenate([[period], later])
     times.setflags(write=False)
     return times
+
+
+def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
+    """Weight of a conflict starting at ``start`` s: 1 at T, falling linearly to
+    ``reference_floor`` at the end of the reference window 2T + H (inf gives the floor too;
+    callers multiply by a zero depth or mask it)."""
+    period = params.period_s
+    end = 2.0 * period + params.reference_horizon_s
+    floor = params.reference_floor
+    share = np.minimum(np.maximum((end - start) / (end - period), 0.0), 1.0)
+    return floor + (1.0 - floor) * share
 
 
 def binn_step(
@@ -523,7 +539,14 @@ def binn_step(
     tgt = np.asarray(target, dtype=float)
     frame = grid_frame(state.velocity, tgt - p)
     dirs = _UNIT_DIRECTIONS @ frame
-    cand = p + step * dirs
+    static = _world_arrays(world, terrain, min_clearance, threats, space)
+    if static is not None:
+        # Row 0: the candidates (one step, at T); then the continuation from 2T on.
+        times = _static_times(params.period_s, params.static_horizon_s)
+        along = p + (speed * times)[:, None, None] * dirs  # (1 + S, 17, 3)
+        cand = along[0]
+    else:
+        cand = p + step * dirs
     e = params.E
 
     gap = np.full(CANDIDATE_COUNT, np.inf)
@@ -531,32 +554,30 @@ def binn_step(
     if len(obstacles):
         gap, severity = _obstacle_conflicts(p, dirs * speed, obstacles, params)
     obstacle_gap = gap
-    static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
-        times = _reference_samples(params.period_s, params.static_horizon_s)
-        ahead = p + (speed * times)[:, None, None] * dirs  # (S, 17, 3)
-        margin = static.margins(np.concatenate([cand, ahead.reshape(-1, 3)]), params.threat_margin)
-        gap = np.minimum(gap, margin[:CANDIDATE_COUNT])
-        broken = margin[CANDIDATE_COUNT:].reshape(len(times), CANDIDATE_COUNT) < 0
-        first = times[np.argmax(broken, axis=0)]
-        hit = broken.any(axis=0)
-        severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
+        margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(len(times), -1)
+        gap = np.minimum(gap, margin[0])
+        broken = margin[1:] < 0
+        first = times[1:][np.argmax(broken, axis=0)]
+        severity = np.where(
+            broken.any(axis=0), np.maximum(severity, _time_factor(first, params)), severity
+        )
     occupied = gap < 0
 
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
-    inputs = np.full(CANDIDATE_COUNT, e)
     if path_points is not None and len(path_points):
         pts = np.asarray(path_points, dtype=float).reshape(-1, 3)
         off = cand[:, None, :] - pts
-        near = np.sqrt((off * off).sum(-1).min(axis=1))
-        inputs = inputs + params.path_gain * e * np.exp(-((near / step) ** 2))
+        near2 = (off * off).sum(-1).min(axis=1)
+        inputs = e + (params.path_gain * e) * np.exp(-near2 / (step * step))
+    else:
+        inputs = np.full(CANDIDATE_COUNT, e)
     inputs[target_index] = 2.0 * e
     inputs[occupied] = -2.0 * e
-    reference = np.zeros(CANDIDATE_COUNT)
-    reference[target_index] = 2.0 * e
-    conflict = severity > 0
-    reference[conflict] = -2.0 * e * severity[conflict]
+    reference = -2.0 * e * severity
+    if severity[target_index] == 0:
+        reference[target_index] = 2.0 * e
 
     activities = integrate_activities(inputs, reference, params)
     blocked = bool(occupied.all())

@@ -135,7 +135,7 @@ def plot_flight(report: dict[str, Any], scenario: Scenario, path: str | Path) ->
     for ax in (ax2,):
         ax.plot(starts[:, 0], starts[:, 1], "g^", ms=8, label="start")
         ax.plot(goals[:, 0], goals[:, 1], "r*", ms=11, label="goal")
-    ax2.plot([], [], color="red", lw=2.6, label="avoidance (BINN)")
+    ax2.plot([], [], color="red", lw=2.6, label=f"avoidance ({report.get('avoidance', 'local')})")
     ax2.plot([], [], color="dimgray", ls=":", label="obstacle sweep")
     ax2.set_xlim(0, sx)
     ax2.set_ylim(0, sy)
