@@ -500,17 +500,6 @@ def _static_times(period: float, horizon: float) -> np.ndarray:
     return times
 
 
-def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
-    """Weight of a conflict starting at ``start`` s: 1 at T, falling linearly to
-    ``reference_floor`` at the end of the reference window 2T + H (inf gives the floor too;
-    callers multiply by a zero depth or mask it)."""
-    period = params.period_s
-    end = 2.0 * period + params.reference_horizon_s
-    floor = params.reference_floor
-    share = np.minimum(np.maximum((end - start) / (end - period), 0.0), 1.0)
-    return floor + (1.0 - floor) * share
-
-
 def binn_step(
     state: UavState,
     obstacles: Obstacles,
