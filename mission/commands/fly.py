@@ -87,7 +87,12 @@ def _load_or_make_plan(args: argparse.Namespace, scenario):
             plan = planning.load_plan(args.plan)
         except (OSError, ValueError) as exc:
             raise CommandError(f"cannot read plan {args.plan}: {exc}") from None
-        if len(plan.uavs) != scenario.uavs.count and args.uavs is not None:
+        if plan.scenario.name != scenario.name:
+            raise CommandError(
+                f"plan {args.plan} was made for scenario {plan.scenario.name!r}, "
+                f"not {scenario.name!r}"
+            )
+        if args.uavs is not None and len(plan.uavs) != args.uavs:
             raise CommandError(
                 f"plan {args.plan} has {len(plan.uavs)} UAVs but --uavs is {args.uavs}"
             )
