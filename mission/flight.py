@@ -9,10 +9,11 @@ towards a rejoin point a few cells ahead on its global path. The episode ends wh
 back within one step of its global path and nothing threatens the path ahead; it then resumes
 following from there.
 
-All UAVs decide on the same snapshot of the world at a tick (positions now, velocities over the
-last tick, obstacles from :func:`mission.obstacles.obstacle_states`), then all move: the result
-depends only on the inputs. Units: scenario units, seconds from t = 0 (the scenario clock the
-obstacles run on).
+At a tick the UAVs decide one after another in id order, on the positions at the start of the
+tick; a UAV that has already decided is seen with the velocity it will fly in this tick (the
+setpoint it broadcasts), the others with last tick's; the obstacles come from
+:func:`mission.obstacles.obstacle_states`. Nothing is random: the result depends only on the
+inputs. Units: scenario units, seconds from t = 0 (the scenario clock the obstacles run on).
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ class GlobalPath:
 @dataclass(frozen=True)
 class FlightConfig:
     """How the fleet flies. ``speed`` cruise speed (units/s); ``separation`` the minimum distance
-    between UAVs (units), which is also the radius each UAV sees the others with;
+    between UAVs (units); ``avoidance`` the local planner; ``binn`` its parameters (the update
+    period is the simulation's tick; the potential field takes its period and margins too);
     ``rejoin_lookahead_cells`` how far ahead on the global path (in steps) the rejoin point lies;
     ``uav_margin`` the margin kept beyond the separation from other UAVs (their reach is
     ``separation + uav_margin``: smaller than the obstacles' safety margin, because the global
