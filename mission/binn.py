@@ -445,7 +445,7 @@ def _world_arrays(
 
 def _obstacle_conflicts(
     p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step gaps and reference severities of the straight flights ``p + velocities[n] t``.
 
     ``gap`` (n,): the smallest distance from the step (window [0, T]) to any obstacle's reach
@@ -453,7 +453,8 @@ def _obstacle_conflicts(
     the continuation (window [T, 2T + H], the reference neuron's) runs into an obstacle, the
     largest over obstacles of (time factor of when it enters the reach, :func:`_time_factor`) x
     (depth: how far inside the reach it comes, over ``depth_scale``, at most 1); 0 when it
-    stays clear.
+    stays clear. ``escape`` (n,): the smallest distance to any obstacle's surface (radius only)
+    over two periods, for the choice when every step is blocked.
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
@@ -474,7 +475,9 @@ def _obstacle_conflicts(
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
     severity = (depth * _time_factor(t_in, params)).max(axis=1)
-    return gap, severity
+    t_esc = np.minimum(np.maximum(t_cpa, 0.0), 2.0 * period)
+    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - obstacles.radii
+    return gap, severity, escape.min(axis=1)
 
 
 def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
@@ -540,9 +543,9 @@ def binn_step(
 
     gap = np.full(CANDIDATE_COUNT, np.inf)
     severity = np.zeros(CANDIDATE_COUNT)
+    escape = gap
     if len(obstacles):
-        gap, severity = _obstacle_conflicts(p, dirs * speed, obstacles, params)
-    obstacle_gap = gap
+        gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
     if static is not None:
         margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(len(times), -1)
         gap = np.minimum(gap, margin[0])
@@ -571,11 +574,14 @@ def binn_step(
     activities = integrate_activities(inputs, reference, params)
     blocked = bool(occupied.all())
     if blocked:
-        # Eq. 27 has no answer: take the step that keeps farthest from a real contact, with the
-        # margins dropped (obstacle radius only, emergency clearance above ground, threat radius).
-        hard = obstacle_gap + params.safety_margin
+        # Eq. 27 has no answer: take the direction that keeps farthest from a real contact over
+        # this step and the next, with the margins dropped (obstacle radius only, emergency
+        # clearance above the ground, threat radius).
+        hard = escape
         if static is not None:
-            hard = np.minimum(hard, static.margins(cand, 0.0, clearance=params.emergency_clearance))
+            two = along[:2].reshape(-1, 3)
+            floor = static.margins(two, 0.0, clearance=params.emergency_clearance)
+            hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
     else:
         chosen = int(np.argmax(activities))

@@ -212,10 +212,18 @@ def test_terrain_threats_and_walls_block_cells() -> None:
 
 def test_all_blocked_takes_the_least_bad_step() -> None:
     st = _state()
-    ob = _one((50.0, 50.0, 50.0), radius=5.0)  # the UAV is inside a sphere
+    # The UAV is inside a sphere centred 1 unit behind it, which drifts north.
+    ob = _one((49.0, 50.0, 50.0), velocity=(0.0, 1.0, 0.0), radius=5.0)
     step = binn_step(st, ob, PARAMS, target=_east(st, 10.0))
     assert step.blocked and step.occupied.all()
-    assert step.chosen == int(np.argmax(step.gaps))
+    # Independently: fly each candidate straight for two periods and keep the one that stays
+    # farthest from the sphere's surface at its worst moment.
+    t = np.linspace(0.0, 2.0 * PARAMS.period_s, 2001)[:, None, None]
+    uav = st.position + step.directions[None] * st.speed * t
+    sphere = ob.positions[0] + ob.velocities[0] * t
+    worst = (np.linalg.norm(uav - sphere, axis=-1) - 5.0).min(axis=0)
+    assert step.chosen == int(np.argmax(worst))
+    assert step.directions[step.chosen] @ [1.0, 0.0, 0.0] > 0.5  # away from the centre
 
 
 def test_all_blocked_drops_the_margins_but_never_the_ground() -> None:

@@ -65,12 +65,9 @@ def test_with_binn_every_uav_arrives_without_any_collision(name: str, count: int
         assert all(e["rejoined"] for e in u["avoidance_episodes"])
         _assert_returned_to_path(uav, step)
     assert sum(len(u["avoidance_episodes"]) for u in report["uavs"]) >= 1
-    # The obstacles were really in the way: they came within their safety margin.
-    assert report_min(report, "min_obstacle_distance") < BinnParams().safety_margin + 1.0
-
-
-def report_min(report: dict, key: str) -> float:
-    return min(u[key] for u in report["uavs"] if u[key] is not None)
+    # The obstacles were really in the way: flown blind, the same plan collides.
+    _, blind = _flown(name, count, Avoidance.NONE)
+    assert any(c["kind"] == "obstacle" for u in blind["uavs"] for c in u["collisions"])
 
 
 def _assert_returned_to_path(uav, step: float) -> None:
