@@ -87,13 +87,13 @@ class BinnParams:
     path_gain: float = 0.5
     """A free candidate on the global path gets up to ``(1 + path_gain) E`` (must stay below 1
     so that the target candidate's 2E wins in free space)."""
-    safety_margin: float = 1.0
+    safety_margin: float = 1.5
     """Added to every obstacle radius for occupancy and threat tests (units)."""
     reference_horizon_s: float = 10.0
     """How long beyond the reference cell its prediction window reaches (s)."""
     static_horizon_s: float = 2.0
-    """How far beyond the reference cell its continuation is checked against the terrain, threat
-    zones and space (s): they do not move, so only the next few cells matter."""
+    """How far beyond the reference cell its straight continuation is checked against the
+    terrain, threat zones and space (s): they do not move, so only the next cells matter."""
     depth_scale: float = 2.0
     """A continuation that comes this far (units) or more inside an obstacle's reach counts at
     full depth; shallower ones proportionally."""
@@ -491,6 +491,10 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
     return floor + (1.0 - floor) * share
 
 
+_BACK_FRACTIONS = np.array([0.5, 1.0])
+"""Where the target candidate's way to the target is checked against the static world."""
+
+
 @lru_cache(maxsize=8)
 def _static_times(period: float, horizon: float) -> np.ndarray:
     """Times (s) at which a candidate is checked against the static world: its step's end T,
@@ -533,7 +537,7 @@ def binn_step(
     dirs = _UNIT_DIRECTIONS @ frame
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
-        # Row 0: the candidates (one step, at T); then the continuation from 2T on.
+        # Row 0: the candidates (one step, at T); then the straight continuation from 2T on.
         times = _static_times(params.period_s, params.static_horizon_s)
         along = p + (speed * times)[:, None, None] * dirs  # (1 + S, 17, 3)
         cand = along[0]
@@ -546,18 +550,29 @@ def binn_step(
     escape = gap
     if len(obstacles):
         gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
+    to_target = tgt - p
+    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if static is not None:
-        margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(len(times), -1)
+        # The target candidate's continuation is the way back to the target (on the feasible
+        # global path), not the straight line beyond it: checked at its middle and its end.
+        back = tgt - cand[target_index]
+        back_len = math.sqrt(float(back @ back))
+        back_times = params.period_s + _BACK_FRACTIONS * back_len / speed
+        rows = min(len(_BACK_FRACTIONS), along.shape[0] - 1)
+        along[1 : 1 + rows, target_index] = cand[target_index] + _BACK_FRACTIONS[:rows, None] * back
+        sample_times = np.broadcast_to(times[:, None], along.shape[:2]).copy()
+        sample_times[1 : 1 + rows, target_index] = back_times[:rows]
+        sample_times[1 + rows :, target_index] = np.inf
+        margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(along.shape[:2])
         gap = np.minimum(gap, margin[0])
         broken = margin[1:] < 0
-        first = times[1:][np.argmax(broken, axis=0)]
+        broken[rows:, target_index] = False
+        first = np.take_along_axis(sample_times[1:], np.argmax(broken, axis=0)[None], 0)[0]
         severity = np.where(
             broken.any(axis=0), np.maximum(severity, _time_factor(first, params)), severity
         )
     occupied = gap < 0
 
-    to_target = tgt - p
-    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if path_points is not None and len(path_points):
         pts = np.asarray(path_points, dtype=float).reshape(-1, 3)
         off = cand[:, None, :] - pts

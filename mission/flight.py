@@ -18,6 +18,7 @@ inputs. Units: scenario units, seconds from t = 0 (the scenario clock the obstac
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
@@ -36,6 +37,7 @@ from mission.binn import (
 )
 from mission.obstacles import obstacle_states
 from mission.polyline import Polyline
+from mission.potential import PotentialParams, potential_step
 from mission.scenario import ObstacleSpec, Scenario, Space
 
 
@@ -160,8 +162,6 @@ def _binn_planner(params: BinnParams) -> LocalPlanner:
 
 
 def _potential_planner(params: BinnParams) -> LocalPlanner:
-    from mission.potential import PotentialParams, potential_step
-
     pf = PotentialParams(
         period_s=params.period_s,
         safety_margin=params.safety_margin,
@@ -260,8 +260,6 @@ def simulate(
     ``obstacles`` move by :func:`mission.obstacles.obstacle_states` in ``space``; ``world`` (the
     terrain with its clearance, threat zones and the space) constrains local steps.
     """
-    import time
-
     if not paths:
         raise ValueError("simulate needs at least one global path")
     ids = [p.uav_id for p in paths]

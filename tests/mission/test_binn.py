@@ -161,7 +161,7 @@ def test_occupancy_uses_the_predicted_position_not_the_current_one() -> None:
     step = binn_step(st, incoming, PARAMS, target=_east(st, 30.0))
     assert step.occupied[0]
     # Now on the step's end, but gone before the UAV gets there.
-    leaving = _one((52.5, 50.0, 50.0), velocity=(0.0, 20.0, 0.0), radius=1.0)
+    leaving = _one((52.0, 50.0, 50.0), velocity=(0.0, 20.0, 0.0), radius=0.2)
     step = binn_step(st, leaving, PARAMS, target=_east(st, 30.0))
     assert not step.occupied[0]
 
@@ -208,6 +208,20 @@ def test_terrain_threats_and_walls_block_cells() -> None:
     )
     assert again.chosen == low_step.chosen
     assert np.array_equal(again.occupied, low_step.occupied)
+
+
+def test_the_way_back_to_the_path_is_not_judged_by_its_straight_continuation() -> None:
+    # Above the path, the target ahead and below: heading for it descends at 45 degrees, and
+    # carried straight on that would soon break the 5-unit clearance; the way to the target
+    # does not, so the step still heads for it (else the UAV would fly parallel to its path).
+    world = StaticWorld(Terrain.peaks(0.0, []), 5.0, (), Space((100.0, 100.0, 100.0)))
+    st = _state(position=(50.0, 50.0, 7.5))
+    target = st.position + np.array([4.0, 0.0, -2.0])
+    step = binn_step(st, Obstacles.none(), PARAMS, target=target, world=world)
+    aim = step.directions @ ((target - st.position) / np.linalg.norm(target - st.position))
+    assert step.chosen == int(np.argmax(aim))
+    assert step.directions[step.chosen][2] < 0
+    assert step.reference_inputs[step.chosen] == 2 * PARAMS.E
 
 
 def test_all_blocked_takes_the_least_bad_step() -> None:
