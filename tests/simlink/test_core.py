@@ -69,8 +69,8 @@ def test_step_ground_contact_and_falling() -> None:
 def test_profile_scales_with_unit() -> None:
     s = load_scenario("paper:dynamic-1")
     one, km = VehicleProfile.for_scenario(s, 1.0), VehicleProfile.for_scenario(s, 1000.0)
-    assert one.cruise_speed_m_s == pytest.approx(2.0)
-    assert km.cruise_speed_m_s == pytest.approx(2000.0)
+    assert one.cruise_speed_m_s == pytest.approx(s.uavs.speed)
+    assert km.cruise_speed_m_s == pytest.approx(1000.0 * s.uavs.speed)
     assert km.takeoff_altitude_m == pytest.approx(1000.0 * one.takeoff_altitude_m)
     assert one.takeoff_altitude_m == pytest.approx(5.07, abs=0.01)  # start height above ground
 
@@ -198,7 +198,7 @@ def test_adsb_and_obstacle_distance_report_the_obstacles() -> None:
     # Put the vehicle 2 m west of obstacle 0's surface, level with its centre.
     w = emu.world
     pos = w.state.position.copy()
-    pos[0] = obs[0] - [6.0 + 2.0, 0.0, 0.0]
+    pos[0] = obs[0] - [w.obstacle_radius_m[0] + 2.0, 0.0, 0.0]
     w.state = State(pos, np.zeros_like(pos), w.state.heading.copy())
     msgs = [m for _, ms in emu.telemetry.due(wall_s=1e9) for m in ms]
     adsb = sorted((m for m in msgs if m.get_type() == "ADSB_VEHICLE"), key=lambda m: m.ICAO_address)
