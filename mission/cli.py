@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "mission.commands.scenarios",
     "mission.commands.plan",
     "mission.commands.link",
+    "mission.commands.fly",
 )
 
 EXIT_USAGE = 2
