@@ -1,7 +1,7 @@
 """The ``companion`` command line (also ``python -m companion``).
 
 ``companion mission upload|download|clear`` are the same commands as ``mission upload|download|
-clear`` (one parser definition, :mod:`mission.commands.link`). ``companion run`` and
+clear`` (one parser definition, :mod:`companion.mission_commands`). ``companion run`` and
 ``companion demo`` come with the avoidance supervisor.
 """
 
@@ -11,9 +11,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from companion import mission_commands as link
 from mission import __version__
 from mission.cli import CommandError
-from mission.commands import link
 from mission.scenario import ScenarioError
 
 

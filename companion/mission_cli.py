@@ -1,7 +1,7 @@
 """The handlers behind ``mission upload``, ``mission download`` and ``mission clear`` (and
-``companion mission ...``): argument parsing lives in :mod:`mission.commands.link`.
+``companion mission ...``): argument parsing lives in :mod:`companion.mission_commands`.
 
-Exit codes are those of :mod:`mission.commands.link`: failures are raised as
+Exit codes are those of :mod:`companion.mission_commands`: failures are raised as
 :class:`mission.cli.CommandError` carrying 2 (bad input), 3 (refused by the vehicle) or
 4 (no vehicle / timeout).
 """
@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 from companion.connection import MavlinkConnection, NoVehicleError
 from companion.dialect import mavlink
 from companion.items import GeoPoint, Mission, MissionItem, from_wire, stores_home_as_item0, to_wire
+from companion.mission_commands import EXIT_BAD_INPUT, EXIT_REFUSED, EXIT_TIMEOUT
 from companion.mission_files import mission_format_for, read_mission_file, write_mission_file
 from companion.plan_file import MissionFileError, plan_uav
 from companion.plan_mission import (
@@ -44,7 +45,6 @@ from companion.transports import LinkOpenError
 from companion.urls import LinkUrlError
 from companion.vehicle import Vehicle
 from mission.cli import CommandError
-from mission.commands.link import EXIT_BAD_INPUT, EXIT_REFUSED, EXIT_TIMEOUT
 from mission.planning import Plan, UavPlan
 from mission.scenario import Scenario, ScenarioError, load_scenario
 

@@ -1,4 +1,7 @@
-"""The ``mission`` command line: one subcommand per module in :mod:`mission.commands`.
+"""The ``mission`` command line: one subcommand per module in :mod:`mission.commands`, plus the
+modules other installed packages declare in the ``mission.commands`` entry point group (the
+``companion`` package adds ``upload``, ``download`` and ``clear`` that way, so that ``mission``
+never imports the networking code).
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
 ``func(args) -> int`` as the handler. Expected failures (a malformed scenario, a refused
@@ -12,6 +15,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from importlib.metadata import entry_points
 
 from mission import __version__
 from mission.scenario import ScenarioError
@@ -19,9 +23,11 @@ from mission.scenario import ScenarioError
 COMMAND_MODULES = (
     "mission.commands.scenarios",
     "mission.commands.plan",
-    "mission.commands.link",
     "mission.commands.fly",
 )
+
+PLUGIN_GROUP = "mission.commands"
+"""Entry point group of command modules contributed by other installed packages."""
 
 EXIT_USAGE = 2
 
@@ -43,6 +49,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    for plugin in sorted(entry_points(group=PLUGIN_GROUP), key=lambda ep: ep.name):
+        try:
+            module = plugin.load()
+        except ImportError as exc:
+            print(
+                f"mission: warning: commands from {plugin.value!r} are unavailable: {exc}",
+                file=sys.stderr,
+            )
+            continue
+        module.register(sub)
     return parser
 
 

@@ -1,7 +1,10 @@
 """``mission upload``, ``mission download`` and ``mission clear``: missions to and from a vehicle.
 
-Only the argument parsers live here. The handlers import :mod:`companion.mission_cli` when they
-run, so the ``mission`` package itself opens no sockets and imports no networking code.
+The argument parsers live here; the handlers in :mod:`companion.mission_cli`, imported when a
+command runs so that ``mission --help`` stays fast. The ``mission`` CLI finds this module
+through the ``mission.commands`` entry point group (see ``pyproject.toml``), so the ``mission``
+package never imports ``companion``: imports go one way, ``companion -> mission``. The same
+parsers serve ``companion mission ...``.
 
 Exit codes (also for ``companion mission ...``): 0 done; 2 bad input (unreadable or malformed
 file, a mission that breaks the scenario's constraints, bad options); 3 the vehicle refused
