@@ -91,7 +91,7 @@ class BinnParams:
     """Added to every obstacle radius for occupancy and threat tests (units)."""
     reference_horizon_s: float = 10.0
     """How long beyond the reference cell its prediction window reaches (s)."""
-    static_horizon_s: float = 2.0
+    static_horizon_s: float = 1.0
     """How far beyond the reference cell its straight continuation is checked against the
     terrain, threat zones and space (s): they do not move, so only the next cells matter."""
     depth_scale: float = 2.0
@@ -112,7 +112,7 @@ class BinnParams:
     drops the margins (the scenario's minimum clearance is a planning margin, not a wall)."""
     settle_s: float = 1.0
     """Neural integration time per update (s of the network's own time)."""
-    substeps: int = 4
+    substeps: int = 3
     """Exact exponential sub-steps per update (inputs held within a sub-step)."""
 
     def __post_init__(self) -> None:
@@ -460,10 +460,12 @@ def _obstacle_conflicts(
     end = 2.0 * period + params.reference_horizon_s
     reach = obstacles.radii + params.safety_margin
     rel0 = p - obstacles.positions  # (K, 3)
-    rel_v = velocities[:, None, :] - obstacles.velocities  # (N, K, 3)
-    a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
-    b = (rel_v * rel0).sum(-1)
-    d0 = (rel0 * rel0).sum(-1)
+    ov = obstacles.velocities
+    # rel_v = v_n - v_k, so |rel_v|^2 and rel_v . rel0 come from two small matrix products.
+    vv = (velocities * velocities).sum(-1)[:, None]  # (N, 1)
+    a = np.maximum(vv - 2.0 * (velocities @ ov.T) + (ov * ov).sum(-1), 1e-12)  # (N, K)
+    b = velocities @ rel0.T - (ov * rel0).sum(-1)  # (N, K)
+    d0 = (rel0 * rel0).sum(-1)  # (K,)
     # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
     t_cpa = -b / a
     t_step = np.minimum(np.maximum(t_cpa, 0.0), period)
@@ -553,24 +555,24 @@ def binn_step(
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if static is not None:
-        # The target candidate's continuation is the way back to the target (on the feasible
-        # global path), not the straight line beyond it: checked at its middle and its end.
+        # The target candidate's continuation is the way to the target (on the feasible global
+        # path), not the straight line beyond it: checked at its middle and its end instead.
         back = tgt - cand[target_index]
-        back_len = math.sqrt(float(back @ back))
-        back_times = params.period_s + _BACK_FRACTIONS * back_len / speed
-        rows = min(len(_BACK_FRACTIONS), along.shape[0] - 1)
-        along[1 : 1 + rows, target_index] = cand[target_index] + _BACK_FRACTIONS[:rows, None] * back
-        sample_times = np.broadcast_to(times[:, None], along.shape[:2]).copy()
-        sample_times[1 : 1 + rows, target_index] = back_times[:rows]
-        sample_times[1 + rows :, target_index] = np.inf
+        k = len(_BACK_FRACTIONS)
+        along[1 : 1 + k, target_index] = cand[target_index] + _BACK_FRACTIONS[:, None] * back
         margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(along.shape[:2])
         gap = np.minimum(gap, margin[0])
         broken = margin[1:] < 0
-        broken[rows:, target_index] = False
-        first = np.take_along_axis(sample_times[1:], np.argmax(broken, axis=0)[None], 0)[0]
-        severity = np.where(
-            broken.any(axis=0), np.maximum(severity, _time_factor(first, params)), severity
-        )
+        first = times[1:][np.argmax(broken, axis=0)]
+        hit = broken.any(axis=0)
+        back_broken = broken[:k, target_index]
+        hit[target_index] = back_broken.any()
+        if hit[target_index]:
+            back_len = math.sqrt(float(back @ back))
+            first[target_index] = params.period_s + (
+                _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
+            )
+        severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
     occupied = gap < 0
 
     if path_points is not None and len(path_points):
