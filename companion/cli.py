@@ -1,8 +1,8 @@
 """The ``companion`` command line (also ``python -m companion``).
 
 ``companion mission upload|download|clear`` are the same commands as ``mission upload|download|
-clear`` (one parser definition, :mod:`mission.commands.link`). ``companion run`` flies a fleet with
-obstacle avoidance and ``companion demo`` does it against the built-in emulator
+clear`` (one parser definition, :mod:`companion.mission_commands`). ``companion run`` flies a
+fleet with obstacle avoidance and ``companion demo`` does it against the built-in emulator
 (:mod:`companion.run_cli`).
 """
 
@@ -12,10 +12,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from companion import mission_commands as link
 from companion import run_cli
 from mission import __version__
 from mission.cli import CommandError
-from mission.commands import link
 from mission.scenario import ScenarioError
 
 

@@ -34,8 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.fleet_run import EXIT_NOT_REACHED, EXIT_OK, RunConfig, run_fleet
+from companion.mission_commands import EXIT_TIMEOUT
 from mission.cli import CommandError
-from mission.commands.link import EXIT_TIMEOUT
 from mission.scenario import load_scenario
 
 READY_PREFIX = "SIMLINK READY "

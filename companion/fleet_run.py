@@ -42,10 +42,10 @@ from companion.fleet_setup import (
 )
 from companion.flight_log import fleet_report, write_report
 from companion.local_frame import LocalFrame
+from companion.mission_commands import EXIT_BAD_INPUT
 from companion.plan_mission import MissionOptions
 from mission.binn import BinnParams
 from mission.cli import CommandError
-from mission.commands.link import EXIT_BAD_INPUT
 from mission.flight import world_of
 from mission.scenario import Scenario, load_scenario
 
