@@ -4,12 +4,18 @@ It talks to PX4 and ArduPilot only over the wire (pymavlink as the codec) and ne
 emulator. Public API::
 
     from companion import MavlinkConnection, MissionUpload, MissionDownload, MissionClear
+    from companion import ObstacleTracker, AvoidanceSupervisor, AvoidanceParams, VehicleClock
+
+Flying a fleet with avoidance: :func:`companion.fleet_run.run_fleet` (``companion run``),
+:class:`companion.fleet_flight.FleetFlight`.
 
 See ``docs/companion.md``.
 """
 
+from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision
 from companion.connection import LinkEvent, LinkStats, MavlinkConnection, NoVehicleError
 from companion.items import GeoPoint, Mission, MissionItem, from_wire, to_wire
+from companion.local_frame import LocalFrame
 from companion.mission_files import read_mission_file, write_mission_file
 from companion.plan_file import (
     MissionFileError,
@@ -53,12 +59,16 @@ from companion.protocols.mission import (
     stored_as_sent,
 )
 from companion.streams import MessageStream, StreamClosed
+from companion.tracker import Observation, ObstacleTracker, Track
 from companion.transports import Backoff, LinkOpenError
 from companion.urls import Endpoint, LinkUrlError, parse_url
 from companion.vehicle import Vehicle
+from companion.vehicle_clock import VehicleClock
 
 __all__ = [
     "Addressing",
+    "AvoidanceParams",
+    "AvoidanceSupervisor",
     "Backoff",
     "Chain",
     "Command",
@@ -66,12 +76,14 @@ __all__ = [
     "CommandRefused",
     "CommandSender",
     "CommandTimeout",
+    "Decision",
     "Endpoint",
     "GeoPoint",
     "LinkEvent",
     "LinkOpenError",
     "LinkStats",
     "LinkUrlError",
+    "LocalFrame",
     "Machine",
     "MavMissionResult",
     "MavResult",
@@ -87,13 +99,17 @@ __all__ = [
     "MissionUpload",
     "MissionValidationError",
     "NoVehicleError",
+    "Observation",
+    "ObstacleTracker",
     "PlanFile",
     "PlannedUav",
     "ProtocolError",
     "ProtocolTimeout",
     "SetCurrentItem",
     "StreamClosed",
+    "Track",
     "Vehicle",
+    "VehicleClock",
     "VerifiedUpload",
     "WaitFor",
     "from_wire",
