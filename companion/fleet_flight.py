@@ -139,7 +139,6 @@ class FleetFlight:
         self.obstacle_sources: dict[str, set[str]] = {}
         self.statustexts: dict[int, list[list]] = {s: [] for s in self.vehicles}
         self.messages_handled = 0
-        self.started_wall_s = time.monotonic()
         self._last_obstacle_sample: dict[str, float] = {}
         latest = self.vehicles[self.reference_sysid].latest.get("GLOBAL_POSITION_INT")
         if latest is not None and not self.clock.synced:
@@ -199,8 +198,10 @@ class FleetFlight:
 
     async def wait(self, *, time_limit_s: float, wall_guard_s: float = 30.0) -> bool:
         """Until every vehicle finished (True) or ``time_limit_s`` vehicle seconds have passed
-        since the clock's first sample (False). Also False when no reference telemetry came for
-        ``wall_guard_s`` wall seconds (the link or the vehicles are gone)."""
+        since the clock's first sample (False). Also False when every vehicle has been lost
+        (no HEARTBEAT, :class:`~companion.connection.MavlinkConnection`'s link loss) for
+        ``wall_guard_s`` wall seconds: their time no longer tells us anything."""
+        last_heard = time.monotonic()
         while not self.all_finished:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(0.5):
@@ -210,11 +211,10 @@ class FleetFlight:
             if self.clock.synced and self.clock.now() >= time_limit_s:
                 log.warning("time limit of %.0f vehicle seconds reached", time_limit_s)
                 return False
-            last = self.tracks[self.reference_sysid].time_s
-            if not any(v.connected for v in self.vehicles.values()) and (
-                time.monotonic() - self.started_wall_s > wall_guard_s
-            ):
-                log.warning("every vehicle is lost (last reference sample at t=%.1f s)", last)
+            if any(v.connected for v in self.vehicles.values()):
+                last_heard = time.monotonic()
+            elif time.monotonic() - last_heard > wall_guard_s:
+                log.warning("every vehicle has been lost for %.0f s", wall_guard_s)
                 return False
         return True
 
