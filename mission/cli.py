@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from mission import __version__
 from mission.scenario import ScenarioError
 
-COMMAND_MODULES = ("mission.commands.scenarios",)
+COMMAND_MODULES = ("mission.commands.scenarios", "mission.commands.bench")
 
 EXIT_USAGE = 2
 

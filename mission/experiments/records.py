@@ -1,0 +1,222 @@
+"""Per-run records of a benchmark and their raw files (CSV and gzipped JSON lines).
+
+A :class:`RunRecord` holds everything the statistics need from one plan; the raw files hold
+every record exactly (floats written with ``repr``, which round-trips), so any table of the
+report can be recomputed from them:
+
+- ``runs.csv``: one row per run (:data:`RUN_COLUMNS`);
+- ``uavs.csv``: one row per run and UAV: its path length, cost and feasibility;
+- ``convergence.jsonl.gz``: per run the best cost after each iteration.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from mission.experiments.spec import run_id
+
+RUN_COLUMNS = (
+    "run_id",
+    "protocol",
+    "scenario",
+    "uavs",
+    "algorithm",
+    "run",
+    "seed",
+    "budget_evaluations",
+    "iterations",
+    "evaluations",
+    "wall_time_s",
+    "cost",
+    "mean_length",
+    "feasible",
+    "min_separation",
+)
+UAV_COLUMNS = ("run_id", "uav", "length", "cost", "feasible")
+
+RUNS_FILE = "runs.csv"
+UAVS_FILE = "uavs.csv"
+CONVERGENCE_FILE = "convergence.jsonl.gz"
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """The outcome of one planning run.
+
+    ``cost`` is the plan's total cost (sum over UAVs, the planner's cost function);
+    ``mean_length`` the mean path length over the UAVs (scenario units, the paper's "average
+    path length" for a fleet); ``feasible`` is true when every UAV's path meets every
+    constraint; ``min_separation`` the smallest distance between two UAVs at equal times
+    (``nan`` for one UAV); ``convergence`` the best cost after each iteration.
+    """
+
+    protocol: str
+    scenario: str
+    uavs: int
+    algorithm: str
+    run: int
+    seed: int
+    budget_evaluations: int | None
+    iterations: int
+    evaluations: int
+    wall_time_s: float
+    cost: float
+    mean_length: float
+    feasible: bool
+    min_separation: float
+    uav_lengths: tuple[float, ...]
+    uav_costs: tuple[float, ...]
+    uav_feasible: tuple[bool, ...]
+    convergence: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not (
+            len(self.uav_lengths) == len(self.uav_costs) == len(self.uav_feasible) == self.uavs
+        ):
+            raise ValueError(
+                f"uav_lengths/uav_costs/uav_feasible: need {self.uavs} entries each, got "
+                f"{len(self.uav_lengths)}/{len(self.uav_costs)}/{len(self.uav_feasible)}"
+            )
+
+    @property
+    def run_id(self) -> str:
+        return run_id(self.protocol, self.scenario, self.uavs, self.algorithm, self.run)
+
+    @property
+    def group(self) -> tuple[str, str, int, str]:
+        return (self.protocol, self.scenario, self.uavs, self.algorithm)
+
+
+def sort_key(record: RunRecord, scenarios: list[str], algorithms: list[str]) -> tuple:
+    """Canonical order: protocol, scenario and algorithm as configured, then UAVs and run."""
+    return (
+        record.protocol,
+        _index(scenarios, record.scenario),
+        record.uavs,
+        _index(algorithms, record.algorithm),
+        record.run,
+    )
+
+
+def _index(order: list[str], value: str) -> tuple[int, str]:
+    return (order.index(value), "") if value in order else (len(order), value)
+
+
+def write_records(directory: Path, records: Iterable[RunRecord]) -> None:
+    """Write the three raw files into ``directory`` (which must exist)."""
+    records = list(records)
+    with (directory / RUNS_FILE).open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(RUN_COLUMNS)
+        for r in records:
+            w.writerow(
+                [
+                    r.run_id,
+                    r.protocol,
+                    r.scenario,
+                    r.uavs,
+                    r.algorithm,
+                    r.run,
+                    r.seed,
+                    "" if r.budget_evaluations is None else r.budget_evaluations,
+                    r.iterations,
+                    r.evaluations,
+                    repr(r.wall_time_s),
+                    repr(r.cost),
+                    repr(r.mean_length),
+                    int(r.feasible),
+                    repr(r.min_separation),
+                ]
+            )
+    with (directory / UAVS_FILE).open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(UAV_COLUMNS)
+        for r in records:
+            for k in range(r.uavs):
+                w.writerow(
+                    [
+                        r.run_id,
+                        k,
+                        repr(r.uav_lengths[k]),
+                        repr(r.uav_costs[k]),
+                        int(r.uav_feasible[k]),
+                    ]
+                )
+    # mtime=0 keeps the compressed file byte-identical for identical records.
+    with (
+        (directory / CONVERGENCE_FILE).open("wb") as raw,
+        gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz,
+    ):
+        for r in records:
+            line = json.dumps({"run_id": r.run_id, "best_cost": list(r.convergence)})
+            gz.write(line.encode() + b"\n")
+
+
+def read_records(directory: Path) -> list[RunRecord]:
+    """Read the raw files written by :func:`write_records`, in file order.
+
+    Raises ``ValueError`` naming the file when one is missing or malformed.
+    """
+    runs_path = directory / RUNS_FILE
+    try:
+        with runs_path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        with (directory / UAVS_FILE).open(newline="", encoding="utf-8") as f:
+            uav_rows = list(csv.DictReader(f))
+        with gzip.open(directory / CONVERGENCE_FILE, "rt", encoding="utf-8") as f:
+            curves = {
+                d["run_id"]: tuple(float(v) for v in d["best_cost"]) for d in map(json.loads, f)
+            }
+    except FileNotFoundError as exc:
+        raise ValueError(f"{exc.filename}: raw benchmark file missing") from None
+    except (OSError, json.JSONDecodeError, KeyError) as exc:
+        raise ValueError(f"{directory}: malformed raw benchmark files: {exc}") from None
+
+    per_uav: dict[str, list[dict[str, str]]] = {}
+    for u in uav_rows:
+        per_uav.setdefault(u["run_id"], []).append(u)
+    records = []
+    for i, row in enumerate(rows):
+        try:
+            uav_list = sorted(per_uav.get(row["run_id"], []), key=lambda u: int(u["uav"]))
+            records.append(
+                RunRecord(
+                    protocol=row["protocol"],
+                    scenario=row["scenario"],
+                    uavs=int(row["uavs"]),
+                    algorithm=row["algorithm"],
+                    run=int(row["run"]),
+                    seed=int(row["seed"]),
+                    budget_evaluations=int(row["budget_evaluations"])
+                    if row["budget_evaluations"]
+                    else None,
+                    iterations=int(row["iterations"]),
+                    evaluations=int(row["evaluations"]),
+                    wall_time_s=float(row["wall_time_s"]),
+                    cost=float(row["cost"]),
+                    mean_length=float(row["mean_length"]),
+                    feasible=row["feasible"] == "1",
+                    min_separation=float(row["min_separation"]),
+                    uav_lengths=tuple(float(u["length"]) for u in uav_list),
+                    uav_costs=tuple(float(u["cost"]) for u in uav_list),
+                    uav_feasible=tuple(u["feasible"] == "1" for u in uav_list),
+                    convergence=curves[row["run_id"]],
+                )
+            )
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"{runs_path}: row {i + 2}: {exc}") from None
+    return records
+
+
+def finite_or_nan(value: float | None) -> float:
+    """``value`` as a float, ``nan`` for ``None`` or a non-finite value."""
+    if value is None:
+        return math.nan
+    v = float(value)
+    return v if math.isfinite(v) else math.nan

@@ -1,0 +1,52 @@
+"""Synthetic per-run records with known distributions, for testing the statistics alone."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mission.experiments.records import RunRecord
+from mission.experiments.spec import derive_seed
+
+
+def synthetic_records(
+    means: dict[str, float],
+    *,
+    scenario: str = "paper:static-1",
+    uavs: int = 1,
+    protocol: str = "iterations",
+    runs: int = 40,
+    rel_sd: float = 0.01,
+    seed: int = 7,
+) -> list[RunRecord]:
+    """``runs`` records per algorithm whose cost and mean length are normal with the given
+    ``means`` and relative standard deviation ``rel_sd``; length = 100 x cost."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for alg, mean in means.items():
+        for run in range(runs):
+            cost = float(mean * (1 + rel_sd * rng.standard_normal()))
+            lengths = tuple(float(100 * cost * (1 + 0.001 * k)) for k in range(uavs))
+            curve = tuple(float(cost * (1 + 1.0 / (i + 1))) for i in range(10))
+            out.append(
+                RunRecord(
+                    protocol=protocol,
+                    scenario=scenario,
+                    uavs=uavs,
+                    algorithm=alg,
+                    run=run,
+                    seed=derive_seed(scenario, alg, uavs, protocol, run),
+                    budget_evaluations=None if protocol == "iterations" else 6000,
+                    iterations=10,
+                    evaluations=300 + run,
+                    wall_time_s=0.01,
+                    cost=cost * uavs,
+                    mean_length=float(np.mean(lengths)),
+                    feasible=run % 10 != 0,
+                    min_separation=float("nan") if uavs == 1 else 2.5,
+                    uav_lengths=lengths,
+                    uav_costs=(cost,) * uavs,
+                    uav_feasible=(run % 10 != 0,) * uavs,
+                    convergence=curve,
+                )
+            )
+    return out
