@@ -26,9 +26,9 @@ import os
 import platform
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,12 @@ from mission.experiments.records import (
     read_records,
     write_records,
 )
+from mission.experiments.reference import (
+    ReferenceOptions,
+    ReferenceOutcome,
+    execute_reference,
+    reference_tasks,
+)
 from mission.experiments.report import ReferenceCost, ReportInputs, Timing, render, summary_data
 from mission.experiments.runner import Backend, RunOutcome, best_paths, run_all
 from mission.experiments.spec import BenchConfig
@@ -60,20 +66,6 @@ SUMMARY_FILE = "summary.json"
 BENCH_FILE = "bench.json"
 BEST_FILE = "best_paths.json"
 REFERENCES_FILE = "references.json"
-
-
-@dataclass(frozen=True)
-class ReferenceOutcome:
-    """A reference cost with the trajectories (one per UAV) of the path that achieves it."""
-
-    cost: ReferenceCost
-    trajectories: tuple[np.ndarray, ...]
-
-
-ReferenceFn = Callable[
-    [BenchConfig, Backend, dict[tuple[str, str, int, str], BestPath], Sequence[RunRecord]],
-    list[ReferenceOutcome],
-]
 
 
 @contextmanager
@@ -98,27 +90,39 @@ def run_bench(
     *,
     command: str,
     progress: bool = False,
-    reference: ReferenceFn | None = None,
+    reference: ReferenceOptions | None = None,
 ) -> ReportInputs:
-    """Run every benchmark run (and the reference, unless ``reference`` is ``None``), store the
-    raw data under ``out/raw`` and build the report. Returns the report's inputs."""
+    """Run every benchmark run (and the reference, unless ``reference`` is ``None``) on
+    ``backend``, store the raw data under ``out/raw`` and build the report from them. Closes
+    ``backend``. Returns the report's inputs.
+
+    The reference tasks are queued first, so they run alongside the benchmark's runs.
+    """
     for ref in config.scenarios:
         load_scenario(ref)  # a bad scenario fails before any work is done
     started = datetime.now(UTC).isoformat(timespec="seconds")
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
-    outcomes, budgets, phase_end = run_all(config, backend, progress=progress)
-    phases = {f"{p} protocol done at": s for p, s in phase_end.items()}
-    t_runs = time.perf_counter() - t0
-    best = best_paths(outcomes)
-    records = [o.record for o in outcomes]
-    refs: list[ReferenceOutcome] = []
-    if reference is not None:
-        refs = reference(config, backend, best, records)
+    cancel = True
+    try:
+        ref_futures = []
+        if reference is not None:
+            ref_futures = [
+                backend.submit(execute_reference, task)
+                for task in reference_tasks(config, reference)
+            ]
+        outcomes, budgets, phase_end = run_all(config, backend, progress=progress)
+        phases = {f"{p} protocol done at": s for p, s in phase_end.items()}
+        refs: list[ReferenceOutcome] = [r for fut in ref_futures for r in fut.result()]
+        if reference is not None:
+            phases["reference done at"] = time.perf_counter() - t0
+        cancel = False
+    finally:
+        if cancel and reference is not None:
+            for fut in ref_futures:
+                fut.cancel()
+        backend.close(cancel=cancel)
     total = time.perf_counter() - t0
-    phases["runs"] = t_runs
-    if reference is not None:
-        phases["reference"] = total - t_runs
     timing = Timing(
         total_s=total,
         phases_s=phases,
@@ -129,7 +133,7 @@ def run_bench(
         started=started,
         platform=f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
     )
-    write_raw(out, config, command, outcomes, budgets, best, refs, timing)
+    write_raw(out, config, command, outcomes, budgets, best_paths(outcomes), refs, timing)
     return build_report(out)
 
 
@@ -298,7 +302,7 @@ def _with_run_minimum(
             low = min(runs, key=lambda x: x.cost)
             if low.cost < r.best_known:
                 r = ReferenceCost(
-                    r.scenario, r.uavs, r.independent, r.refined_incumbent, low.cost,
+                    r.scenario, r.uavs, r.independent, r.feasible, low.cost,
                     f"run {low.run_id}", r.note,
                 )  # fmt: skip
         out.append(r)

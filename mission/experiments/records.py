@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mission.experiments.spec import run_id
+from mission.experiments.spec import RunIdentity
 
 RUN_COLUMNS = (
     "run_id",
@@ -46,7 +46,7 @@ CONVERGENCE_FILE = "convergence.jsonl.gz"
 
 
 @dataclass(frozen=True)
-class RunRecord:
+class RunRecord(RunIdentity):
     """The outcome of one planning run.
 
     ``cost`` is the plan's total cost (sum over UAVs, the planner's cost function);
@@ -83,14 +83,6 @@ class RunRecord:
                 f"uav_lengths/uav_costs/uav_feasible: need {self.uavs} entries each, got "
                 f"{len(self.uav_lengths)}/{len(self.uav_costs)}/{len(self.uav_feasible)}"
             )
-
-    @property
-    def run_id(self) -> str:
-        return run_id(self.protocol, self.scenario, self.uavs, self.algorithm, self.run)
-
-    @property
-    def group(self) -> tuple[str, str, int, str]:
-        return (self.protocol, self.scenario, self.uavs, self.algorithm)
 
 
 def sort_key(record: RunRecord, scenarios: list[str], algorithms: list[str]) -> tuple:

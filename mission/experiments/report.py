@@ -29,15 +29,15 @@ class ReferenceCost:
     """The best-known cost of one experiment (scenario, UAV count).
 
     ``independent``: the cost found by the independent method (grid search + local refinement,
-    see :mod:`mission.experiments.reference`); ``refined_incumbent``: the benchmark's best plan
-    after the same local refinement (``nan`` when not computed); ``best_known``: the lowest of
-    those and of every benchmark run; ``found_by``: which of them it is.
+    see :mod:`mission.experiments.reference`); ``feasible``: whether that plan meets every
+    constraint; ``best_known``: the lowest of ``independent`` and of every benchmark run's cost;
+    ``found_by``: which of them it is; ``note``: how the reference was found.
     """
 
     scenario: str
     uavs: int
     independent: float
-    refined_incumbent: float
+    feasible: bool
     best_known: float
     found_by: str
     note: str = ""
@@ -288,13 +288,14 @@ def _reference_section(inp: ReportInputs) -> list[str]:
     out = [
         "## Reference: best-known cost per experiment",
         "",
-        "How good is good? The independent reference is a shortest-path search on a voxel grid "
-        "of the scenario (terrain clearance and threat zones as obstacles), turned into the "
-        "planner's decision vector and refined by a local optimizer on the planner's own cost "
-        "function; for fleets each UAV is refined alone from its own spawn point (separation "
-        "ignored, so the fleet reference is optimistic). The benchmark's best plan is refined the "
-        "same way. Best-known is the lowest cost of all of these and of every run "
-        "(`docs/experiments.md`).",
+        "How good is good? The independent reference does not use the benchmarked optimizers: a "
+        "Dijkstra search on a voxel grid of the scenario (terrain clearance and threat zones as "
+        "obstacles, an additive approximation of the cost as edge weights) gives candidate "
+        "paths, which are resampled to the planner's decision vector and refined on the "
+        "planner's own cost function by a compass search and a Nelder-Mead polish. Fleets are "
+        "refined UAV by UAV in the planner's order, each keeping the separation from the ones "
+        "before it, so the fleet reference is a valid fleet plan. Best-known is the lower of the "
+        "reference and the best run of any algorithm (`docs/experiments.md`).",
         "",
     ]
     if not inp.references:
@@ -304,7 +305,7 @@ def _reference_section(inp: ReportInputs) -> list[str]:
             r.scenario,
             str(r.uavs),
             fmt(r.independent),
-            fmt(r.refined_incumbent),
+            "yes" if r.feasible else "no",
             fmt(r.best_known),
             r.found_by,
             r.note,
@@ -312,8 +313,7 @@ def _reference_section(inp: ReportInputs) -> list[str]:
         for r in inp.references
     ]
     header = [
-        "scenario", "UAVs", "independent reference", "refined best run", "best-known",
-        "found by", "note",
+        "scenario", "UAVs", "independent reference", "feasible", "best-known", "found by", "method",
     ]  # fmt: skip
     return [*out, table(header, rows), ""]
 

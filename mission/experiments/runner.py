@@ -111,7 +111,7 @@ class Backend(Protocol):
 
     name: str
 
-    def submit(self, fn: Callable[[RunSpec], RunOutcome], spec: RunSpec) -> Any: ...
+    def submit(self, fn: Callable[[Any], Any], arg: Any) -> Any: ...
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]: ...
 
@@ -123,8 +123,32 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+class _InlineFuture(cf.Future):
+    """A future that runs its call in this process when it is waited for (``jobs = 1``)."""
+
+    def __init__(self, fn: Callable[[Any], Any], arg: Any, seq: int) -> None:
+        super().__init__()
+        self._call: tuple[Callable[[Any], Any], Any] | None = (fn, arg)
+        self.seq = seq
+
+    def run(self) -> None:
+        if self._call is None or not self.set_running_or_notify_cancel():
+            return
+        fn, arg = self._call
+        self._call = None
+        try:
+            self.set_result(fn(arg))
+        except Exception as exc:  # KeyboardInterrupt propagates at once
+            self.set_exception(exc)
+
+    def result(self, timeout: float | None = None) -> Any:
+        self.run()
+        return super().result(timeout)
+
+
 class LocalBackend:
-    """``jobs`` worker processes (``concurrent.futures``); ``jobs = 1`` runs inline."""
+    """``jobs`` worker processes (``concurrent.futures``); ``jobs = 1`` runs each call in this
+    process, in submission order, when it is waited for."""
 
     def __init__(self, jobs: int) -> None:
         if jobs < 1:
@@ -132,15 +156,19 @@ class LocalBackend:
         self.jobs = jobs
         self.name = f"processes: {jobs}" if jobs > 1 else "inline (1 process)"
         self._pool = cf.ProcessPoolExecutor(jobs, initializer=_ignore_sigint) if jobs > 1 else None
+        self._seq = 0
 
-    def submit(self, fn: Callable[[RunSpec], RunOutcome], spec: RunSpec) -> cf.Future:
+    def submit(self, fn: Callable[[Any], Any], arg: Any) -> cf.Future:
         if self._pool is not None:
-            return self._pool.submit(fn, spec)
-        fut: cf.Future = cf.Future()
-        fut.set_result(fn(spec))
-        return fut
+            return self._pool.submit(fn, arg)
+        self._seq += 1
+        return _InlineFuture(fn, arg, self._seq)
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]:
+        if self._pool is None:
+            first = min(pending, key=lambda f: f.seq)
+            first.run()
+            return {first}, pending - {first}
         done, rest = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
         return set(done), set(rest)
 
@@ -173,8 +201,8 @@ class DaskBackend:
         self.client = client
         self.name = f"dask: {client.scheduler.address}"
 
-    def submit(self, fn: Callable[[RunSpec], RunOutcome], spec: RunSpec) -> Any:
-        return self.client.submit(fn, spec, pure=False)
+    def submit(self, fn: Callable[[Any], Any], arg: Any) -> Any:
+        return self.client.submit(fn, arg, pure=False)
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]:
         res = self._distributed.wait(list(pending), return_when="FIRST_COMPLETED")
@@ -209,8 +237,8 @@ def run_all(
 
     Returns the outcomes (canonical order), the equal-evaluation budget per (scenario, uavs),
     and the wall time of each protocol's part in seconds (measured from the start to the
-    completion of its last run). On ``KeyboardInterrupt`` the queued runs are cancelled, the
-    workers stopped, and the interrupt re-raised.
+    completion of its last run). The caller owns ``backend`` (and closes it). On
+    ``KeyboardInterrupt`` the queued runs are cancelled and the interrupt re-raised.
     """
     first = iteration_specs(config)
     if "iterations" not in config.protocols:
@@ -251,7 +279,6 @@ def run_all(
         if cancel:
             for fut in pending:
                 fut.cancel()
-        backend.close(cancel=cancel)
     scen = list(config.scenarios)
     algs = list(config.algorithms)
     outcomes.sort(key=lambda o: sort_key(o.record, scen, algs))

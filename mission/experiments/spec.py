@@ -72,8 +72,29 @@ class BenchConfig:
             raise ValueError(f"base_seed: must be non-negative, got {self.base_seed}")
 
 
+class RunIdentity:
+    """What names a run; mixed into :class:`RunSpec` and the records of finished runs, which
+    have the fields ``protocol``, ``scenario``, ``uavs``, ``algorithm`` and ``run``."""
+
+    protocol: str
+    scenario: str
+    uavs: int
+    algorithm: str
+    run: int
+
+    @property
+    def run_id(self) -> str:
+        """``protocol/scenario/uavs/algorithm/run``, unique within a benchmark."""
+        return run_id(self.protocol, self.scenario, self.uavs, self.algorithm, self.run)
+
+    @property
+    def group(self) -> tuple[str, str, int, str]:
+        """``(protocol, scenario, uavs, algorithm)``: the runs that one table row summarizes."""
+        return (self.protocol, self.scenario, self.uavs, self.algorithm)
+
+
 @dataclass(frozen=True)
-class RunSpec:
+class RunSpec(RunIdentity):
     """One planning run. ``budget_evaluations`` is set for the ``evaluations`` protocol only:
     the number of cost evaluations of the whole plan (all UAVs together)."""
 
@@ -96,16 +117,6 @@ class RunSpec:
             raise ValueError("budget_evaluations: the evaluations protocol needs a positive budget")
         if self.protocol == "iterations" and self.budget_evaluations is not None:
             raise ValueError("budget_evaluations: only the evaluations protocol has a budget")
-
-    @property
-    def run_id(self) -> str:
-        """``protocol/scenario/uavs/algorithm/run``, unique within a benchmark."""
-        return run_id(self.protocol, self.scenario, self.uavs, self.algorithm, self.run)
-
-    @property
-    def group(self) -> tuple[str, str, int, str]:
-        """``(protocol, scenario, uavs, algorithm)``: the runs that one table row summarizes."""
-        return (self.protocol, self.scenario, self.uavs, self.algorithm)
 
 
 def run_id(protocol: str, scenario: str, uavs: int, algorithm: str, run: int) -> str:

@@ -1,0 +1,136 @@
+"""The report built from stored raw data: structure, recomputation, and the claims table."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mission.cli import main
+from mission.experiments.claims import PAPER_CLAIMS
+from mission.experiments.pipeline import build_report, write_raw
+from mission.experiments.reference import NOTE, ReferenceOutcome
+from mission.experiments.report import TIMING_HEADING, ReferenceCost, Timing
+from mission.experiments.runner import RunOutcome, best_paths
+from mission.experiments.spec import BenchConfig
+from tests.experiments.report_check import check_report, parse_tables
+from tests.experiments.synthetic import synthetic_records
+
+SCENARIOS = ("paper:static-1", "paper:dynamic-1")
+ALGORITHMS = ("hho-pd", "hho", "pso")
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    recs = []
+    for p in ("iterations", "evaluations"):
+        for i, sc in enumerate(SCENARIOS):
+            for u in (1, 6):
+                recs += synthetic_records(
+                    {"hho-pd": 0.98, "hho": 1.0, "pso": 1.03},
+                    scenario=sc,
+                    uavs=u,
+                    protocol=p,
+                    runs=12,
+                    seed=10 * i + u,
+                )
+    line = np.linspace([10.0, 50.0, 5.57], [130.0, 10.0, 6.38], 30)
+    outcomes = [
+        RunOutcome(r, tuple(line + np.array([0.0, k, 0.0]) for k in range(r.uavs))) for r in recs
+    ]
+    config = BenchConfig(
+        scenarios=SCENARIOS,
+        algorithms=ALGORITHMS,
+        runs=12,
+        uav_counts=(1, 6),
+        protocols=("iterations", "evaluations"),
+    )
+    refs = [
+        ReferenceOutcome(
+            ReferenceCost(s, u, 0.9 * u, True, 0.9 * u, "independent reference", NOTE), (line,) * u
+        )
+        for s in SCENARIOS
+        for u in (1, 6)
+    ]
+    timing = Timing(12.5, {"runs": 12.0}, "inline (1 process)", 2, 0.5, 1.5, "2026-01-01", "test")
+    budgets = {(s, u): 305 for s in SCENARIOS for u in (1, 6)}
+    write_raw(
+        out,
+        config,
+        "mission bench (synthetic)",
+        outcomes,
+        budgets,
+        best_paths(outcomes),
+        refs,
+        timing,
+    )
+    build_report(out)
+    return out
+
+
+def test_report_has_every_section_and_figure(report_dir) -> None:
+    md = (report_dir / "REPORT.md").read_text()
+    for heading in (
+        "## The paper's claims against our measurements",
+        "## Results per experiment",
+        "## Rank-sum tests: HHO-PD against each other algorithm",
+        "## Reference: best-known cost per experiment",
+        "## Equal-evaluation budgets",
+        "## Figures",
+        "## Raw data",
+        TIMING_HEADING,
+    ):
+        assert heading in md, heading
+    tables = parse_tables(md)
+    claims = tables[
+        ("The paper's claims against our measurements", "Paper's protocol (equal iterations)", "")
+    ][0]
+    assert [r["#"] for r in claims] == [c.key for c in PAPER_CLAIMS]
+    # SSA was not run, and static II not either: those claims say so instead of guessing
+    by_key = {r["#"]: r for r in claims}
+    assert by_key["3-ssa"]["verdict"] == "**not measured**"
+    assert by_key["6"]["verdict"] == "**not measured**"
+    assert by_key["1"]["verdict"] != "**not measured**"
+    for name in ("convergence-iterations.png", "length-evaluations.png", "maps.png"):
+        assert (report_dir / "figures" / name).stat().st_size > 10_000
+        assert f"(figures/{name})" in md
+    refs = tables[("Reference: best-known cost per experiment", "", "")][0]
+    assert {(r["scenario"], r["UAVs"]) for r in refs} == {
+        (s, str(u)) for s in SCENARIOS for u in (1, 6)
+    }
+    assert all(r["found by"] == "independent reference" for r in refs)
+    assert "Total wall time **12.5 s**" in md
+
+
+def test_report_numbers_recompute_from_raw_data(report_dir) -> None:
+    checked = check_report(report_dir, ("iterations", "evaluations"))
+    assert checked > 300
+    summary = json.loads((report_dir / "summary.json").read_text())
+    assert set(summary) == {"deterministic", "timing"}
+    assert "wall_time_mean_s" not in json.dumps(summary["deterministic"])
+
+
+def test_gap_to_best_known_is_recomputable(report_dir) -> None:
+    tables = parse_tables((report_dir / "REPORT.md").read_text())
+    cost_table = tables[
+        ("Results per experiment", "Paper's protocol (equal iterations)", "paper:static-1, 6 UAVs")
+    ][0]
+    for row in cost_table:
+        best = float(row["cost best"])
+        assert float(row["gap best %"]) == pytest.approx(100 * (best - 5.4) / 5.4, abs=0.006)
+
+
+def test_report_only_rebuilds_identically(report_dir, capsys) -> None:
+    before = (report_dir / "REPORT.md").read_text()
+    (report_dir / "REPORT.md").unlink()
+    assert main(["bench", "--out", str(report_dir), "--report-only"]) == 0
+    assert (report_dir / "REPORT.md").read_text() == before
+    assert "rebuilt" in capsys.readouterr().out
+
+
+def test_report_only_without_raw_data_is_one_clear_error(tmp_path, capsys) -> None:
+    assert main(["bench", "--out", str(tmp_path / "nothing"), "--report-only"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mission: error:") and "bench.json" in err and "Traceback" not in err
