@@ -55,6 +55,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run on the Dask scheduler at ADDRESS instead (needs the dask extra)",
     )
     p.add_argument(
+        "--dask-timeout",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="how long to wait for the Dask scheduler (default 30)",
+    )
+    p.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default results/)"
     )
     p.add_argument("--population", type=int, help="population N (default: the scenario's, 30)")
@@ -64,6 +71,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--no-reference", action="store_true", help="skip the best-known reference computation"
+    )
+    p.add_argument(
+        "--reference-cell",
+        type=float,
+        default=2.0,
+        help="horizontal cell (units) of the reference's voxel grid (default 2)",
+    )
+    p.add_argument(
+        "--reference-polish",
+        type=int,
+        default=10_000,
+        help="Nelder-Mead evaluations polishing the single-UAV reference (default 10000)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -137,8 +156,18 @@ def _run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise CommandError(f"--jobs: must be at least 1, got {args.jobs}")
     backend = _backend(args)
-    from mission.experiments.reference import compute_references
+    reference = None
+    if not args.no_reference:
+        from mission.experiments.grid import GridOptions
+        from mission.experiments.reference import ReferenceOptions
 
+        try:
+            reference = ReferenceOptions(
+                grid=GridOptions(cell=args.reference_cell),
+                polish_evaluations=args.reference_polish,
+            )
+        except ValueError as exc:
+            raise CommandError(f"--reference-*: {exc}") from None
     # Executor options (--jobs, --dask) stay out: the same seeds give the same report body.
     command = "mission bench " + shlex.join(_given(args))
     with _sigterm_interrupts():
@@ -148,7 +177,7 @@ def _run(args: argparse.Namespace) -> int:
             backend,
             command=command,
             progress=not args.no_progress,
-            reference=None if args.no_reference else compute_references,
+            reference=reference,
         )
     t = inputs.timing
     print(
@@ -163,7 +192,7 @@ def _backend(args: argparse.Namespace):
 
     if args.dask:
         try:
-            return DaskBackend(args.dask)
+            return DaskBackend(args.dask, timeout_s=args.dask_timeout)
         except RuntimeError as exc:
             raise CommandError(str(exc)) from None
     return LocalBackend(args.jobs)
@@ -177,7 +206,6 @@ def _given(args: argparse.Namespace) -> list[str]:
         f"--runs={args.runs}",
         f"--uavs={args.uavs}",
         f"--protocol={args.protocol}",
-        f"--out={args.out}",
         f"--seed={args.seed}",
     ]
     if args.population is not None:
@@ -186,4 +214,9 @@ def _given(args: argparse.Namespace) -> list[str]:
         out.append(f"--iterations={args.iterations}")
     if args.no_reference:
         out.append("--no-reference")
+    else:
+        out += [
+            f"--reference-cell={args.reference_cell:g}",
+            f"--reference-polish={args.reference_polish}",
+        ]
     return out

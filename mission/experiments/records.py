@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mission.experiments.spec import RunIdentity
+from mission.experiments.spec import PROTOCOLS, RunIdentity
 
 RUN_COLUMNS = (
     "run_id",
@@ -88,7 +88,7 @@ class RunRecord(RunIdentity):
 def sort_key(record: RunRecord, scenarios: list[str], algorithms: list[str]) -> tuple:
     """Canonical order: protocol, scenario and algorithm as configured, then UAVs and run."""
     return (
-        record.protocol,
+        _index(list(PROTOCOLS), record.protocol),
         _index(scenarios, record.scenario),
         record.uavs,
         _index(algorithms, record.algorithm),

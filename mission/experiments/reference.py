@@ -147,24 +147,50 @@ def grid_seeds(
 
 
 def refine(
-    objective, seeds: Sequence[np.ndarray], options: ReferenceOptions, polish_evaluations: int
+    objective,
+    seeds: Sequence[np.ndarray],
+    options: ReferenceOptions,
+    polish_evaluations: int,
+    *,
+    first_feasible: bool = False,
 ) -> UavReference:
     """Compass search from every seed, then a Nelder-Mead polish of the best, on ``objective``
     (a :class:`mission.cost.PathCost`: callable on ``(P, D)`` decision vectors, with
-    ``lower``, ``upper``, ``encoding``, ``start``, ``goal`` and ``evaluate``)."""
+    ``lower``, ``upper``, ``encoding``, ``start``, ``goal`` and ``evaluate``).
+
+    ``first_feasible``: take the seeds in the order given and stop at the first whose refined
+    path is feasible (for the expensive fleet costs)."""
     lower, upper = objective.lower, objective.upper
-    refined = [
-        compass_search(
+    refined = []
+    for x0 in seeds:
+        x, fx, _ = compass_search(
             objective, x0, lower, upper, step=options.initial_step, min_step=options.min_step
         )
-        for x0 in seeds
-    ]
+        refined.append((x, fx))
+        if first_feasible and bool(objective.evaluate(x[None]).feasible[0]):
+            break
     costs = tuple(r[1] for r in refined)
     best = refined[int(np.argmin(costs))]
     x, fx = polish(objective, best[0], lower, upper, polish_evaluations)
     ev = objective.evaluate(x[None])
     verts = objective.encoding.decode(x[None], objective.start, objective.goal)[0]
     return UavReference(x, verts, fx, bool(ev.feasible[0]), costs)
+
+
+def shifted(x: np.ndarray, start_offset: np.ndarray, goal_offset: np.ndarray) -> np.ndarray:
+    """The decision vector ``x`` with its waypoints moved by the start's offset near the start
+    blending linearly (by waypoint index) into the goal's offset near the goal: the same route
+    flown from a neighbouring spawn point to a neighbouring landing point."""
+    w = np.asarray(x, float).reshape(-1, 3)
+    s = (np.arange(1, len(w) + 1) / (len(w) + 1))[:, None]
+    return (w + (1.0 - s) * start_offset + s * goal_offset).ravel()
+
+
+def raised(x: np.ndarray, dz: float, upper: np.ndarray) -> np.ndarray:
+    """``x`` with every waypoint ``dz`` units higher (kept inside the space)."""
+    w = np.asarray(x, float).reshape(-1, 3).copy()
+    w[:, 2] += dz
+    return np.minimum(w.ravel(), upper)
 
 
 def total_cost(parts: Sequence[UavReference]) -> float:
@@ -194,6 +220,9 @@ def reference_tasks(config: BenchConfig, options: ReferenceOptions) -> list[Refe
     return [ReferenceTask(s, tuple(config.uav_counts), options) for s in config.scenarios]
 
 
+FLEET_LIFTS = (0.0, 1.0, 2.0)
+"""Altitude offsets (units) of the fleet seeds, tried in order until one refines feasibly."""
+
 NOTE = "grid Dijkstra + compass search + Nelder-Mead on the planner's cost"
 
 
@@ -203,7 +232,9 @@ def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
     One UAV: grid seeds from start to goal, compass search, polish. Fleets: UAV by UAV in the
     planner's order, each from its own spawn point to its landing point with the planner's
     cost including separation from the reference flights before it, seeded with the refined
-    single-UAV solution, compass search only (the polish is left out for fleets to bound the
+    single-UAV route shifted to the UAV's spawn and landing points (raised by
+    :data:`FLEET_LIFTS` in turn until a refined path is feasible; the unshifted route last),
+    compass search only (the polish is left out for fleets to bound the
     time; it changed single-UAV costs by about 0.1 %).
     """
     from mission.cost import PathCost
@@ -232,7 +263,9 @@ def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
             tracks: list[TimedTrack] = []
             for k in range(count):
                 cost = PathCost(scenario, starts[k], goals[k], others=tracks)
-                part = refine(cost, [alone.x], opts, 0)
+                route = shifted(alone.x, starts[k] - start, goals[k] - goal)
+                seeds = [raised(route, dz, cost.upper) for dz in FLEET_LIFTS]
+                part = refine(cost, [*seeds, alone.x], opts, 0, first_feasible=True)
                 parts.append(part)
                 tracks.append(TimedTrack(part.vertices, scenario.uavs.speed))
         total = total_cost(parts)
