@@ -5,7 +5,8 @@ every record exactly (floats written with ``repr``, which round-trips), so any t
 report can be recomputed from them:
 
 - ``runs.csv``: one row per run (:data:`RUN_COLUMNS`);
-- ``uavs.csv``: one row per run and UAV: its path length, cost and feasibility;
+- ``uavs.csv``: one row per run and UAV (``uav`` is the planner's UAV id, 1 .. N): its path
+  length, cost and feasibility;
 - ``convergence.jsonl.gz``: per run the best cost after each iteration.
 """
 
@@ -134,7 +135,7 @@ def write_records(directory: Path, records: Iterable[RunRecord]) -> None:
                 w.writerow(
                     [
                         r.run_id,
-                        k,
+                        k + 1,
                         repr(r.uav_lengths[k]),
                         repr(r.uav_costs[k]),
                         int(r.uav_feasible[k]),

@@ -3,10 +3,11 @@ optimizers.
 
 Method (``docs/experiments.md``): for each UAV, Dijkstra on a voxel grid of the scenario
 (:mod:`mission.experiments.grid`) with a few trade-offs between length, altitude and threat
-exposure gives candidate paths; each is resampled to the planner's decision vector (K waypoints
-at equal arc-length steps) and refined on the planner's own cost function
-(:class:`mission.cost.PathCost`, the objective the optimizers see) by a vectorized compass search
-followed by a bounded Nelder-Mead polish (``scipy.optimize``). Fleets are planned in the
+exposure gives candidate paths; each is resampled to the planner's path model (start, K = D / 3
+waypoints at equal arc-length steps, goal, straight legs) and refined in waypoint coordinates on
+the planner's own cost function (:class:`mission.cost.PathCost`, the objective the optimizers
+see) by a vectorized compass search followed by a bounded Nelder-Mead polish
+(``scipy.optimize``). Fleets are planned in the
 planner's priority order: each UAV's cost includes the separation from the reference flights of
 the UAVs before it, exactly as the planner's does, so the fleet reference is a feasible fleet
 plan of the same problem.
@@ -116,6 +117,41 @@ def polish(
     return np.asarray(x0, float), f0
 
 
+class WaypointObjective:
+    """The planner's cost of the path start -> K waypoints -> goal (straight legs, the
+    planner's path model) as a batch objective on ``(P, 3K)`` waypoint coordinates
+    ``[x1, y1, z1, ...]`` within the space box.
+
+    The reference searches this waypoint space directly rather than an optimizer encoding, so
+    it does not depend on how the optimizers parametrize paths; ``cost`` is the UAV's
+    :class:`mission.cost.PathCost` (terrain, threats, separation from earlier flights, length,
+    climb), evaluated through its public ``evaluate_vertices``.
+    """
+
+    def __init__(self, cost, waypoints: int, size: Sequence[float]) -> None:
+        self.cost = cost
+        self.waypoints = waypoints
+        self.start = np.asarray(cost.start, dtype=float)
+        self.goal = np.asarray(cost.goal, dtype=float)
+        self.lower = np.zeros(3 * waypoints)
+        self.upper = np.tile(np.asarray(size, dtype=float), waypoints)
+
+    def vertices(self, x: np.ndarray) -> np.ndarray:
+        """``(P, 3K)`` -> ``(P, K + 2, 3)`` vertices, start and goal included."""
+        p = x.shape[0]
+        v = np.empty((p, self.waypoints + 2, 3))
+        v[:, 0] = self.start
+        v[:, 1:-1] = x.reshape(p, self.waypoints, 3)
+        v[:, -1] = self.goal
+        return v
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return self.cost.evaluate_vertices(self.vertices(x)).cost
+
+    def feasible(self, x: np.ndarray) -> bool:
+        return bool(self.cost.evaluate_vertices(self.vertices(x[None])).feasible[0])
+
+
 @dataclass(frozen=True)
 class UavReference:
     """The refined reference path of one UAV: its decision vector, vertices and cost."""
@@ -131,7 +167,7 @@ class UavReference:
 def grid_seeds(
     scenario, start: np.ndarray, goal: np.ndarray, waypoints: int, options: ReferenceOptions
 ) -> list[np.ndarray]:
-    """Decision vectors (``waypoints`` waypoints each) following the grid's shortest paths,
+    """Waypoint vectors (``waypoints`` waypoints each) following the grid's shortest paths,
     one per distinct height scale; the straight line when the grid has no path."""
     grid = VoxelGrid(scenario, start, goal, options.grid)
     seeds: list[np.ndarray] = []
@@ -155,8 +191,7 @@ def refine(
     first_feasible: bool = False,
 ) -> UavReference:
     """Compass search from every seed, then a Nelder-Mead polish of the best, on ``objective``
-    (a :class:`mission.cost.PathCost`: callable on ``(P, D)`` decision vectors, with
-    ``lower``, ``upper``, ``encoding``, ``start``, ``goal`` and ``evaluate``).
+    (a :class:`WaypointObjective`).
 
     ``first_feasible``: take the seeds in the order given and stop at the first whose refined
     path is feasible (for the expensive fleet costs)."""
@@ -167,14 +202,12 @@ def refine(
             objective, x0, lower, upper, step=options.initial_step, min_step=options.min_step
         )
         refined.append((x, fx))
-        if first_feasible and bool(objective.evaluate(x[None]).feasible[0]):
+        if first_feasible and objective.feasible(x):
             break
     costs = tuple(r[1] for r in refined)
     best = refined[int(np.argmin(costs))]
     x, fx = polish(objective, best[0], lower, upper, polish_evaluations)
-    ev = objective.evaluate(x[None])
-    verts = objective.encoding.decode(x[None], objective.start, objective.goal)[0]
-    return UavReference(x, verts, fx, bool(ev.feasible[0]), costs)
+    return UavReference(x, objective.vertices(x[None])[0], fx, objective.feasible(x), costs)
 
 
 def shifted(x: np.ndarray, start_offset: np.ndarray, goal_offset: np.ndarray) -> np.ndarray:
@@ -243,14 +276,13 @@ def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
 
     base = load_scenario(task.scenario)
     opts = task.options
+    k = base.planner.dimension // 3
+    size = base.space.size
     single = base.with_uav_count(1)
     start, goal = spawn_points(single)[0], landing_points(single)[0]
-    cost = PathCost(single, start, goal)
+    objective = WaypointObjective(PathCost(single, start, goal), k, size)
     alone = refine(
-        cost,
-        grid_seeds(single, start, goal, cost.encoding.waypoints, opts),
-        opts,
-        opts.polish_evaluations,
+        objective, grid_seeds(single, start, goal, k, opts), opts, opts.polish_evaluations
     )
     out = []
     for count in task.uav_counts:
@@ -261,11 +293,12 @@ def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
             starts, goals = spawn_points(scenario), landing_points(scenario)
             parts = []
             tracks: list[TimedTrack] = []
-            for k in range(count):
-                cost = PathCost(scenario, starts[k], goals[k], others=tracks)
-                route = shifted(alone.x, starts[k] - start, goals[k] - goal)
-                seeds = [raised(route, dz, cost.upper) for dz in FLEET_LIFTS]
-                part = refine(cost, [*seeds, alone.x], opts, 0, first_feasible=True)
+            for i in range(count):
+                cost = PathCost(scenario, starts[i], goals[i], others=tracks)
+                objective = WaypointObjective(cost, k, size)
+                route = shifted(alone.x, starts[i] - start, goals[i] - goal)
+                seeds = [raised(route, dz, objective.upper) for dz in FLEET_LIFTS]
+                part = refine(objective, [*seeds, alone.x], opts, 0, first_feasible=True)
                 parts.append(part)
                 tracks.append(TimedTrack(part.vertices, scenario.uavs.speed))
         total = total_cost(parts)

@@ -59,9 +59,10 @@ def execute_run(spec: RunSpec) -> RunOutcome:
     from mission.planning import plan
 
     scenario = cached_scenario(spec.scenario)
-    termination = None
+    iterations, termination = spec.iterations, None
     if spec.protocol == "evaluations":
-        termination = Termination(max_evaluations=spec.budget_evaluations)
+        iterations = None
+        termination = Termination(max_evaluations=per_uav_budget(spec))
     t0 = time.perf_counter()
     p = plan(
         scenario,
@@ -69,7 +70,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         seed=spec.seed,
         uav_count=spec.uavs,
         population=spec.population,
-        iterations=spec.iterations,
+        iterations=iterations,
         termination=termination,
     )
     wall = time.perf_counter() - t0
@@ -97,6 +98,13 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         convergence=tuple(float(c) for c in np.asarray(p.convergence, dtype=float)),
     )
     return RunOutcome(record, tuple(thin(np.asarray(u.trajectory)) for u in p.uavs))
+
+
+def per_uav_budget(spec: RunSpec) -> int:
+    """The planner applies a termination to each UAV's optimizer run: a plan budget of B
+    evaluations gives each of the N UAVs ``ceil(B / N)``."""
+    assert spec.budget_evaluations is not None
+    return -(-spec.budget_evaluations // spec.uavs)
 
 
 def thin(trajectory: np.ndarray, points: int = MAP_POINTS) -> np.ndarray:

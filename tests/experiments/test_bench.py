@@ -129,8 +129,10 @@ def test_runs_use_derived_seeds_and_equal_budgets(small: Path) -> None:
             assert len(equal) == 12
             for r in equal:
                 assert int(r["budget_evaluations"]) == budget
-                # a run stops at the first iteration that reaches its budget
-                assert budget <= int(r["evaluations"]) < budget + 3 * 8 * int(uavs)
+                # each UAV gets ceil(budget / N) and stops at the first iteration reaching it
+                # (HHO evaluates at most 3 N per iteration)
+                n = int(uavs)
+                assert budget <= int(r["evaluations"]) < budget + n * (1 + 3 * 8)
 
 
 def test_same_seeds_same_report_inline_processes_and_dask(tmp_path: Path) -> None:
