@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from mission.cli import CommandError
+from mission.experiments.flights import flights_available
 from mission.experiments.spec import PROTOCOLS, BenchConfig, expand_scenarios
 
 DEFAULT_ALGORITHMS = "hho-pd,hho,pso,ssa"
@@ -84,6 +85,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=10_000,
         help="Nelder-Mead evaluations polishing the single-UAV reference (default 10000)",
     )
+    p.add_argument(
+        "--no-fly",
+        action="store_true",
+        help="do not fly the dynamic cases' plans through the BINN flight simulation",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--report-only",
@@ -123,6 +129,7 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
             population=args.population,
             iterations=args.iterations,
             base_seed=args.seed,
+            fly=not args.no_fly and flights_available(),
         )
     except ValueError as exc:
         raise CommandError(f"bench: {exc}") from None
@@ -212,6 +219,8 @@ def _given(args: argparse.Namespace) -> list[str]:
         out.append(f"--population={args.population}")
     if args.iterations is not None:
         out.append(f"--iterations={args.iterations}")
+    if args.no_fly:
+        out.append("--no-fly")
     if args.no_reference:
         out.append("--no-reference")
     else:

@@ -212,7 +212,29 @@ def _claims() -> tuple[Claim, ...]:
                 (-4.1, -1.5),
             )
         )
-    return tuple(c)
+    return tuple(_with_flown_twins(c))
+
+
+def _with_flown_twins(claims: list[Claim]) -> list[Claim]:
+    """After each path-length claim about the dynamic cases, the same claim on the flown paths
+    (the plans flown with BINN avoidance): the paper's Figures 14 and 17 may show either."""
+    out = []
+    for claim in claims:
+        out.append(claim)
+        dynamic = all(s in (D1, D2) for s, _ in claim.experiments)
+        if claim.metric == "length" and dynamic:
+            out.append(
+                Claim(
+                    f"{claim.key}f",
+                    claim.section,
+                    claim.statement.replace("path", "flown path", 1) + " (flown with BINN)",
+                    claim.experiments,
+                    "flown",
+                    claim.opponent,
+                    claim.claimed,
+                )
+            )
+    return out
 
 
 PAPER_CLAIMS: tuple[Claim, ...] = _claims()
@@ -255,20 +277,14 @@ def evaluate_claims(
     for claim in claims:
         found = [index.get((s, u, claim.metric, claim.opponent)) for s, u in claim.experiments]
         have = tuple(c for c in found if c is not None)
-        if len(have) < len(found):
-            missing = len(found) - len(have)
+        if not have or (len(claim.experiments) == 1 and len(have) < len(found)):
             results.append(
                 ClaimResult(
-                    claim,
-                    protocol,
-                    have,
-                    f"not measured ({missing} experiment(s) not run)",
-                    "",
-                    "not measured",
+                    claim, protocol, have, "not measured (experiment not run)", "", "not measured"
                 )
             )
             continue
-        if len(have) == 1:
+        if len(claim.experiments) == 1:
             c = have[0]
             results.append(
                 ClaimResult(
@@ -287,8 +303,9 @@ def evaluate_claims(
         n_better = sum(v.startswith(("reproduced", "direction")) for v in verdicts)
         n_worse = sum(v.startswith("contradicted") for v in verdicts)
         diffs = [c.diff_pct for c in have]
+        of = "" if n == len(found) else f" of the {len(found)} claimed (the others not run)"
         measured = (
-            f"{min(diffs):+.2f} % to {max(diffs):+.2f} % over {n} experiments; significantly "
+            f"{min(diffs):+.2f} % to {max(diffs):+.2f} % over {n} experiments{of}; significantly "
             f"better in {n_better}, worse in {n_worse}, within the claimed range in {n_in}"
         )
         if n_in == n:
@@ -319,8 +336,10 @@ def evaluate_claims(
 
 @dataclass(frozen=True)
 class SafetyResult:
-    """The "collision-free" claim as far as the global plans can show it: how many HHO-PD plans
-    of the dynamic cases meet every constraint, and their smallest UAV separation."""
+    """The "collision-free" claim: how many HHO-PD plans of the dynamic cases meet every
+    constraint and their smallest UAV separation; and, when the plans were flown with BINN
+    avoidance, how many flights had no collision of any kind and brought every UAV to its
+    goal, with the collisions by kind (obstacle, uav, terrain, threat)."""
 
     protocol: str
     plans: int
@@ -328,6 +347,10 @@ class SafetyResult:
     min_separation: float
     required_separation: float | None
     verdict: str
+    flights: int = 0
+    collision_free: int = 0
+    all_reached: int = 0
+    collisions_by_kind: tuple[int, ...] = ()
 
 
 def evaluate_safety(
@@ -345,13 +368,32 @@ def evaluate_safety(
     required = min(
         (separations[s] for s in {r.scenario for r in rs} if s in separations), default=None
     )
+    flown = [r.flight for r in rs if r.flight is not None]
+    free = sum(f.collisions == 0 for f in flown)
+    reached = sum(f.reached == f.uavs for f in flown)
+    kinds = tuple(int(sum(f.by_kind[k] for f in flown)) for k in range(4)) if flown else ()
+    plans_ok = feasible == len(rs) and (not seps or required is None or min_sep >= required)
     if not rs:
         verdict = "not measured"
-    elif feasible == len(rs) and (not seps or required is None or min_sep >= required):
-        verdict = "reproduced for the global plans"
+    elif flown and (free < len(flown) or reached < len(flown)):
+        verdict = (
+            f"not reproduced: {len(flown) - free} of {len(flown)} flights had a collision, "
+            f"{len(flown) - reached} left a UAV short of its goal"
+        )
+    elif flown and plans_ok:
+        verdict = "reproduced: every plan feasible, every flight collision-free"
+    elif flown:
+        verdict = (
+            f"flights collision-free, but {len(rs) - feasible} of {len(rs)} plans violate a "
+            "constraint"
+        )
+    elif plans_ok:
+        verdict = "reproduced for the global plans (flights not simulated)"
     else:
         verdict = f"not reproduced: {len(rs) - feasible} of {len(rs)} plans violate a constraint"
-    return SafetyResult(protocol, len(rs), feasible, min_sep, required, verdict)
+    return SafetyResult(
+        protocol, len(rs), feasible, min_sep, required, verdict, len(flown), free, reached, kinds
+    )
 
 
 def format_p(p: float) -> str:

@@ -40,6 +40,7 @@ from mission.experiments.claims import evaluate_claims, evaluate_safety
 from mission.experiments.figures import BestPath
 from mission.experiments.records import (
     CONVERGENCE_FILE,
+    FLIGHTS_FILE,
     RUNS_FILE,
     UAVS_FILE,
     RunRecord,
@@ -55,7 +56,7 @@ from mission.experiments.reference import (
 from mission.experiments.report import ReferenceCost, ReportInputs, Timing, render, summary_data
 from mission.experiments.runner import Backend, RunOutcome, best_paths, run_all
 from mission.experiments.spec import BenchConfig
-from mission.experiments.stats import compare, group_stats
+from mission.experiments.stats import compare, flight_stats, group_stats
 from mission.scenario import load_scenario
 
 FILE_MODE = 0o644
@@ -151,7 +152,7 @@ def write_raw(
     raw.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=raw, prefix=".records.") as tmp:
         write_records(Path(tmp), [o.record for o in outcomes])
-        for name in (RUNS_FILE, UAVS_FILE, CONVERGENCE_FILE):
+        for name in (RUNS_FILE, UAVS_FILE, CONVERGENCE_FILE, FLIGHTS_FILE):
             os.replace(Path(tmp) / name, raw / name)
     with atomic_write(raw / BEST_FILE) as f:
         json.dump([_best_to_json(b) for b in best.values()], f)
@@ -272,12 +273,15 @@ def build_report(out: Path) -> ReportInputs:
         references=_with_run_minimum(ref_costs, all_records),
         figures=fig_list,
         timing=timing,
+        notes=identical_problem_notes(scenarios),
+        flights=flight_stats(records),
         raw_files=[
             f"{RAW_DIR}/{n}"
             for n in (
                 RUNS_FILE,
                 UAVS_FILE,
                 CONVERGENCE_FILE,
+                FLIGHTS_FILE,
                 BEST_FILE,
                 REFERENCES_FILE,
                 BENCH_FILE,
@@ -289,6 +293,31 @@ def build_report(out: Path) -> ReportInputs:
     with atomic_write(out / REPORT_FILE) as f:
         f.write(render(inputs))
     return inputs
+
+
+def identical_problem_notes(scenarios: dict[str, Any]) -> list[str]:
+    """A note for each pair of scenarios whose global planning problems are the same: equal in
+    everything the planner reads (the moving obstacles and the names aside)."""
+
+    def problem(s: Any) -> dict:
+        d = s.to_dict()
+        for key in ("name", "description", "obstacles"):
+            d.pop(key, None)
+        return d
+
+    refs = list(scenarios)
+    notes = []
+    for i, a in enumerate(refs):
+        for b in refs[i + 1 :]:
+            if problem(scenarios[a]) == problem(scenarios[b]):
+                notes.append(
+                    f"{a} and {b} pose the same global planning problem: they differ only in "
+                    "their moving obstacles, which the global planner does not see (they are "
+                    "the local planner's job, as in the paper). Their planning results are "
+                    "independent samples of one experiment, so their claims test the same "
+                    "comparison twice."
+                )
+    return notes
 
 
 def _with_run_minimum(

@@ -7,7 +7,8 @@ report can be recomputed from them:
 - ``runs.csv``: one row per run (:data:`RUN_COLUMNS`);
 - ``uavs.csv``: one row per run and UAV (``uav`` is the planner's UAV id, 1 .. N): its path
   length, cost and feasibility;
-- ``convergence.jsonl.gz``: per run the best cost after each iteration.
+- ``convergence.jsonl.gz``: per run the best cost after each iteration;
+- ``flights.csv``: per flown run (dynamic cases) its :class:`FlightSummary`.
 """
 
 from __future__ import annotations
@@ -15,11 +16,11 @@ from __future__ import annotations
 import csv
 import gzip
 import json
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from mission.experiments.flights import COLLISION_KINDS, FlightSummary
 from mission.experiments.spec import PROTOCOLS, RunIdentity
 
 RUN_COLUMNS = (
@@ -41,7 +42,24 @@ RUN_COLUMNS = (
 )
 UAV_COLUMNS = ("run_id", "uav", "length", "cost", "feasible")
 
+FLIGHT_COLUMNS = (
+    "run_id",
+    "flown_length",
+    "planned_length",
+    "collisions",
+    "obstacle_collisions",
+    "uav_collisions",
+    "terrain_collisions",
+    "threat_collisions",
+    "reached",
+    "uavs",
+    "episodes",
+    "min_obstacle_distance",
+    "wall_time_s",
+)
+
 RUNS_FILE = "runs.csv"
+FLIGHTS_FILE = "flights.csv"
 UAVS_FILE = "uavs.csv"
 CONVERGENCE_FILE = "convergence.jsonl.gz"
 
@@ -54,7 +72,8 @@ class RunRecord(RunIdentity):
     ``mean_length`` the mean path length over the UAVs (scenario units, the paper's "average
     path length" for a fleet); ``feasible`` is true when every UAV's path meets every
     constraint; ``min_separation`` the smallest distance between two UAVs at equal times
-    (``nan`` for one UAV); ``convergence`` the best cost after each iteration.
+    (``nan`` for one UAV); ``convergence`` the best cost after each iteration; ``flight`` the
+    plan flown with BINN avoidance (dynamic cases, when flown).
     """
 
     protocol: str
@@ -75,6 +94,7 @@ class RunRecord(RunIdentity):
     uav_costs: tuple[float, ...]
     uav_feasible: tuple[bool, ...]
     convergence: tuple[float, ...]
+    flight: FlightSummary | None = None
 
     def __post_init__(self) -> None:
         if not (
@@ -149,15 +169,54 @@ def write_records(directory: Path, records: Iterable[RunRecord]) -> None:
         for r in records:
             line = json.dumps({"run_id": r.run_id, "best_cost": list(r.convergence)})
             gz.write(line.encode() + b"\n")
+    with (directory / FLIGHTS_FILE).open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(FLIGHT_COLUMNS)
+        for r in records:
+            if r.flight is not None:
+                w.writerow([r.run_id, *_flight_cells(r.flight)])
+
+
+def _flight_cells(s: FlightSummary) -> list[object]:
+    return [
+        repr(s.flown_length),
+        repr(s.planned_length),
+        s.collisions,
+        *s.by_kind,
+        s.reached,
+        s.uavs,
+        s.episodes,
+        repr(s.min_obstacle_distance),
+        repr(s.wall_time_s),
+    ]
+
+
+def _flight_from_row(row: dict[str, str]) -> FlightSummary:
+    return FlightSummary(
+        flown_length=float(row["flown_length"]),
+        planned_length=float(row["planned_length"]),
+        collisions=int(row["collisions"]),
+        by_kind=tuple(int(row[f"{k}_collisions"]) for k in COLLISION_KINDS),  # type: ignore[arg-type]
+        reached=int(row["reached"]),
+        uavs=int(row["uavs"]),
+        episodes=int(row["episodes"]),
+        min_obstacle_distance=float(row["min_obstacle_distance"]),
+        wall_time_s=float(row["wall_time_s"]),
+    )
 
 
 def read_records(directory: Path) -> list[RunRecord]:
     """Read the raw files written by :func:`write_records`, in file order.
 
-    Raises ``ValueError`` naming the file when one is missing or malformed.
+    Raises ``ValueError`` naming the file when one is missing or malformed. ``flights.csv``
+    may be missing (nothing was flown).
     """
     runs_path = directory / RUNS_FILE
+    flights: dict[str, FlightSummary] = {}
     try:
+        if (directory / FLIGHTS_FILE).exists():
+            with (directory / FLIGHTS_FILE).open(newline="", encoding="utf-8") as f:
+                flights = {row["run_id"]: _flight_from_row(row) for row in csv.DictReader(f)}
         with runs_path.open(newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
         with (directory / UAVS_FILE).open(newline="", encoding="utf-8") as f:
@@ -168,7 +227,7 @@ def read_records(directory: Path) -> list[RunRecord]:
             }
     except FileNotFoundError as exc:
         raise ValueError(f"{exc.filename}: raw benchmark file missing") from None
-    except (OSError, json.JSONDecodeError, KeyError) as exc:
+    except (OSError, json.JSONDecodeError, KeyError, ValueError) as exc:
         raise ValueError(f"{directory}: malformed raw benchmark files: {exc}") from None
 
     per_uav: dict[str, list[dict[str, str]]] = {}
@@ -200,16 +259,9 @@ def read_records(directory: Path) -> list[RunRecord]:
                     uav_costs=tuple(float(u["cost"]) for u in uav_list),
                     uav_feasible=tuple(u["feasible"] == "1" for u in uav_list),
                     convergence=curves[row["run_id"]],
+                    flight=flights.get(row["run_id"]),
                 )
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise ValueError(f"{runs_path}: row {i + 2}: {exc}") from None
     return records
-
-
-def finite_or_nan(value: float | None) -> float:
-    """``value`` as a float, ``nan`` for ``None`` or a non-finite value."""
-    if value is None:
-        return math.nan
-    v = float(value)
-    return v if math.isfinite(v) else math.nan

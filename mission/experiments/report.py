@@ -14,8 +14,9 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 from mission.experiments.claims import ClaimResult, SafetyResult, format_p
+from mission.experiments.flights import COLLISION_KINDS
 from mission.experiments.spec import REFERENCE_ALGORITHM, BenchConfig
-from mission.experiments.stats import Comparison, GroupStats, Summary, gap_pct
+from mission.experiments.stats import Comparison, FlightStats, GroupStats, Summary, gap_pct
 
 TIMING_HEADING = "## Machine and wall time"
 PROTOCOL_TITLES = {
@@ -72,6 +73,8 @@ class ReportInputs:
     timing: Timing
     raw_files: Sequence[str]
     extra_sections: Sequence[str] = field(default_factory=tuple)
+    notes: Sequence[str] = field(default_factory=tuple)
+    flights: Sequence[FlightStats] = field(default_factory=tuple)
 
 
 def fmt(x: float) -> str:
@@ -115,8 +118,12 @@ def render(inp: ReportInputs) -> str:
         "protocol and metric. How it all works: `docs/experiments.md`.",
         "",
     ]
+    out += _glance_section(inp, protocols)
+    for note in inp.notes:
+        out += [f"> {note}", ""]
     out += _claims_section(inp, protocols)
     out += _results_section(inp, protocols)
+    out += _flights_section(inp, protocols)
     out += _tests_section(inp, protocols)
     out += _reference_section(inp)
     if "evaluations" in protocols:
@@ -127,6 +134,48 @@ def render(inp: ReportInputs) -> str:
     out += _raw_section(inp)
     out += _timing_section(inp)
     return "\n".join(out).rstrip() + "\n"
+
+
+def _glance_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
+    """Per protocol: each algorithm's mean cost as a gap to the best-known cost, and its mean
+    path length, one row per experiment; the best of each row in bold."""
+    best_known = _best_known(inp)
+    algorithms = list(inp.config.algorithms)
+    out = ["## At a glance", ""]
+    for p in protocols:
+        rows_gap, rows_len = [], []
+        blocks: dict[tuple[str, int], dict[str, GroupStats]] = {}
+        for g in inp.groups:
+            if g.protocol == p:
+                blocks.setdefault((g.scenario, g.uavs), {})[g.algorithm] = g
+        for (scenario, uavs), by_alg in blocks.items():
+            ref = best_known.get((scenario, uavs), math.nan)
+            gaps = [
+                gap_pct(by_alg[a].cost.mean, ref) if a in by_alg else math.nan for a in algorithms
+            ]
+            lens = [by_alg[a].length.mean if a in by_alg else math.nan for a in algorithms]
+            title = experiment_title(scenario, uavs)
+            rows_gap.append([title, *_bold_lowest(gaps, pct)])
+            rows_len.append([title, *_bold_lowest(lens, fmt)])
+        out += [
+            f"### {PROTOCOL_TITLES[p]}",
+            "",
+            "Mean cost above the best-known cost, in percent (lower is better; best in bold):",
+            "",
+            table(["experiment", *algorithms], rows_gap),
+            "",
+            "Mean path length (km; best in bold):",
+            "",
+            table(["experiment", *algorithms], rows_len),
+            "",
+        ]
+    return out
+
+
+def _bold_lowest(values: Sequence[float], show) -> list[str]:
+    finite = [v for v in values if not math.isnan(v)]
+    low = min(finite) if finite else math.nan
+    return [f"**{show(v)}**" if v == low else show(v) for v in values]
 
 
 def _claims_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
@@ -174,10 +223,19 @@ def _claims_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
         if s is not None:
             sep = "n/a" if math.isnan(s.min_separation) else fmt(s.min_separation)
             req = "n/a" if s.required_separation is None else fmt(s.required_separation)
+            flights = ""
+            if s.flights:
+                kinds = ", ".join(
+                    f"{n} {k}" for n, k in zip(s.collisions_by_kind, COLLISION_KINDS, strict=True)
+                )
+                flights = (
+                    f" Flown with BINN avoidance: {s.collision_free} of {s.flights} flights "
+                    f"without any collision ({kinds}), every UAV at its goal in {s.all_reached}."
+                )
             out += [
                 f"Collision-free (section 6.3): {s.feasible} of {s.plans} HHO-PD plans of the "
                 f"dynamic cases meet every constraint (terrain clearance, threats, length, climb, "
-                f"separation); smallest UAV separation {sep} (required {req}). "
+                f"separation); smallest UAV separation {sep} (required {req}).{flights} "
                 f"Verdict: **{s.verdict}**.",
                 "",
             ]
@@ -253,6 +311,54 @@ def _results_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
 
 def _summary_cells(s: Summary) -> list[str]:
     return [fmt(s.best), fmt(s.mean), fmt(s.median), fmt(s.std), fmt(s.worst)]
+
+
+def _flights_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
+    out = [
+        "## Flights through the dynamic cases (BINN avoidance)",
+        "",
+    ]
+    if not inp.flights:
+        why = (
+            "no scenario of this benchmark has moving obstacles"
+            if inp.config.fly
+            else "`--no-fly`, or the flight simulation is not part of this build"
+        )
+        return [*out, f"No plan was flown: {why}.", ""]
+    out += [
+        "Every plan of a scenario with moving obstacles flown by the deterministic flight "
+        "simulation with BINN local avoidance (`mission fly`, docs/binn.md). Collisions: "
+        "contact spells inside an obstacle, closer than the separation to another UAV, below "
+        "the ground or inside a threat zone, counted as obstacle/uav/terrain/threat. Flown: "
+        "the mean flown track length over the UAVs of a flight (km); detour: mean flown over "
+        "mean planned length.",
+        "",
+    ]
+    header = [
+        "experiment", "algorithm", "flights", "collision-free %", "collisions o/u/te/th",
+        "all at goal %", "episodes per flight", "flown best", "flown mean", "flown median",
+        "flown std", "flown worst", "planned mean", "detour %",
+    ]  # fmt: skip
+    for p in protocols:
+        rows = [
+            [
+                experiment_title(f.scenario, f.uavs),
+                f.algorithm,
+                str(f.flights),
+                f"{100 * f.collision_free_rate:.1f}",
+                "/".join(map(str, f.by_kind)),
+                f"{100 * f.all_reached_rate:.1f}",
+                f"{f.episodes_mean:.2f}",
+                *_summary_cells(f.flown),
+                fmt(f.planned_mean),
+                pct(f.detour_pct),
+            ]
+            for f in inp.flights
+            if f.protocol == p
+        ]
+        if rows:
+            out += [f"### {PROTOCOL_TITLES[p]}", "", table(header, rows), ""]
+    return out
 
 
 def _tests_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
@@ -410,6 +516,7 @@ def summary_data(inp: ReportInputs) -> dict:
                 for p, rs in inp.claims.items()
             },
             "safety": {p: asdict(s) for p, s in inp.safety.items()},
+            "flights": [asdict(f) for f in inp.flights],
             "budgets": [
                 {"scenario": s, "uavs": u, "budget": b} for (s, u), b in inp.budgets.items()
             ],

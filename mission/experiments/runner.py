@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from mission.experiments.figures import BestPath
+from mission.experiments.flights import fly_plan
 from mission.experiments.records import RunRecord, sort_key
 from mission.experiments.spec import (
     REFERENCE_ALGORITHM,
@@ -54,7 +55,8 @@ def cached_scenario(ref: str) -> Scenario:
 
 
 def execute_run(spec: RunSpec) -> RunOutcome:
-    """Plan one run and reduce the plan to its record. Runs in worker processes."""
+    """Plan one run (and fly it, for ``spec.fly`` in a scenario with moving obstacles) and
+    reduce it to its record. Runs in worker processes; ``wall_time_s`` is the planning time."""
     from mission.optim import Termination
     from mission.planning import plan
 
@@ -74,6 +76,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         termination=termination,
     )
     wall = time.perf_counter() - t0
+    flight = fly_plan(p.scenario, p) if spec.fly and scenario.obstacles else None
     lengths = tuple(float(u.length) for u in p.uavs)
     costs = tuple(float(u.cost) for u in p.uavs)
     feasible = tuple(bool(u.feasible) for u in p.uavs)
@@ -96,6 +99,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         uav_costs=costs,
         uav_feasible=feasible,
         convergence=tuple(float(c) for c in np.asarray(p.convergence, dtype=float)),
+        flight=flight,
     )
     return RunOutcome(record, tuple(thin(np.asarray(u.trajectory)) for u in p.uavs))
 

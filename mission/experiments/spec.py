@@ -28,7 +28,8 @@ class BenchConfig:
     """A whole benchmark: which runs, with which budgets.
 
     ``population`` and ``iterations`` of ``None`` take each scenario's ``[planner]`` values (the
-    paper's N = 30, T = 200). ``base_seed`` is mixed into every derived seed.
+    paper's N = 30, T = 200). ``base_seed`` is mixed into every derived seed. ``fly``: fly
+    every plan of a scenario with moving obstacles through the BINN flight simulation.
     """
 
     scenarios: tuple[str, ...]
@@ -39,6 +40,7 @@ class BenchConfig:
     population: int | None = None
     iterations: int | None = None
     base_seed: int = 0
+    fly: bool = False
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -107,6 +109,7 @@ class RunSpec(RunIdentity):
     population: int | None = None
     iterations: int | None = None
     budget_evaluations: int | None = None
+    fly: bool = False
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -181,4 +184,5 @@ def _spec(
         population=config.population,
         iterations=config.iterations,
         budget_evaluations=budget,
+        fly=config.fly,
     )

@@ -29,7 +29,8 @@ from scipy import stats as sps
 from mission.experiments.records import RunRecord
 from mission.experiments.spec import REFERENCE_ALGORITHM
 
-METRICS = ("cost", "length")
+METRICS = ("cost", "length", "flown")
+"""``flown``: the mean flown path length over the UAVs (dynamic cases, when flown)."""
 BOOTSTRAP_RESAMPLES = 4000
 CONFIDENCE = 0.95
 
@@ -93,7 +94,15 @@ def metric_values(records: Iterable[RunRecord], metric: str) -> np.ndarray:
         return np.array([r.cost for r in records], dtype=float)
     if metric == "length":
         return np.array([r.mean_length for r in records], dtype=float)
+    if metric == "flown":
+        return np.array([_flight(r).flown_length for r in records], dtype=float)
     raise ValueError(f"metric: choose from {list(METRICS)}, got {metric!r}")
+
+
+def _flight(r: RunRecord):
+    if r.flight is None:
+        raise ValueError(f"run {r.run_id} was not flown")
+    return r.flight
 
 
 def group_records(records: Iterable[RunRecord]) -> dict[Group, list[RunRecord]]:
@@ -224,7 +233,10 @@ def compare(
         ref = groups.get((protocol, scenario, uavs, reference))
         if not ref:
             continue
+        flown = all(r.flight is not None for r in (*ref, *opp))
         for metric in metrics:
+            if metric == "flown" and not flown:
+                continue
             a, b = metric_values(ref, metric), metric_values(opp, metric)
             rng = np.random.default_rng(
                 comparison_seed(protocol, scenario, uavs, metric, algorithm)
@@ -258,6 +270,58 @@ def compare(
         for i, pa in zip(idx, holm([raw[i]["p_value"] for i in idx]), strict=True):
             adjusted[i] = float(pa)
     return [Comparison(**c, p_adjusted=pa) for c, pa in zip(raw, adjusted, strict=True)]
+
+
+@dataclass(frozen=True)
+class FlightStats:
+    """The flights of one group: how many, how many without any collision, the collisions by
+    kind (obstacle, uav, terrain, threat), how many with every UAV at its goal, avoidance
+    episodes per flight, the flown length (mean over UAVs per flight) and the detour: mean
+    flown over mean planned length, minus 1, in percent."""
+
+    protocol: str
+    scenario: str
+    uavs: int
+    algorithm: str
+    flights: int
+    collision_free_rate: float
+    collisions: int
+    by_kind: tuple[int, ...]
+    all_reached_rate: float
+    episodes_mean: float
+    flown: Summary
+    planned_mean: float
+    detour_pct: float
+
+
+def flight_stats(records: Iterable[RunRecord]) -> list[FlightStats]:
+    out = []
+    for (protocol, scenario, uavs, algorithm), rs in group_records(records).items():
+        fs = [r.flight for r in rs if r.flight is not None]
+        if not fs:
+            continue
+        flown = summarize([f.flown_length for f in fs])
+        planned = float(np.mean([f.planned_length for f in fs]))
+        out.append(
+            FlightStats(
+                protocol=protocol,
+                scenario=scenario,
+                uavs=uavs,
+                algorithm=algorithm,
+                flights=len(fs),
+                collision_free_rate=float(np.mean([f.collisions == 0 for f in fs])),
+                collisions=int(sum(f.collisions for f in fs)),
+                by_kind=tuple(
+                    int(sum(f.by_kind[k] for f in fs)) for k in range(len(fs[0].by_kind))
+                ),
+                all_reached_rate=float(np.mean([f.reached == f.uavs for f in fs])),
+                episodes_mean=float(np.mean([f.episodes for f in fs])),
+                flown=flown,
+                planned_mean=planned,
+                detour_pct=relative_diff_pct(flown.mean, planned),
+            )
+        )
+    return out
 
 
 def evaluation_budget(evaluations: Sequence[int]) -> int:

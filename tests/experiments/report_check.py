@@ -51,10 +51,16 @@ def _cells(line: str) -> list[str]:
 
 
 def read_runs(raw: Path) -> dict[tuple[str, str, int, str], list[dict[str, str]]]:
+    """Rows of runs.csv by group; a flown run also carries its flights.csv cells, prefixed
+    ``flight_``."""
     with (raw / "runs.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
+    with (raw / "flights.csv").open(newline="") as f:
+        flights = {r["run_id"]: r for r in csv.DictReader(f)}
     groups: dict[tuple[str, str, int, str], list[dict[str, str]]] = defaultdict(list)
     for r in rows:
+        for k, v in flights.get(r["run_id"], {}).items():
+            r[f"flight_{k}"] = v
         groups[(r["protocol"], r["scenario"], int(r["uavs"]), r["algorithm"])].append(r)
     return groups
 
@@ -134,7 +140,11 @@ def check_report(out: Path, protocols: tuple[str, ...]) -> int:
         test_rows = tables[("Rank-sum tests: HHO-PD against each other algorithm", titles[p], "")][
             0
         ]
-        for metric, column in (("cost", "cost"), ("length", "mean_length")):
+        for metric, column in (
+            ("cost", "cost"),
+            ("length", "mean_length"),
+            ("flown", "flight_flown_length"),
+        ):
             fam = [r for r in test_rows if r["metric"] == metric]
             raw_p = []
             for r in fam:
@@ -156,6 +166,20 @@ def check_report(out: Path, protocols: tuple[str, ...]) -> int:
             for r, pa in zip(fam, holm(raw_p), strict=True):
                 assert _p_close(r["p (Holm)"], pa), (r, pa)
                 checked += 1
+
+        # flights: counts, collision-free rate and flown lengths
+        flight_rows = tables.get(
+            ("Flights through the dynamic cases (BINN avoidance)", titles[p], "")
+        )
+        for r in flight_rows[0] if flight_rows else []:
+            scenario, rest = r["experiment"].split(", ")
+            runs = groups[(p, scenario, int(rest.split()[0]), r["algorithm"])]
+            flown = [x for x in runs if "flight_flown_length" in x]
+            assert int(r["flights"]) == len(flown)
+            free = np.mean([x["flight_collisions"] == "0" for x in flown])
+            assert float(r["collision-free %"]) == round(100 * free, 1)
+            assert close(r["flown mean"], np.mean([float(x["flight_flown_length"]) for x in flown]))
+            checked += 3
     return checked
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mission.experiments.flights import FlightSummary
 from mission.experiments.records import RunRecord
 from mission.experiments.spec import derive_seed
 
@@ -19,7 +20,9 @@ def synthetic_records(
     seed: int = 7,
 ) -> list[RunRecord]:
     """``runs`` records per algorithm whose cost and mean length are normal with the given
-    ``means`` and relative standard deviation ``rel_sd``; length = 100 x cost."""
+    ``means`` and relative standard deviation ``rel_sd``; length = 100 x cost. Runs of the
+    dynamic cases carry a flight 2 % longer than planned, every third one with a collision
+    with an obstacle."""
     rng = np.random.default_rng(seed)
     out = []
     for alg, mean in means.items():
@@ -47,6 +50,24 @@ def synthetic_records(
                     uav_costs=(cost,) * uavs,
                     uav_feasible=(run % 10 != 0,) * uavs,
                     convergence=curve,
+                    flight=_flight(float(np.mean(lengths)), uavs, run)
+                    if "dynamic" in scenario
+                    else None,
                 )
             )
     return out
+
+
+def _flight(length: float, uavs: int, run: int) -> FlightSummary:
+    hit = int(run % 3 == 0)
+    return FlightSummary(
+        flown_length=1.02 * length,
+        planned_length=length,
+        collisions=hit,
+        by_kind=(hit, 0, 0, 0),
+        reached=uavs,
+        uavs=uavs,
+        episodes=1 + run % 2,
+        min_obstacle_distance=-0.5 if hit else 1.5,
+        wall_time_s=0.01,
+    )

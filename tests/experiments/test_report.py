@@ -102,11 +102,26 @@ def test_report_has_every_section_and_figure(report_dir) -> None:
     }
     assert all(r["found by"] == "independent reference" for r in refs)
     assert "Total wall time **12.5 s**" in md
+    flights = tables[
+        (
+            "Flights through the dynamic cases (BINN avoidance)",
+            "Paper's protocol (equal iterations)",
+            "",
+        )
+    ][0]
+    assert {r["experiment"] for r in flights} == {
+        "paper:dynamic-1, 1 UAV",
+        "paper:dynamic-1, 6 UAVs",
+    }
+    assert all(r["collisions o/u/te/th"] == "4/0/0/0" and r["detour %"] == "+2.00" for r in flights)
+    assert "Flown with BINN avoidance: 16 of 24 flights without any collision" in md
 
 
 def test_report_numbers_recompute_from_raw_data(report_dir) -> None:
     checked = check_report(report_dir, ("iterations", "evaluations"))
-    assert checked > 300
+    # 2 protocols x 4 experiments x 3 algorithms x 11 cells, 2 x (8 + 8 + 4) tests x 3 cells,
+    # 2 x 6 flight rows x 3 cells
+    assert checked == 2 * 4 * 3 * 11 + 2 * 20 * 3 + 2 * 6 * 3
     summary = json.loads((report_dir / "summary.json").read_text())
     assert set(summary) == {"deterministic", "timing"}
     assert "wall_time_mean_s" not in json.dumps(summary["deterministic"])

@@ -179,7 +179,12 @@ def test_every_paper_claim_gets_a_verdict() -> None:
     assert evaluate_claims(comps, "evaluations")[0].verdict == "not measured"
     safety = evaluate_safety(recs, "iterations", {"paper:dynamic-1": 2.0, "paper:dynamic-2": 2.0})
     assert safety.plans == 4 * 30 and safety.feasible == 4 * 27
-    assert safety.verdict.startswith("not reproduced")
+    assert (safety.flights, safety.collision_free) == (4 * 30, 4 * 20)
+    assert safety.collisions_by_kind == (4 * 10, 0, 0, 0)
+    assert safety.verdict.startswith("not reproduced: 40 of 120 flights had a collision")
+    flown = by_key["9f"]  # the flown twin of claim 9: flights 2 % longer for everyone
+    assert flown.claim.metric == "flown" and "flown" in flown.claim.statement
+    assert flown.comparisons[0].diff_pct == pytest.approx(by_key["9"].comparisons[0].diff_pct)
 
 
 def test_seeds_depend_on_identity_only() -> None:
