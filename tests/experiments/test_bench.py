@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from mission.cli import main
+from mission.experiments.flights import flights_available
 from mission.experiments.pipeline import run_bench
 from mission.experiments.report import TIMING_HEADING
 from mission.experiments.runner import DaskBackend
@@ -77,6 +78,17 @@ def test_small_pipeline_writes_a_complete_report(small: Path) -> None:
         assert keys[key]["verdict"] != "**not measured**", key
         assert "%" in keys[key]["our measurement: Δ mean % [95 % CI]"]
     assert keys["7"]["verdict"] == "**not measured**"  # dynamic I was not run
+    if flights_available():  # the BINN flight simulation flew every dynamic II plan
+        assert keys["10f"]["verdict"] != "**not measured**"
+        flights = tables[
+            (
+                "Flights through the dynamic cases (BINN avoidance)",
+                "Paper's protocol (equal iterations)",
+                "",
+            )
+        ][0]
+        assert len(flights) == 8 and all(int(r["flights"]) == 3 for r in flights)
+        assert "Flown with BINN avoidance" in md
     for f in (
         "runs.csv",
         "uavs.csv",
@@ -100,8 +112,12 @@ def test_small_pipeline_writes_a_complete_report(small: Path) -> None:
 
 
 def test_small_pipeline_numbers_recompute_from_raw_data(small: Path) -> None:
-    # 2 protocols x 4 experiments x 4 algorithms x (10 summary + 1) cells, and 2 x 24 tests x 3
-    assert check_report(small, ("iterations", "evaluations")) == 2 * 4 * 4 * 11 + 2 * 24 * 3
+    # 2 protocols x 4 experiments x 4 algorithms x (10 summary + 1) cells, and 2 x 24 tests x 3;
+    # flown (dynamic II, 2 fleets): 2 x 6 flown-length tests x 3 and 2 x 8 flight rows x 3
+    expected = 2 * 4 * 4 * 11 + 2 * 24 * 3
+    if flights_available():
+        expected += 2 * 6 * 3 + 2 * 8 * 3
+    assert check_report(small, ("iterations", "evaluations")) == expected
 
 
 def test_runs_use_derived_seeds_and_equal_budgets(small: Path) -> None:
@@ -148,6 +164,7 @@ def test_same_seeds_same_report_inline_processes_and_dask(tmp_path: Path) -> Non
         protocols=("iterations", "evaluations"),
         population=6,
         iterations=5,
+        fly=flights_available(),
     )
     with (
         distributed.LocalCluster(
