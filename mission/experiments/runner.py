@@ -36,6 +36,11 @@ from mission.experiments.spec import (
 from mission.experiments.stats import evaluation_budget
 from mission.scenario import Scenario, load_scenario
 
+ATTEMPTS = 1
+"""One optimizer run per UAV, as in the paper: the planner's retries of infeasible UAVs
+(``plan(max_attempts=3)`` by default) would give the algorithms that fail more often more
+evaluations and hide their failures."""
+
 MAP_POINTS = 120
 """Trajectories kept for the maps are thinned to at most this many points per UAV."""
 
@@ -74,6 +79,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         population=spec.population,
         iterations=iterations,
         termination=termination,
+        max_attempts=ATTEMPTS,
     )
     wall = time.perf_counter() - t0
     flight = fly_plan(p.scenario, p) if spec.fly and scenario.obstacles else None
