@@ -16,7 +16,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mission.experiments.records import RunRecord
-from mission.experiments.stats import convergence_band, group_records, metric_values
+from mission.experiments.stats import (
+    convergence_band,
+    convergence_band_by_evaluations,
+    group_records,
+    metric_values,
+)
 from mission.scenario import Scenario
 
 COLORS = {"hho-pd": "tab:red", "hho": "tab:blue", "pso": "tab:green", "ssa": "tab:purple"}
@@ -60,7 +65,9 @@ def convergence_figure(
     algorithms: Sequence[str],
     path: Path | BinaryIO,
 ) -> None:
-    """Mean best cost per iteration with the interquartile band, one panel per experiment."""
+    """Mean best cost with the interquartile band, one panel per experiment: per iteration for
+    the paper's protocol, per evaluation spent for equal budgets."""
+    by_evaluations = protocol == "evaluations"
     groups = group_records(r for r in records if r.protocol == protocol)
     fig, axes = _grid(scenarios, uav_counts)
     for i, uavs in enumerate(uav_counts):
@@ -71,15 +78,20 @@ def convergence_figure(
                 rs = groups.get((protocol, scenario, uavs, alg))
                 if not rs:
                     continue
-                band = convergence_band([r.convergence for r in rs])
+                curves = [r.convergence for r in rs]
+                band = (
+                    convergence_band_by_evaluations(curves, [r.evaluations for r in rs])
+                    if by_evaluations
+                    else convergence_band(curves)
+                )
                 positive &= bool(np.all(band.q25 > 0))
                 c = _color(alg, k)
-                ax.plot(band.iterations, band.mean, color=c, lw=1.4, label=alg.upper())
-                ax.fill_between(band.iterations, band.q25, band.q75, color=c, alpha=0.18, lw=0)
+                ax.plot(band.x, band.mean, color=c, lw=1.4, label=alg.upper())
+                ax.fill_between(band.x, band.q25, band.q75, color=c, alpha=0.18, lw=0)
             if positive:
                 ax.set_yscale("log")
             ax.set_title(f"{scenario}, {uavs} UAV(s)", fontsize=9)
-            ax.set_xlabel("iteration", fontsize=8)
+            ax.set_xlabel("evaluations" if by_evaluations else "iteration", fontsize=8)
             ax.set_ylabel("best cost", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)

@@ -334,24 +334,50 @@ def evaluation_budget(evaluations: Sequence[int]) -> int:
 
 @dataclass(frozen=True)
 class CurveBand:
-    """Best cost per iteration over the runs of one group: the mean and the interquartile band.
+    """Best cost over the runs of one group at the abscissae ``x`` (iterations, or
+    evaluations): the mean and the interquartile band."""
 
-    Runs that stopped earlier (equal-evaluations protocol) keep their last best cost.
-    """
-
-    iterations: np.ndarray
+    x: np.ndarray
     mean: np.ndarray
     q25: np.ndarray
     q75: np.ndarray
 
 
-def convergence_band(curves: Sequence[Sequence[float]]) -> CurveBand:
+def _band(x: np.ndarray, m: np.ndarray) -> CurveBand:
+    q25, q75 = np.percentile(m, [25.0, 75.0], axis=0)
+    return CurveBand(x, m.mean(axis=0), q25, q75)
+
+
+def _check_curves(curves: Sequence[Sequence[float]]) -> None:
     if not curves or not all(len(c) for c in curves):
         raise ValueError("curves: need at least one non-empty convergence curve")
+
+
+def convergence_band(curves: Sequence[Sequence[float]]) -> CurveBand:
+    """By iteration (1, 2, ...); runs that stopped earlier keep their last best cost."""
+    _check_curves(curves)
     length = max(len(c) for c in curves)
     m = np.array([np.pad(np.asarray(c, float), (0, length - len(c)), mode="edge") for c in curves])
-    q25, q75 = np.percentile(m, [25.0, 75.0], axis=0)
-    return CurveBand(np.arange(1, length + 1), m.mean(axis=0), q25, q75)
+    return _band(np.arange(1, length + 1), m)
+
+
+def convergence_band_by_evaluations(
+    curves: Sequence[Sequence[float]], evaluations: Sequence[int], points: int = 120
+) -> CurveBand:
+    """By evaluations spent, for comparing algorithms that spend them at different rates:
+    a run of ``E`` evaluations and ``n`` iterations is taken to reach iteration ``i`` after
+    ``E i / n`` evaluations (exact for PSO and SSA up to the initial population, an average
+    for HHO), and each curve is read at ``points`` evaluation counts (held before its first
+    and after its last point)."""
+    _check_curves(curves)
+    if len(evaluations) != len(curves):
+        raise ValueError("evaluations: need one count per curve")
+    xs = [e * np.arange(1, len(c) + 1) / len(c) for c, e in zip(curves, evaluations, strict=True)]
+    grid = np.linspace(min(x[0] for x in xs), max(x[-1] for x in xs), points)
+    m = np.array(
+        [np.interp(grid, x, np.asarray(c, float)) for x, c in zip(xs, curves, strict=True)]
+    )
+    return _band(grid, m)
 
 
 def gap_pct(cost: float, reference: float) -> float:

@@ -22,6 +22,7 @@ from mission.experiments.stats import (
     bootstrap_diff_ci,
     compare,
     convergence_band,
+    convergence_band_by_evaluations,
     evaluation_budget,
     gap_pct,
     group_stats,
@@ -108,9 +109,14 @@ def test_group_stats_recompute() -> None:
 
 def test_convergence_band_pads_shorter_runs() -> None:
     band = convergence_band([[3.0, 2.0, 1.0], [4.0, 2.0]])
-    np.testing.assert_array_equal(band.iterations, [1, 2, 3])
+    np.testing.assert_array_equal(band.x, [1, 2, 3])
     np.testing.assert_allclose(band.mean, [3.5, 2.0, 1.5])
     assert np.all(band.q25 <= band.mean) and np.all(band.mean <= band.q75)
+    # by evaluations: 300 evaluations in 3 iterations (at 100, 200, 300) and in 2 (150, 300);
+    # the second run is held at 4 before 150 and read at 200 between 4 and 2
+    band = convergence_band_by_evaluations([[3.0, 2.0, 1.0], [4.0, 2.0]], [300, 300], points=3)
+    np.testing.assert_allclose(band.x, [100.0, 200.0, 300.0])
+    np.testing.assert_allclose(band.mean, [3.5, (2.0 + 10.0 / 3.0) / 2, 1.5])
 
 
 def test_budget_is_an_observed_count() -> None:
