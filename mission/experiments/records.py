@@ -1,13 +1,14 @@
 """Per-run records of a benchmark and their raw files (CSV and gzipped JSON lines).
 
 A :class:`RunRecord` holds everything the statistics need from one plan; the raw files hold
-every record exactly (floats written with ``repr``, which round-trips), so any table of the
-report can be recomputed from them:
+every tabulated number exactly (floats written with ``repr``, which round-trips), so any table
+of the report can be recomputed from them:
 
 - ``runs.csv``: one row per run (:data:`RUN_COLUMNS`);
 - ``uavs.csv``: one row per run and UAV (``uav`` is the planner's UAV id, 1 .. N): its path
   length, cost and feasibility;
-- ``convergence.jsonl.gz``: per run the best cost after each iteration;
+- ``convergence.jsonl.gz``: per run the best cost after each iteration (8 significant
+  digits);
 - ``flights.csv``: per flown run (dynamic cases) its :class:`FlightSummary`.
 """
 
@@ -57,6 +58,10 @@ FLIGHT_COLUMNS = (
     "min_obstacle_distance",
     "wall_time_s",
 )
+
+CURVE_DIGITS = 8
+"""Significant digits of the stored convergence curves (they are only drawn; every number of
+the tables is stored exactly)."""
 
 RUNS_FILE = "runs.csv"
 FLIGHTS_FILE = "flights.csv"
@@ -167,7 +172,8 @@ def write_records(directory: Path, records: Iterable[RunRecord]) -> None:
         gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz,
     ):
         for r in records:
-            line = json.dumps({"run_id": r.run_id, "best_cost": list(r.convergence)})
+            curve = [float(f"{c:.{CURVE_DIGITS}g}") for c in r.convergence]
+            line = json.dumps({"run_id": r.run_id, "best_cost": curve}, separators=(",", ":"))
             gz.write(line.encode() + b"\n")
     with (directory / FLIGHTS_FILE).open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)

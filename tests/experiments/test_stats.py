@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -240,9 +241,16 @@ def test_raw_files_round_trip_exactly(tmp_path) -> None:
     recs = synthetic_records({"hho-pd": 1.0, "pso": 1.1}, uavs=6, runs=5) + synthetic_records(
         {"hho-pd": 1.0}, protocol="evaluations", runs=3
     )
+    recs += synthetic_records({"hho-pd": 1.0}, scenario="paper:dynamic-2", runs=3)  # flown
     write_records(tmp_path, recs)
+    back = read_records(tmp_path)
+    # curves keep 8 significant digits; everything else is exact
+    for a, b in zip(back, recs, strict=True):
+        np.testing.assert_allclose(a.convergence, b.convergence, rtol=1e-7)
+    exact = [dataclasses.replace(r, convergence=()) for r in recs]
     # repr, because the single-UAV records hold min_separation = nan (nan != nan)
-    assert [repr(r) for r in read_records(tmp_path)] == [repr(r) for r in recs]
+    assert [repr(dataclasses.replace(r, convergence=())) for r in back] == [repr(r) for r in exact]
+    assert sum(r.flight is not None for r in back) == 3
     first = (tmp_path / "convergence.jsonl.gz").read_bytes()
     write_records(tmp_path, recs)
     assert (tmp_path / "convergence.jsonl.gz").read_bytes() == first
