@@ -105,8 +105,8 @@ def run_bench(
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     cancel = True
+    ref_futures: list[Any] = []
     try:
-        ref_futures = []
         if reference is not None:
             ref_futures = [
                 backend.submit(execute_reference, task)
@@ -119,7 +119,7 @@ def run_bench(
             phases["reference done at"] = time.perf_counter() - t0
         cancel = False
     finally:
-        if cancel and reference is not None:
+        if cancel:
             for fut in ref_futures:
                 fut.cancel()
         backend.close(cancel=cancel)
