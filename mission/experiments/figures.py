@@ -109,15 +109,17 @@ def length_boxplot_figure(
     uav_counts: Sequence[int],
     algorithms: Sequence[str],
     path: Path | BinaryIO,
+    metric: str = "length",
 ) -> None:
-    """Box plots of the per-run mean path length, one panel per experiment."""
+    """Box plots of the per-run mean path length (``metric = "length"``: planned; ``"flown"``:
+    flown with BINN avoidance), one panel per experiment."""
     groups = group_records(r for r in records if r.protocol == protocol)
     fig, axes = _grid(scenarios, uav_counts)
     for i, uavs in enumerate(uav_counts):
         for j, scenario in enumerate(scenarios):
             ax = axes[i][j]
             present = [a for a in algorithms if (protocol, scenario, uavs, a) in groups]
-            data = [metric_values(groups[(protocol, scenario, uavs, a)], "length") for a in present]
+            data = [metric_values(groups[(protocol, scenario, uavs, a)], metric) for a in present]
             if data:
                 bp = ax.boxplot(data, patch_artist=True, showmeans=True, widths=0.6)
                 for k, (box, alg) in enumerate(zip(bp["boxes"], present, strict=True)):
@@ -125,10 +127,13 @@ def length_boxplot_figure(
                     box.set_alpha(0.45)
                 ax.set_xticks(range(1, len(present) + 1), [a.upper() for a in present], fontsize=8)
             ax.set_title(f"{scenario}, {uavs} UAV(s)", fontsize=9)
-            ax.set_ylabel("mean path length (km)", fontsize=8)
+            ax.set_ylabel(
+                f"mean {'flown ' if metric == 'flown' else ''}path length (km)", fontsize=8
+            )
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"Path length over the runs (triangle: mean), {protocol} protocol", fontsize=10)
+    what = "Flown path length (BINN avoidance)" if metric == "flown" else "Path length"
+    fig.suptitle(f"{what} over the runs (triangle: mean), {protocol} protocol", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI, format="png")
     plt.close(fig)

@@ -252,6 +252,19 @@ def build_report(out: Path) -> ReportInputs:
         fig_list.append(
             (f"Path length, {p} protocol (cf. Figures 7, 10, 14, 17)", f"{FIGURES_DIR}/{name}")
         )
+    flown_scenarios = [s for s in scen if any(r.scenario == s and r.flight for r in records)]
+    for p in config.protocols if flown_scenarios else ():
+        name = f"flown-length-{p}.png"
+        with atomic_write(fig_dir / name, "wb") as f:
+            figures.length_boxplot_figure(
+                records, p, flown_scenarios, uavs, algs, f, metric="flown"
+            )
+        fig_list.append(
+            (
+                f"Flown path length with BINN avoidance, {p} protocol (cf. Figures 14, 17)",
+                f"{FIGURES_DIR}/{name}",
+            )
+        )
     if best:
         with atomic_write(fig_dir / "maps.png", "wb") as f:
             figures.maps_figure(scenarios, uavs, algs, best, ref_paths, f)

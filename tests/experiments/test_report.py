@@ -93,7 +93,12 @@ def test_report_has_every_section_and_figure(report_dir) -> None:
     assert by_key["3-ssa"]["verdict"] == "**not measured**"
     assert by_key["6"]["verdict"] == "**not measured**"
     assert by_key["1"]["verdict"] != "**not measured**"
-    for name in ("convergence-iterations.png", "length-evaluations.png", "maps.png"):
+    for name in (
+        "convergence-iterations.png",
+        "length-evaluations.png",
+        "flown-length-iterations.png",
+        "maps.png",
+    ):
         assert (report_dir / "figures" / name).stat().st_size > 10_000
         assert f"(figures/{name})" in md
     refs = tables[("Reference: best-known cost per experiment", "", "")][0]
