@@ -118,6 +118,7 @@ def render(inp: ReportInputs) -> str:
         "protocol and metric. How it all works: `docs/experiments.md`.",
         "",
     ]
+    out += _findings_section(inp, protocols)
     out += _glance_section(inp, protocols)
     for note in inp.notes:
         out += [f"> {note}", ""]
@@ -134,6 +135,54 @@ def render(inp: ReportInputs) -> str:
     out += _raw_section(inp)
     out += _timing_section(inp)
     return "\n".join(out).rstrip() + "\n"
+
+
+def _findings_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
+    """Counted facts: claim verdicts, which algorithm has the lowest mean cost and path, and
+    HHO-PD's significant wins and losses against each opponent (Holm-adjusted, alpha 0.05)."""
+    out = ["## Findings", ""]
+    algorithms = list(inp.config.algorithms)
+    for p in protocols:
+        results = inp.claims.get(p, [])
+        measured = [r for r in results if r.verdict != "not measured"]
+        counts: dict[str, int] = {}
+        for r in measured:
+            counts[_verdict_kind(r.verdict)] = counts.get(_verdict_kind(r.verdict), 0) + 1
+        lines = [
+            f"- Claims: {len(measured)} of {len(results)} measured; "
+            + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
+            + "."
+        ]
+        for metric, label in (("cost", "mean cost"), ("length", "mean path length")):
+            wins = {a: 0 for a in algorithms}
+            blocks: dict[tuple[str, int], list[GroupStats]] = {}
+            for g in inp.groups:
+                if g.protocol == p:
+                    blocks.setdefault((g.scenario, g.uavs), []).append(g)
+            for gs in blocks.values():
+                best = min(gs, key=lambda g: g.cost.mean if metric == "cost" else g.length.mean)
+                wins[best.algorithm] += 1
+            lines.append(
+                f"- Lowest {label} in the {len(blocks)} experiments: "
+                + ", ".join(f"{a.upper()} {n}" for a, n in wins.items())
+                + "."
+            )
+        for metric in ("cost", "length", "flown"):
+            comps = [c for c in inp.comparisons if c.protocol == p and c.metric == metric]
+            if not comps:
+                continue
+            parts = []
+            for opp in algorithms[1:] if algorithms[0] == "hho-pd" else algorithms:
+                cs = [c for c in comps if c.opponent == opp]
+                if not cs:
+                    continue
+                better = sum(c.p_adjusted < 0.05 and c.diff_pct < 0 for c in cs)
+                worse = sum(c.p_adjusted < 0.05 and c.diff_pct > 0 for c in cs)
+                parts.append(f"vs {opp.upper()} better in {better}, worse in {worse} of {len(cs)}")
+            what = {"cost": "cost", "length": "planned path length", "flown": "flown path length"}
+            lines.append(f"- HHO-PD, {what[metric]}, significant: " + "; ".join(parts) + ".")
+        out += [f"### {PROTOCOL_TITLES[p]}", "", *lines, ""]
+    return out
 
 
 def _glance_section(inp: ReportInputs, protocols: list[str]) -> list[str]:
