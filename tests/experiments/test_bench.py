@@ -47,6 +47,20 @@ TINY = [
 ]
 
 
+def processes_mentioning(text: str) -> list[int]:
+    """Pids of the live processes whose command line contains ``text`` (Linux /proc)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if text in cmdline:
+                pids.append(int(entry.name))
+    return pids
+
+
 def body(report: Path) -> str:
     """REPORT.md without the machine-dependent timing section."""
     text = report.read_text()
@@ -242,5 +256,7 @@ def test_sigterm_stops_workers_and_keeps_the_previous_report(tmp_path: Path) -> 
             proc.wait(timeout=10)
     assert proc.returncode == 130
     assert "mission: interrupted" in err and "Traceback" not in err
+    # the forked workers carry the parent's command line: none may be left running
+    assert not [pid for pid in processes_mentioning(f"--out={out}") if pid != os.getpid()]
     assert (out / "REPORT.md").read_text() == "previous report\n"
     assert not (out / "raw" / "runs.csv").exists()
