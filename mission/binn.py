@@ -87,13 +87,13 @@ class BinnParams:
     path_gain: float = 0.5
     """A free candidate on the global path gets up to ``(1 + path_gain) E`` (must stay below 1
     so that the target candidate's 2E wins in free space)."""
-    safety_margin: float = 1.0
+    safety_margin: float = 1.5
     """Added to every obstacle radius for occupancy and threat tests (units)."""
     reference_horizon_s: float = 10.0
     """How long beyond the reference cell its prediction window reaches (s)."""
-    static_horizon_s: float = 2.0
-    """How far beyond the reference cell its continuation is checked against the terrain, threat
-    zones and space (s): they do not move, so only the next few cells matter."""
+    static_horizon_s: float = 1.0
+    """How far beyond the reference cell its straight continuation is checked against the
+    terrain, threat zones and space (s): they do not move, so only the next cells matter."""
     depth_scale: float = 2.0
     """A continuation that comes this far (units) or more inside an obstacle's reach counts at
     full depth; shallower ones proportionally."""
@@ -112,7 +112,7 @@ class BinnParams:
     drops the margins (the scenario's minimum clearance is a planning margin, not a wall)."""
     settle_s: float = 1.0
     """Neural integration time per update (s of the network's own time)."""
-    substeps: int = 4
+    substeps: int = 3
     """Exact exponential sub-steps per update (inputs held within a sub-step)."""
 
     def __post_init__(self) -> None:
@@ -313,24 +313,28 @@ def grid_frame(heading: np.ndarray, fallback: np.ndarray | None = None) -> np.nd
     if f is None:
         f = _unit(fallback) if fallback is not None else None
         if f is None:
-            f = np.array([1.0, 0.0, 0.0])
-    u = _unit(np.array([-f[1], f[0], 0.0]))
-    if u is None:
+            f = (1.0, 0.0, 0.0)
+    fx, fy, fz = f
+    horizontal = math.hypot(fx, fy)
+    if horizontal > 1e-9:
+        ux, uy = -fy / horizontal, fx / horizontal
+    else:
         side = None
         if fallback is not None:
             fb = np.asarray(fallback, dtype=float)
             side = _unit(np.array([-fb[1], fb[0], 0.0]))
-        u = side if side is not None else np.array([0.0, 1.0, 0.0])
-    w = np.array([f[1] * u[2] - f[2] * u[1], f[2] * u[0] - f[0] * u[2], f[0] * u[1] - f[1] * u[0]])
-    return np.stack([f, u, w])
+        ux, uy = (side[0], side[1]) if side is not None else (0.0, 1.0)
+    # w = f x u with u horizontal (u_z = 0).
+    w = (-fz * uy, fz * ux, fx * uy - fy * ux)
+    return np.array([[fx, fy, fz], [ux, uy, 0.0], w])
 
 
-def _unit(v: np.ndarray | None) -> np.ndarray | None:
+def _unit(v: np.ndarray | None) -> tuple[float, float, float] | None:
     if v is None:
         return None
-    a = np.asarray(v, dtype=float)
-    n = math.sqrt(float(a @ a))
-    return a / n if n > 1e-12 else None
+    x, y, z = (float(c) for c in v)
+    n = math.sqrt(x * x + y * y + z * z)
+    return (x / n, y / n, z / n) if n > 1e-12 else None
 
 
 def closest_approach(
@@ -441,7 +445,7 @@ def _world_arrays(
 
 def _obstacle_conflicts(
     p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step gaps and reference severities of the straight flights ``p + velocities[n] t``.
 
     ``gap`` (n,): the smallest distance from the step (window [0, T]) to any obstacle's reach
@@ -449,16 +453,19 @@ def _obstacle_conflicts(
     the continuation (window [T, 2T + H], the reference neuron's) runs into an obstacle, the
     largest over obstacles of (time factor of when it enters the reach, :func:`_time_factor`) x
     (depth: how far inside the reach it comes, over ``depth_scale``, at most 1); 0 when it
-    stays clear.
+    stays clear. ``escape`` (n,): the smallest distance to any obstacle's surface (radius only)
+    over two periods, for the choice when every step is blocked.
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
     reach = obstacles.radii + params.safety_margin
     rel0 = p - obstacles.positions  # (K, 3)
-    rel_v = velocities[:, None, :] - obstacles.velocities  # (N, K, 3)
-    a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
-    b = (rel_v * rel0).sum(-1)
-    d0 = (rel0 * rel0).sum(-1)
+    ov = obstacles.velocities
+    # rel_v = v_n - v_k, so |rel_v|^2 and rel_v . rel0 come from two small matrix products.
+    vv = (velocities * velocities).sum(-1)[:, None]  # (N, 1)
+    a = np.maximum(vv - 2.0 * (velocities @ ov.T) + (ov * ov).sum(-1), 1e-12)  # (N, K)
+    b = velocities @ rel0.T - (ov * rel0).sum(-1)  # (N, K)
+    d0 = (rel0 * rel0).sum(-1)  # (K,)
     # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
     t_cpa = -b / a
     t_step = np.minimum(np.maximum(t_cpa, 0.0), period)
@@ -470,7 +477,9 @@ def _obstacle_conflicts(
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
     severity = (depth * _time_factor(t_in, params)).max(axis=1)
-    return gap, severity
+    t_esc = np.minimum(np.maximum(t_cpa, 0.0), 2.0 * period)
+    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - obstacles.radii
+    return gap, severity, escape.min(axis=1)
 
 
 def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
@@ -484,13 +493,18 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
     return floor + (1.0 - floor) * share
 
 
+_BACK_FRACTIONS = np.array([0.5, 1.0])
+"""Where the target candidate's way to the target is checked against the static world."""
+
+
 @lru_cache(maxsize=8)
-def _reference_samples(period: float, horizon: float) -> np.ndarray:
-    """Times (s) at which the continuation of a candidate is checked against the static world:
-    every period from 2T to 2T + ``horizon``."""
+def _static_times(period: float, horizon: float) -> np.ndarray:
+    """Times (s) at which a candidate is checked against the static world: its step's end T,
+    then its continuation every period from 2T to 2T + ``horizon``."""
     count = max(1, math.ceil(horizon / period - 1e-9)) + 1
-    times = 2.0 * period + period * np.arange(count)
-    times[-1] = min(times[-1], 2.0 * period + horizon)
+    later = 2.0 * period + period * np.arange(count)
+    later[-1] = min(later[-1], 2.0 * period + horizon)
+    times = np.concatenate([[period], later])
     times.setflags(write=False)
     return times
 
@@ -523,49 +537,68 @@ def binn_step(
     tgt = np.asarray(target, dtype=float)
     frame = grid_frame(state.velocity, tgt - p)
     dirs = _UNIT_DIRECTIONS @ frame
-    cand = p + step * dirs
+    static = _world_arrays(world, terrain, min_clearance, threats, space)
+    if static is not None:
+        # Row 0: the candidates (one step, at T); then the straight continuation from 2T on.
+        times = _static_times(params.period_s, params.static_horizon_s)
+        along = p + (speed * times)[:, None, None] * dirs  # (1 + S, 17, 3)
+        cand = along[0]
+    else:
+        cand = p + step * dirs
     e = params.E
 
     gap = np.full(CANDIDATE_COUNT, np.inf)
     severity = np.zeros(CANDIDATE_COUNT)
+    escape = gap
     if len(obstacles):
-        gap, severity = _obstacle_conflicts(p, dirs * speed, obstacles, params)
-    obstacle_gap = gap
-    static = _world_arrays(world, terrain, min_clearance, threats, space)
+        gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
+    to_target = tgt - p
+    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if static is not None:
-        times = _reference_samples(params.period_s, params.static_horizon_s)
-        ahead = p + (speed * times)[:, None, None] * dirs  # (S, 17, 3)
-        margin = static.margins(np.concatenate([cand, ahead.reshape(-1, 3)]), params.threat_margin)
-        gap = np.minimum(gap, margin[:CANDIDATE_COUNT])
-        broken = margin[CANDIDATE_COUNT:].reshape(len(times), CANDIDATE_COUNT) < 0
-        first = times[np.argmax(broken, axis=0)]
+        # The target candidate's continuation is the way to the target (on the feasible global
+        # path), not the straight line beyond it: checked at its middle and its end instead.
+        back = tgt - cand[target_index]
+        k = len(_BACK_FRACTIONS)
+        along[1 : 1 + k, target_index] = cand[target_index] + _BACK_FRACTIONS[:, None] * back
+        margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(along.shape[:2])
+        gap = np.minimum(gap, margin[0])
+        broken = margin[1:] < 0
+        first = times[1:][np.argmax(broken, axis=0)]
         hit = broken.any(axis=0)
+        back_broken = broken[:k, target_index]
+        hit[target_index] = back_broken.any()
+        if hit[target_index]:
+            back_len = math.sqrt(float(back @ back))
+            first[target_index] = params.period_s + (
+                _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
+            )
         severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
     occupied = gap < 0
 
-    to_target = tgt - p
-    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
-    inputs = np.full(CANDIDATE_COUNT, e)
     if path_points is not None and len(path_points):
         pts = np.asarray(path_points, dtype=float).reshape(-1, 3)
         off = cand[:, None, :] - pts
-        near = np.sqrt((off * off).sum(-1).min(axis=1))
-        inputs = inputs + params.path_gain * e * np.exp(-((near / step) ** 2))
+        near2 = (off * off).sum(-1).min(axis=1)
+        inputs = e + (params.path_gain * e) * np.exp(-near2 / (step * step))
+    else:
+        inputs = np.full(CANDIDATE_COUNT, e)
     inputs[target_index] = 2.0 * e
     inputs[occupied] = -2.0 * e
-    reference = np.zeros(CANDIDATE_COUNT)
-    reference[target_index] = 2.0 * e
-    conflict = severity > 0
-    reference[conflict] = -2.0 * e * severity[conflict]
+    reference = -2.0 * e * severity
+    if severity[target_index] == 0:
+        reference[target_index] = 2.0 * e
 
     activities = integrate_activities(inputs, reference, params)
     blocked = bool(occupied.all())
     if blocked:
-        # Eq. 27 has no answer: take the step that keeps farthest from a real contact, with the
-        # margins dropped (obstacle radius only, emergency clearance above ground, threat radius).
-        hard = obstacle_gap + params.safety_margin
+        # Eq. 27 has no answer: take the direction that keeps farthest from a real contact over
+        # this step and the next, with the margins dropped (obstacle radius only, emergency
+        # clearance above the ground, threat radius).
+        hard = escape
         if static is not None:
-            hard = np.minimum(hard, static.margins(cand, 0.0, clearance=params.emergency_clearance))
+            two = along[:2].reshape(-1, 3)
+            floor = static.margins(two, 0.0, clearance=params.emergency_clearance)
+            hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
     else:
         chosen = int(np.argmax(activities))

@@ -244,3 +244,21 @@ def test_loading_a_plan_keeps_the_scenario_it_was_planned_in():
     p = plan(s, seed=1, uav_count=2, iterations=3, population=5)
     assert p.scenario.uavs.count == 2 and p.scenario.obstacles == s.obstacles
     assert p.scenario_ref == s.name
+
+
+def test_planning_over_a_heightmap(tmp_path: Path):
+    from tests.mission.test_cost import heightmap_scenario
+
+    p = plan(heightmap_scenario(tmp_path), seed=3, iterations=120)
+    assert p.feasible
+    check_independently(p)
+
+
+def test_an_infeasible_run_is_retried_and_the_best_run_kept():
+    once = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=1)
+    assert not once.feasible  # two iterations of four hawks: hopeless on purpose
+    again = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=3)
+    assert again.evaluations > once.evaluations  # the retries are counted
+    assert again.uavs[0].cost <= once.uavs[0].cost
+    first_attempt_only = plan("paper:static-1", seed=0, iterations=2, population=4, max_attempts=1)
+    np.testing.assert_array_equal(first_attempt_only.uavs[0].waypoints, once.uavs[0].waypoints)

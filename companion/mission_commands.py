@@ -1,7 +1,10 @@
 """``mission upload``, ``mission download`` and ``mission clear``: missions to and from a vehicle.
 
-Only the argument parsers live here. The handlers import :mod:`companion.mission_cli` when they
-run, so the ``mission`` package itself opens no sockets and imports no networking code.
+The argument parsers live here; the handlers in :mod:`companion.mission_cli`, imported when a
+command runs so that ``mission --help`` stays fast. The ``mission`` CLI finds this module
+through the ``mission.commands`` entry point group (see ``pyproject.toml``), so the ``mission``
+package never imports ``companion``: imports go one way, ``companion -> mission``. The same
+parsers serve ``companion mission ...``.
 
 Exit codes (also for ``companion mission ...``): 0 done; 2 bad input (unreadable or malformed
 file, a mission that breaks the scenario's constraints, bad options); 3 the vehicle refused
@@ -66,7 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Upload a mission to a vehicle. FILE is a plan.json from `mission plan`, a "
         "QGroundControl .plan or a 'QGC WPL 110' .waypoints file, recognised by content. Plans "
         "are converted to take-off, waypoints and land items, resampled so that straight legs "
-        "keep the plan's constraints, and validated against the scenario before anything is sent.",
+        "keep the plan's constraints, and validated against the scenario embedded in the plan "
+        "(its home, terrain and threats) before anything is sent.",
         epilog=EPILOG,
     )
     _link_options(p)
@@ -100,7 +104,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scenario",
         metavar="S",
-        help=".plan/.waypoints: check the mission against this scenario (built-in name or TOML) before uploading",
+        help=".plan/.waypoints: check the mission against this scenario (built-in name or TOML) "
+        "before uploading (a plan.json is always checked against the scenario it carries)",
     )
     p.set_defaults(func=_upload)
 
