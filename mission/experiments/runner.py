@@ -41,6 +41,11 @@ ATTEMPTS = 1
 (``plan(max_attempts=3)`` by default) would give the algorithms that fail more often more
 evaluations and hide their failures."""
 
+OPTIMIZER_OPTIONS = {"hho-pd": {"dives": "sequential"}, "hho": {"dives": "sequential"}}
+"""The paper's rapid dives: Z is evaluated only for the hawks whose Y failed (the planner's
+default, ``"stacked"``, evaluates every diver's Z in the same call, which costs more
+evaluations and would shrink HHO's share of an equal-evaluation budget)."""
+
 MAP_POINTS = 120
 """Trajectories kept for the maps are thinned to at most this many points per UAV."""
 
@@ -80,6 +85,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         iterations=iterations,
         termination=termination,
         max_attempts=ATTEMPTS,
+        optimizer_options=OPTIMIZER_OPTIONS.get(spec.algorithm),
     )
     wall = time.perf_counter() - t0
     flight = fly_plan(p.scenario, p) if spec.fly and scenario.obstacles else None
