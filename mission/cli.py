@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "mission.commands.scenarios",
     "mission.commands.plan",
     "mission.commands.fly",
+    "mission.commands.bench",
 )
 
 PLUGIN_GROUP = "mission.commands"
