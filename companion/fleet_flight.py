@@ -45,7 +45,7 @@ from companion.fleet_setup import VehicleMission
 from companion.local_frame import LocalFrame
 from companion.obstacle_feeds import RangeScanTracks, adsb_observation
 from companion.prediction import with_reflections
-from companion.tracker import ObstacleTracker
+from companion.tracker import Observation, ObstacleTracker
 from companion.vehicle import Vehicle
 from companion.vehicle_clock import VehicleClock
 from companion.vehicle_track import VehicleTrack
@@ -305,6 +305,16 @@ class FleetFlight:
             self.obstacle_log.setdefault(track_id, []).append(
                 [float(now_s), *(float(v) for v in track.position_at(now_s))]
             )
+
+    def add_observation(self, obs: Observation) -> bool:
+        """Feed one obstacle observation from any source (an MQTT feed, say) and let the
+        following vehicles decide at once; returns whether the tracker took it."""
+        if not self.clock.synced or not self.tracker.observe(obs):
+            return False
+        self._record_obstacle(obs.track_id, obs.source, self.clock.now())
+        self._check_following()
+        self.decide()
+        return True
 
     def _check_following(self) -> None:
         self._dirty.update(s for s, sup in self.supervisors.items() if sup.phase is Phase.FOLLOW)
