@@ -1,8 +1,8 @@
 """MAVLink obstacle telemetry -> observations for the :class:`~companion.tracker.ObstacleTracker`.
 
-``ADSB_VEHICLE``: one observation per report, id ``icao:XXXXXX`` (the 24-bit ICAO address in
-six upper-case hex digits; an MQTT feed naming the same aircraft must use the same id to merge
-with it). Position from lat/lon (degE7) and altitude (mm; geometric and pressure altitude are
+``ADSB_VEHICLE``: one observation per report, id ``adsb:XXXXXX`` (the 24-bit ICAO address in
+six upper-case hex digits: the id ``simlink --mqtt`` publishes the same obstacle under, so an
+MQTT feed and ADS-B make one track). Position from lat/lon (degE7) and altitude (mm; geometric and pressure altitude are
 both taken as AMSL); velocity from heading (cdeg clockwise from north), horizontal speed and
 vertical speed (cm/s, up positive). The observation time is the receipt time minus ``tslc``
 (seconds since the transponder was last heard). ADS-B carries no size: every report gets the
@@ -46,8 +46,8 @@ UINT16_MAX = 65535
 
 
 def adsb_track_id(icao_address: int) -> str:
-    """The tracker id of an ADS-B aircraft: ``icao:`` and six upper-case hex digits."""
-    return f"icao:{int(icao_address) & 0xFFFFFF:06X}"
+    """The tracker id of an ADS-B aircraft: ``adsb:`` and six upper-case hex digits."""
+    return f"adsb:{int(icao_address) & 0xFFFFFF:06X}"
 
 
 def adsb_observation(

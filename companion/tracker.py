@@ -2,7 +2,7 @@
 
 Sources insert or refresh a track with :meth:`ObstacleTracker.update` ``(track_id, source,
 time_s, position, velocity, radius)``: ADS-B (:mod:`companion.obstacle_feeds`, ids
-``icao:XXXXXX``), the range sensor (``range:...``), and later MQTT. A track is keyed by its id
+``adsb:XXXXXX``), the range sensor (``range:...``), and later MQTT. A track is keyed by its id
 alone, so the same id from two sources is one obstacle: the newest observation (by ``time_s``)
 sets its state, older ones are ignored (counted in ``stats.out_of_order``).
 

@@ -60,7 +60,7 @@ def test_an_observation_from_any_source_starts_an_episode_at_once() -> None:
             conn, [vehicle], [mission], frame=FRAME,
             params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
         )  # fmt: skip
-        far = Observation("icao:ABCDEF", "mqtt", 0.0, np.array([0.0, 0.0, 10.0]), np.zeros(3), 4.0)
+        far = Observation("adsb:ABCDEF", "mqtt", 0.0, np.array([0.0, 0.0, 10.0]), np.zeros(3), 4.0)
         assert not flight.add_observation(far)  # no vehicle time yet: nothing to put on it
         flight.handle(heartbeat)
         for k in range(10):  # 1 s of telemetry flying east along the route
@@ -69,13 +69,13 @@ def test_an_observation_from_any_source_starts_an_episode_at_once() -> None:
         assert flight.supervisors[1].phase is Phase.FOLLOW and flight.clock.synced
         now = flight.clock.now()
         ahead = Observation(
-            "icao:ABCDEF", "mqtt", now, np.array([20.0, 50.0, 10.0]), np.array([-3.0, 0, 0]), 4.0
+            "adsb:ABCDEF", "mqtt", now, np.array([20.0, 50.0, 10.0]), np.array([-3.0, 0, 0]), 4.0
         )
         assert flight.add_observation(ahead)
         assert flight.supervisors[1].phase is Phase.AVOIDING
         assert flight.links[1].setpoints_sent == 1  # the first setpoint, in the same call
-        assert flight.supervisors[1].episodes[0].reason == "icao:ABCDEF"
-        assert flight.obstacle_sources["icao:ABCDEF"] == {"mqtt"}
+        assert flight.supervisors[1].episodes[0].reason == "adsb:ABCDEF"
+        assert flight.obstacle_sources["adsb:ABCDEF"] == {"mqtt"}
         await flight.close()
         return flight
 

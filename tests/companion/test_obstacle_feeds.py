@@ -54,7 +54,7 @@ def adsb(enu, *, heading_deg, speed_m_s, climb_m_s=0.0, flags=FLAGS, tslc=0, ica
 def test_adsb_report_becomes_an_enu_observation() -> None:
     msg = adsb([60.0, 40.0, 13.0], heading_deg=90.0, speed_m_s=15.0, climb_m_s=-1.0, tslc=1)
     obs = adsb_observation(msg, FRAME, radius=8.0, received_s=100.0)
-    assert obs.track_id == "icao:C0FFE0" == adsb_track_id(0xC0FFE0)
+    assert obs.track_id == "adsb:C0FFE0" == adsb_track_id(0xC0FFE0)
     assert obs.source == "adsb" and obs.radius == 8.0
     assert obs.time_s == 99.0  # seen tslc = 1 s before it was received
     assert np.allclose(obs.position, [60.0, 40.0, 13.0], atol=2e-3)  # degE7 / mm rounding

@@ -10,16 +10,16 @@ from companion.tracker import ObstacleTracker
 
 def test_same_id_from_two_sources_is_one_obstacle_and_the_newest_wins() -> None:
     tr = ObstacleTracker()
-    assert tr.update("icao:C0FFE0", "adsb", 10.0, [0, 0, 5], [1, 0, 0], 8.0)
-    assert tr.update("icao:C0FFE0", "mqtt", 10.5, [0.6, 0, 5], [1.2, 0, 0], 7.5)
+    assert tr.update("adsb:C0FFE0", "adsb", 10.0, [0, 0, 5], [1, 0, 0], 8.0)
+    assert tr.update("adsb:C0FFE0", "mqtt", 10.5, [0.6, 0, 5], [1.2, 0, 0], 7.5)
     assert len(tr) == 1
-    track = tr.get("icao:C0FFE0")
+    track = tr.get("adsb:C0FFE0")
     assert track.source == "mqtt" and track.sources == {"adsb", "mqtt"}
     assert track.radius == 7.5
     # An older observation (a slower feed) does not roll the state back.
-    assert not tr.update("icao:C0FFE0", "adsb", 10.2, [99, 0, 5], [0, 0, 0], 8.0)
+    assert not tr.update("adsb:C0FFE0", "adsb", 10.2, [99, 0, 5], [0, 0, 0], 8.0)
     assert tr.stats.out_of_order == 1
-    assert np.allclose(tr.get("icao:C0FFE0").position, [0.6, 0, 5])
+    assert np.allclose(tr.get("adsb:C0FFE0").position, [0.6, 0, 5])
 
 
 def test_obstacles_are_predicted_at_constant_velocity_and_go_stale() -> None:
