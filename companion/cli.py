@@ -39,9 +39,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ScenarioError, CommandError) as exc:
+    except CommandError as exc:
+        print(exc.line("companion"), file=sys.stderr)
+        return exc.exit_code
+    except ScenarioError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", link.EXIT_BAD_INPUT)
+        return link.EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("companion: interrupted", file=sys.stderr)
         return 130

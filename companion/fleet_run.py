@@ -21,7 +21,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -44,6 +43,7 @@ from companion.flight_log import fleet_report, write_report
 from companion.local_frame import LocalFrame
 from companion.mission_commands import EXIT_BAD_INPUT
 from companion.plan_mission import MissionOptions
+from companion.signals import describe, exit_code_for, signals_cancel_task
 from mission.binn import BinnParams
 from mission.cli import CommandError
 from mission.flight import world_of
@@ -53,8 +53,6 @@ log = logging.getLogger(__name__)
 
 EXIT_OK = 0
 EXIT_NOT_REACHED = 5
-EXIT_SIGINT = 130
-EXIT_SIGTERM = 143
 ON_EXIT_ACTIONS = ("hold", "land", "continue")
 
 
@@ -205,7 +203,7 @@ async def run_fleet(
                     await flight.stop_vehicles(config.on_exit)
         except asyncio.CancelledError:
             meta["interrupted"] = True
-            exit_code = EXIT_SIGINT if signals and signals[-1] == signal.SIGINT else EXIT_SIGTERM
+            exit_code = exit_code_for(signals)
             with contextlib.suppress(BaseException):
                 await asyncio.shield(flight.stop_vehicles(config.on_exit))
             raise
@@ -268,31 +266,15 @@ def run_command(make: Callable[[list[int]], Any]) -> int:
     received: list[int] = []
 
     async def main() -> int:
-        task = asyncio.current_task()
-        loop = asyncio.get_running_loop()
-
-        def on_signal(sig: int) -> None:
-            received.append(sig)
-            assert task is not None
-            task.cancel()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.add_signal_handler(sig, on_signal, sig)
         try:
-            return await make(received)
+            with signals_cancel_task(received):
+                return await make(received)
         except asyncio.CancelledError:
-            code = EXIT_SIGINT if received and received[-1] == signal.SIGINT else EXIT_SIGTERM
-            raise CommandError(
-                "interrupted" if code == EXIT_SIGINT else "terminated", code
-            ) from None
+            code = exit_code_for(received)
+            raise CommandError(describe(code), code, is_error=False) from None
         except (FleetSetupError, ValueError) as exc:
             if isinstance(exc, CommandError):
                 raise
             raise CommandError(str(exc), EXIT_BAD_INPUT) from None
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(NotImplementedError, RuntimeError):
-                    loop.remove_signal_handler(sig)
 
     return run_cli(main)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import signal
 import sys
 import time
 from collections.abc import Awaitable, Callable
@@ -41,6 +40,7 @@ from companion.protocols.mission import (
     MissionTransferError,
     VerifiedUpload,
 )
+from companion.signals import EXIT_SIGINT, describe, exit_code_for, signals_cancel_task
 from companion.transports import LinkOpenError
 from companion.urls import LinkUrlError
 from companion.vehicle import Vehicle
@@ -57,24 +57,19 @@ SETTLE_S = 1.2
 
 
 def run_cli(make: Callable[[], Awaitable[T]]) -> T:
-    """Run a command coroutine; SIGTERM cancels it cleanly; expected failures become
-    :class:`CommandError` with the documented exit code."""
+    """Run a command coroutine; Ctrl-C and SIGTERM cancel it cleanly (exit 130 / 143); expected
+    failures become :class:`CommandError` with the documented exit code."""
+    received: list[int] = []
 
     async def main() -> T:
-        task = asyncio.current_task()
-        loop = asyncio.get_running_loop()
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(signal.SIGTERM, task.cancel)  # type: ignore[union-attr]
-        try:
+        with signals_cancel_task(received):
             return await make()
-        finally:
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.remove_signal_handler(signal.SIGTERM)
 
     try:
         return asyncio.run(main())
-    except asyncio.CancelledError:
-        raise CommandError("terminated", 143) from None
+    except (asyncio.CancelledError, KeyboardInterrupt):
+        code = exit_code_for(received) if received else EXIT_SIGINT
+        raise CommandError(describe(code), code, is_error=False) from None
     except (MissionFileError, MissionValidationError, ScenarioError, LinkUrlError) as exc:
         raise CommandError(str(exc), EXIT_BAD_INPUT) from None
     except MissionTransferError as exc:

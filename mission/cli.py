@@ -36,9 +36,15 @@ EXIT_USAGE = 2
 class CommandError(Exception):
     """An expected failure of a command; the message is shown to the user as is."""
 
-    def __init__(self, message: str, exit_code: int = EXIT_USAGE) -> None:
+    def __init__(self, message: str, exit_code: int = EXIT_USAGE, *, is_error: bool = True) -> None:
         super().__init__(message)
         self.exit_code = exit_code
+        self.is_error = is_error
+
+    def line(self, prog: str) -> str:
+        """The line shown on stderr: ``prog: error: message``, or ``prog: message`` for an
+        ending that is not an error (Ctrl-C, SIGTERM)."""
+        return f"{prog}: error: {self}" if self.is_error else f"{prog}: {self}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mission: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except CommandError as exc:
-        print(f"mission: error: {exc}", file=sys.stderr)
+        print(exc.line("mission"), file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("mission: interrupted", file=sys.stderr)

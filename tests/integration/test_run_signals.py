@@ -66,8 +66,8 @@ def test_a_signal_stops_the_flight_cleanly(tmp_path, sig, code, action, mode):
                 proc.communicate()
     assert proc.returncode == code, err
     assert err.strip().splitlines()[-1] in (
-        "companion: error: terminated",
-        "companion: error: interrupted",
+        "companion: terminated",
+        "companion: interrupted",
     )
     report = json.loads((tmp_path / "companion-report.json").read_text())
     assert report["interrupted"] and report["exit_code"] == code
