@@ -229,8 +229,8 @@ class PathCost:
         margins = np.empty((6, p))
         margins[_TERRAIN] = self._terrain(comps, d, leg, length)
         threat_integral = self._threats(comps, d, leg, margins[_THREAT])
-        if self._times is not None:
-            margins[_SEPARATION] = self._separation(comps, leg)
+        if self._has_others:
+            margins[_SEPARATION] = self._separation(comps, d, leg)
         else:
             margins[_SEPARATION] = math.inf
         np.subtract(self.max_length, length, out=margins[_LENGTH])
@@ -245,7 +245,7 @@ class PathCost:
         shortfall = np.minimum(margins, 0.0)
         violation = -shortfall.sum(axis=0)
         feasible = (shortfall.min(axis=0) == 0.0) & (margins[_THREAT] > 0)
-        if self._times is not None:
+        if self._has_others:
             feasible &= margins[_SEPARATION] > 0
         f = self._w_length * length
         f += (self._w_zsum * zsum + self._w_threat * threat_integral) / np.maximum(length, 1e-12)
@@ -348,75 +348,121 @@ class PathCost:
     # -- separation against earlier flights -------------------------------------------------
 
     def _setup_separation(self, others: list[TimedTrack]) -> None:
+        """Tables of the earlier flights for :meth:`_separation`.
+
+        Every flight is padded (its last time and vertex repeated) to the same number n of
+        vertices. Its table has n + 1 entries: entry 0 is the wait before departure, entry
+        ``g + 1`` the leg that starts at vertex g (the last one the hold after arrival). For an
+        entry: ``_other_t`` ``(U (n + 1),)`` its start time (s), ``_other_pos`` ``(3, U (n + 1))``
+        its start point (units) and ``_other_rate`` ``(3, U (n + 1))`` its velocity (units/s;
+        0 for waits, holds, padding and zero-length legs), so that the flight's position at a
+        time ``t`` in entry j is ``pos[j] + (t - time[j]) * rate[j]``.
+        """
         self.others = others
+        self._has_others = bool(others)
         if not others:
-            self._times = None
             return
         n = max(len(o.times) for o in others)
-        # Every other flight as a padded (U, n) table of vertex times and (U, n, 3) positions.
-        self._other_t = np.stack([np.pad(o.times, (0, n - len(o.times)), "edge") for o in others])
-        self._other_v = np.stack(
+        times = np.stack([np.pad(o.times, (0, n - len(o.times)), "edge") for o in others])
+        verts = np.stack(
             [np.pad(o.vertices, ((0, n - len(o.times)), (0, 0)), "edge") for o in others]
-        )
-        # Breakpoints of the other flights (and t = 0): between consecutive breakpoints of the
-        # union with a candidate's own vertex times, both UAVs move linearly.
-        self._times = np.union1d(self._other_t.ravel(), [0.0])
+        )  # (U, n, 3)
+        dt = np.diff(times, axis=1)
+        rate = np.zeros((len(others), n + 1, 3))
+        rate[:, 1:-1] = np.diff(verts, axis=1) / np.where(dt > 0, dt, np.inf)[:, :, None]
+        u = len(others)
+        self._other_n = n
+        self._other_times = times  # (U, n)
+        self._other_t_cols = times[:, None, :]  # (U, 1, n)
+        self._other_t = np.concatenate([times[:, :1], times], axis=1).ravel()
+        pos = np.concatenate([verts[:, :1], verts], axis=1)  # (U, n + 1, 3)
+        self._other_pos = np.ascontiguousarray(pos.reshape(-1, 3).T)
+        self._other_rate = np.ascontiguousarray(rate.reshape(-1, 3).T)
+        self._other_vertices = np.ascontiguousarray(np.moveaxis(verts, 2, 0))[:, :, None, :]
+        self._other_entry = (np.arange(u) * (n + 1))[:, None, None]  # (U, 1, 1)
+        self._other_row = (np.arange(u) * n)[:, None, None]
+        self._other_tmin = float(times.min())
+        self._other_tmax = float(times.max())
 
-    def _separation(self, comps: np.ndarray, leg: np.ndarray) -> np.ndarray:
-        """Exact smallest distance over time to an earlier flight minus ``R2``, per path.
+    def _separation(self, comps: np.ndarray, d: np.ndarray, leg: np.ndarray) -> np.ndarray:
+        """Exact smallest distance over time to an earlier flight minus ``R2`` (units), per
+        path.
 
-        On every interval between consecutive breakpoints (the vertex times of both flights)
-        the relative position is linear in time; its smallest norm there is that of the
-        segment between its values at the ends.
+        For every pair (candidate p, earlier flight u) the candidate's V vertex times and the
+        flight's n vertex times are merged; between consecutive merged breakpoints both UAVs
+        move linearly (or hold), so the relative position is linear in time and its smallest
+        norm there is that of the segment between its values at the two breakpoints. The merge
+        goes by rank: candidate vertex k, with ``c_k`` flight times at or before it (one
+        ``searchsorted`` over all rows, shifted apart in time), takes slot ``k + c_k``; flight
+        vertex g, with ``e_g = #{k : c_k <= g}`` candidate times before it (a histogram of the
+        ``c_k``), takes slot ``g + e_g``. Shapes: ``comps`` ``(3, P, V)`` vertices, ``d``
+        ``(3, P, V - 1)`` leg vectors and ``leg`` ``(P, V - 1)`` leg lengths (units); result
+        ``(P,)``; B = V + n breakpoints per pair.
         """
         p, nv = comps.shape[1], comps.shape[2]
-        own_t = np.empty((p, nv))
+        n, u = self._other_n, len(self.others)
+        b = nv + n
+        own_t = np.empty((p, nv))  # (P, V) s
         own_t[:, 0] = self.departure_s
         np.cumsum(leg * (1.0 / self.speed), axis=1, out=own_t[:, 1:])
         own_t[:, 1:] += self.departure_s
-        t = np.sort(np.concatenate([own_t, np.broadcast_to(self._times, (p, len(self._times)))], 1))
-        own = interpolate_tracks(own_t, np.moveaxis(comps, 0, 2), t)  # (P, B, 3)
-        u = len(self.others)
-        theirs = interpolate_tracks(
-            self._other_t, self._other_v, np.broadcast_to(t.ravel(), (u, t.size))
-        )
-        r = own[None] - theirs.reshape(u, p, t.shape[1], 3)  # (U, P, B, 3)
-        dr = r[:, :, 1:] - r[:, :, :-1]
-        r0 = r[:, :, :-1]
-        dd = np.einsum("upbk,upbk->upb", dr, dr)
-        tau = -np.einsum("upbk,upbk->upb", r0, dr) / np.maximum(dd, 1e-300)
-        np.clip(tau, 0.0, 1.0, out=tau)
-        closest = r0 + tau[..., None] * dr
-        dist2 = np.einsum("upbk,upbk->upb", closest, closest).min(axis=2)  # (U, P)
-        end2 = np.einsum("upk,upk->up", r[:, :, -1], r[:, :, -1])
-        return np.sqrt(np.minimum(dist2, end2).min(axis=0)) - self.separation
 
+        # Ranks: the slot (in the merged row) of every candidate and every flight vertex.
+        slots = np.empty((u, p, b), dtype=np.intp)
+        c = slots[:, :, :nv]  # (U, P, V): flight times <= each candidate time
+        lo = min(self._other_tmin, self.departure_s)
+        span = max(self._other_tmax, float(own_t[:, -1].max())) - lo + 1.0
+        shift = (np.arange(u) * span - lo)[:, None, None]  # rows apart in time
+        flat_flights = (self._other_times + shift[:, :, 0]).ravel()
+        c[...] = np.searchsorted(flat_flights, own_t + shift, "right")
+        c -= self._other_row
+        hist_row = np.arange(0, u * p * (n + 1), n + 1).reshape(u, p, 1)
+        hist = np.bincount((c + hist_row).ravel(), minlength=u * p * (n + 1))
+        e = slots[:, :, nv:]  # (U, P, n): candidate times < each flight time
+        np.cumsum(hist.reshape(u, p, n + 1)[:, :, :n], axis=2, out=e)
 
-def interpolate_tracks(times: np.ndarray, points: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Positions of R piecewise-linear tracks at query times, each track holding its first
-    point before its first time and its last point after its last time.
+        # Relative positions (candidate minus flight) at all breakpoints, unmerged:
+        # (3, U, P, B), the candidate's vertex times first, then the flight's.
+        rel = np.empty((3, u, p, b))
+        # The flights at the candidate's vertex times: entry c_k of their tables.
+        entry = c + self._other_entry
+        t = own_t - self._other_t.take(entry)
+        theirs = self._other_rate.take(entry, axis=1)
+        theirs *= t
+        theirs += self._other_pos.take(entry, axis=1)
+        np.subtract(comps[:, None], theirs, out=rel[..., :nv])
+        # The candidate at the flights' vertex times (on its leg e_g - 1; waiting before its
+        # departure, holding after its arrival).
+        rate = np.zeros_like(comps)  # (3, P, V) velocity (units/s) on the leg from each vertex
+        np.multiply(d, self.speed / np.maximum(leg, 1e-300), out=rate[:, :, :-1])
+        k = np.maximum(e - 1, 0)
+        k += np.arange(0, p * nv, nv)[:, None]
+        t = np.maximum(self._other_t_cols, self.departure_s)  # (U, 1, n)
+        t = t - own_t.ravel().take(k)  # (U, P, n)
+        mine = rate.reshape(3, -1).take(k, axis=1)
+        mine *= t
+        mine += comps.reshape(3, -1).take(k, axis=1)
+        np.subtract(mine, self._other_vertices, out=rel[..., nv:])
 
-    ``times`` ``(R, n)`` non-decreasing per row (s), ``points`` ``(R, n, 3)``, ``query``
-    ``(R, q)`` -> ``(R, q, 3)``. One ``searchsorted`` over all rows (each row shifted by its
-    own offset), no loop over rows.
-    """
-    r, n = times.shape
-    q = query.shape[1]
-    lo = float(min(times.min(), query.min()))
-    span = float(max(times.max(), query.max())) - lo + 1.0
-    offset = (np.arange(r) * span - lo)[:, None]
-    flat_t = (times + offset).ravel()
-    clamped = np.minimum(np.maximum(query, times[:, :1]), times[:, -1:]) + offset
-    key = clamped.ravel()
-    idx = np.searchsorted(flat_t, key, side="right") - 1
-    row = np.repeat(np.arange(r) * n, q)
-    np.clip(idx, row, row + n - 2, out=idx)
-    t0 = flat_t[idx]
-    dt = flat_t[idx + 1] - t0
-    frac = np.divide(key - t0, dt, out=np.zeros_like(key), where=dt > 0)
-    flat_p = points.reshape(-1, 3)
-    p0 = flat_p[idx]
-    return (p0 + frac[:, None] * (flat_p[idx + 1] - p0)).reshape(r, q, 3)
+        # Merge (a gather through the inverse of the slot map), then the closest point of
+        # every segment between consecutive breakpoints.
+        slots[:, :, :nv] += np.arange(nv)
+        slots[:, :, nv:] += np.arange(n)
+        slots += np.arange(0, u * p * b, b).reshape(u, p, 1)
+        order = np.empty(u * p * b, dtype=np.intp)
+        order[slots.ravel()] = np.arange(u * p * b)
+        merged = rel.reshape(3, -1).take(order, axis=1).reshape(3, u * p, b)
+        r0 = merged[:, :, :-1]
+        dr = merged[:, :, 1:] - r0
+        dd = (dr * dr).sum(axis=0)
+        back = (r0 * dr).sum(axis=0)  # minus the fraction of dr to the closest point, times dd
+        back /= np.maximum(dd, 1e-300)
+        np.maximum(back, -1.0, out=back)
+        np.minimum(back, 0.0, out=back)
+        dr *= back
+        closest = np.subtract(r0, dr, out=dr)
+        dist2 = (closest * closest).sum(axis=0).min(axis=1)  # (U P,)
+        return np.sqrt(dist2.reshape(u, p).min(axis=0)) - self.separation
 
 
 SERIES_RATIO2 = 1e-4
