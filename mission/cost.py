@@ -243,8 +243,8 @@ class PathCost:
         margins[_SPACE] = inside.min(axis=(0, 2))
 
         shortfall = np.minimum(margins, 0.0)
-        violation = -shortfall.sum(axis=0)
-        feasible = (shortfall.min(axis=0) == 0.0) & (margins[_THREAT] > 0)
+        violation = -shortfall.sum(axis=0)  # 0 exactly when every margin is >= 0
+        feasible = (violation == 0.0) & (margins[_THREAT] > 0)
         if self._has_others:
             feasible &= margins[_SEPARATION] > 0
         f = self._w_length * length
@@ -383,6 +383,7 @@ class PathCost:
         self._other_row = (np.arange(u) * n)[:, None, None]
         self._other_tmin = float(times.min())
         self._other_tmax = float(times.max())
+        self._merge_cache: dict[tuple[int, int], _MergeIndices] = {}
 
     def _separation(self, comps: np.ndarray, d: np.ndarray, leg: np.ndarray) -> np.ndarray:
         """Exact smallest distance over time to an earlier flight minus ``R2`` (units), per
@@ -401,57 +402,56 @@ class PathCost:
         """
         p, nv = comps.shape[1], comps.shape[2]
         n, u = self._other_n, len(self.others)
-        b = nv + n
+        ix = self._merge_indices(p, nv)
         own_t = np.empty((p, nv))  # (P, V) s
         own_t[:, 0] = self.departure_s
         np.cumsum(leg * (1.0 / self.speed), axis=1, out=own_t[:, 1:])
         own_t[:, 1:] += self.departure_s
 
-        # Ranks: the slot (in the merged row) of every candidate and every flight vertex.
-        slots = np.empty((u, p, b), dtype=np.intp)
-        c = slots[:, :, :nv]  # (U, P, V): flight times <= each candidate time
+        # Ranks: c (U, P, V) flight times <= each candidate time; e (U, P, n) candidate times
+        # < each flight time.
         lo = min(self._other_tmin, self.departure_s)
         span = max(self._other_tmax, float(own_t[:, -1].max())) - lo + 1.0
         shift = (np.arange(u) * span - lo)[:, None, None]  # rows apart in time
         flat_flights = (self._other_times + shift[:, :, 0]).ravel()
-        c[...] = np.searchsorted(flat_flights, own_t + shift, "right")
+        c = np.searchsorted(flat_flights, own_t + shift, "right")
         c -= self._other_row
-        hist_row = np.arange(0, u * p * (n + 1), n + 1).reshape(u, p, 1)
-        hist = np.bincount((c + hist_row).ravel(), minlength=u * p * (n + 1))
-        e = slots[:, :, nv:]  # (U, P, n): candidate times < each flight time
-        np.cumsum(hist.reshape(u, p, n + 1)[:, :, :n], axis=2, out=e)
+        hist = np.bincount((c + ix.hist_row).ravel(), minlength=u * p * (n + 1))
+        e = np.cumsum(hist.reshape(u, p, n + 1), axis=2)[:, :, :n]
 
-        # Relative positions (candidate minus flight) at all breakpoints, unmerged:
-        # (3, U, P, B), the candidate's vertex times first, then the flight's.
-        rel = np.empty((3, u, p, b))
+        # Relative positions (candidate minus flight) at all breakpoints, unmerged: first the
+        # candidate's vertex times (U, P, V), then the flights' (U, P, n).
+        upv = u * p * nv
+        rel = np.empty((3, upv + u * p * n))
         # The flights at the candidate's vertex times: entry c_k of their tables.
         entry = c + self._other_entry
         t = own_t - self._other_t.take(entry)
         theirs = self._other_rate.take(entry, axis=1)
         theirs *= t
         theirs += self._other_pos.take(entry, axis=1)
-        np.subtract(comps[:, None], theirs, out=rel[..., :nv])
+        np.subtract(comps[:, None], theirs, out=rel[:, :upv].reshape(3, u, p, nv))
         # The candidate at the flights' vertex times (on its leg e_g - 1; waiting before its
         # departure, holding after its arrival).
         rate = np.zeros_like(comps)  # (3, P, V) velocity (units/s) on the leg from each vertex
         np.multiply(d, self.speed / np.maximum(leg, 1e-300), out=rate[:, :, :-1])
         k = np.maximum(e - 1, 0)
-        k += np.arange(0, p * nv, nv)[:, None]
+        k += ix.path_row
         t = np.maximum(self._other_t_cols, self.departure_s)  # (U, 1, n)
         t = t - own_t.ravel().take(k)  # (U, P, n)
         mine = rate.reshape(3, -1).take(k, axis=1)
         mine *= t
         mine += comps.reshape(3, -1).take(k, axis=1)
-        np.subtract(mine, self._other_vertices, out=rel[..., nv:])
+        np.subtract(mine, self._other_vertices, out=rel[:, upv:].reshape(3, u, p, n))
 
         # Merge (a gather through the inverse of the slot map), then the closest point of
         # every segment between consecutive breakpoints.
-        slots[:, :, :nv] += np.arange(nv)
-        slots[:, :, nv:] += np.arange(n)
-        slots += np.arange(0, u * p * b, b).reshape(u, p, 1)
+        b = nv + n
         order = np.empty(u * p * b, dtype=np.intp)
-        order[slots.ravel()] = np.arange(u * p * b)
-        merged = rel.reshape(3, -1).take(order, axis=1).reshape(3, u * p, b)
+        c += ix.own_slot
+        order[c.ravel()] = ix.own_source
+        e = e + ix.flight_slot
+        order[e.ravel()] = ix.flight_source
+        merged = rel.take(order, axis=1).reshape(3, u * p, b)
         r0 = merged[:, :, :-1]
         dr = merged[:, :, 1:] - r0
         dd = (dr * dr).sum(axis=0)
@@ -463,6 +463,39 @@ class PathCost:
         closest = np.subtract(r0, dr, out=dr)
         dist2 = (closest * closest).sum(axis=0).min(axis=1)  # (U P,)
         return np.sqrt(dist2.reshape(u, p).min(axis=0)) - self.separation
+
+    def _merge_indices(self, p: int, nv: int) -> _MergeIndices:
+        """Index tables of :meth:`_separation` for P candidates of V vertices (cached)."""
+        key = (p, nv)
+        ix = self._merge_cache.get(key)
+        if ix is None:
+            ix = _MergeIndices(len(self.others), p, nv, self._other_n)
+            if len(self._merge_cache) > 64:
+                self._merge_cache.clear()
+            self._merge_cache[key] = ix
+        return ix
+
+
+class _MergeIndices:
+    """Flat index tables for merging U flights of n vertices with P candidates of V vertices.
+
+    ``own_slot`` ``(U, P, V)`` and ``flight_slot`` ``(U, P, n)``: the slot of candidate vertex
+    k (flight vertex g) in its merged row of B = V + n before adding its rank; ``own_source``
+    and ``flight_source``: where their relative positions are in the unmerged array (all
+    candidate entries first, then all flight entries); ``hist_row`` ``(U, P, 1)``: the first bin
+    of each row's rank histogram; ``path_row`` ``(P, 1)``: the flat index of each candidate's
+    first vertex.
+    """
+
+    def __init__(self, u: int, p: int, nv: int, n: int) -> None:
+        b = nv + n
+        row = np.arange(0, u * p * b, b).reshape(u, p, 1)
+        self.own_slot = row + np.arange(nv)
+        self.flight_slot = row + np.arange(n)
+        self.own_source = np.arange(u * p * nv)
+        self.flight_source = np.arange(u * p * nv, u * p * b)
+        self.hist_row = np.arange(0, u * p * (n + 1), n + 1).reshape(u, p, 1)
+        self.path_row = np.arange(0, p * nv, nv)[:, None]
 
 
 SERIES_RATIO2 = 1e-4
@@ -483,15 +516,13 @@ def inverse_fourth_integral(
     the series ``-1/(3 s^3) + 2 h^2/(5 s^5) - 3 h^4/(7 s^7)`` (relative error below 1e-12) and a
     leg that reaches the foot gives ``inf`` (its true value exceeds ``1e6 / h^3``).
     """
+    bad = h2 < SERIES_RATIO2 * np.minimum(d0, d1) + 1e-300
+    if not bad.any() and d0.min() > 1e-100 and d1.min() > 1e-100:
+        # h^2 >= 1e-104 and both ends away from the centre: nothing below divides by zero or
+        # overflows, so numpy's error state need not be touched (it costs a few us per call).
+        return _closed_form(foot, ell, h2, d0, d1)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        h = np.sqrt(h2)
-        angle = np.arctan2(h * ell, d0 - foot * ell)
-        angle /= h
-        out = (ell - foot) / d1
-        out += foot / d0
-        out += angle
-        out /= 2.0 * h2
-        bad = h2 < SERIES_RATIO2 * np.minimum(d0, d1) + 1e-300
+        out = _closed_form(foot, ell, h2, d0, d1)
         if bad.any():
             s1 = -foot[bad]
             s2 = s1 + np.broadcast_to(ell, foot.shape)[bad]
@@ -500,6 +531,20 @@ def inverse_fourth_integral(
                 s1, s1 * s1, bh2
             )
             out[bad] = np.where(s1 * s2 > 0, series, np.inf)
+    return out
+
+
+def _closed_form(
+    foot: np.ndarray, ell: np.ndarray, h2: np.ndarray, d0: np.ndarray, d1: np.ndarray
+) -> np.ndarray:
+    """The closed form of :func:`inverse_fourth_integral` (no series, no error handling)."""
+    h = np.sqrt(h2)
+    angle = np.arctan2(h * ell, d0 - foot * ell)
+    angle /= h
+    out = (ell - foot) / d1
+    out += foot / d0
+    out += angle
+    out /= 2.0 * h2
     return out
 
 
