@@ -71,7 +71,11 @@ def hho_pd_energy(
     ``t = T``; its zeros lie at ``t/T = (2m + 1) / (4k + 1)``, ``m = 0 .. 2k``, and its period in
     ``t/T`` is ``4 / (4k + 1)``. ``|E| <= 2 |E0| (1 - t/T)``.
     """
-    return (2.0 * (1.0 - t / T) * np.cos((2 * k + 0.5) * np.pi * t / T)) * e0
+    phase = (2 * k + 0.5) * np.pi * t / T
+    # math.cos for a scalar t (the optimizer's case): the same value as np.cos, without
+    # numpy's scalar overhead.
+    cos = math.cos(phase) if isinstance(phase, float) else np.cos(phase)
+    return (2.0 * (1.0 - t / T) * cos) * e0
 
 
 @functools.lru_cache(maxsize=16)
@@ -177,10 +181,12 @@ class HHO(Optimizer):
             moved = self._explore(x, r, mean, prey, run)
             div_idx = np.empty(0, dtype=np.intp)
         else:
-            moved = self._siege(x, r, energy, abs_e, mean, prey)
+            dive = r[_ESCAPE] < 0.5
+            moved = self._siege(x, r, energy, abs_e, dive, mean, prey)
             if n_explore:
                 moved = np.where(explore, self._explore(x, r, mean, prey, run), moved)
-            div_idx = np.flatnonzero(~explore & (r[_ESCAPE] < 0.5))
+                dive &= ~explore
+            div_idx = np.flatnonzero(dive)
         run.clip(moved)
         if div_idx.size == 0:
             f_moved = run.evaluate(moved)
@@ -223,6 +229,7 @@ class HHO(Optimizer):
         r: np.ndarray,
         energy: np.ndarray,
         abs_e: np.ndarray,
+        dive: np.ndarray,
         mean: np.ndarray,
         prey: np.ndarray,
     ) -> np.ndarray:
@@ -230,11 +237,10 @@ class HHO(Optimizer):
 
         All four share the form ``base - E |jump X_prey - ref|``: soft siege ``base = X_prey - X``,
         else ``base = X_prey``; hard siege ``jump = 1``, else ``J``; hard dive ``ref = X_m``,
-        else ``ref = X``. ``r`` holds the per-hawk draws as ``(9, n, 1)``, ``energy`` and
-        ``abs_e`` are ``(n, 1)``.
+        else ``ref = X``. ``r`` holds the per-hawk draws as ``(9, n, 1)``; ``energy``, ``abs_e``
+        and ``dive`` (the escape chance ``< 0.5``: rapid dives) are ``(n, 1)``.
         """
         soft = abs_e >= 0.5
-        dive = r[_ESCAPE] < 0.5
         jump = 2.0 - 2.0 * r[_R5]
         jump[~(soft | dive)] = 1.0
         hard_dive = dive & ~soft
