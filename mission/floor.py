@@ -149,21 +149,13 @@ class AltitudeFloor:
         cell: float = DEFAULT_CELL,
     ) -> AltitudeFloor:
         """The floor for one UAV whose take-off and landing points are ``exempt_centers``
-        (``(k, 3)``, only x and y are used)."""
-        params = FloorParams(
-            spacing=spacing,
-            cell=cell,
-            min_clearance=scenario.constraints.min_clearance,
-            exempt_radius=exempt_radius,
-        )
-        cell, gx, gy, ground, margin = _terrain_table(scenario, spacing, cell)
-        required = np.full_like(ground, params.min_clearance)
-        free_radius = exempt_radius - spacing - cell * ROOT2
-        if free_radius > 0:
-            for c in np.asarray(exempt_centers, dtype=float).reshape(-1, 3):
-                inside = (gx - c[0]) ** 2 + (gy - c[1]) ** 2 < free_radius**2
-                required[inside] = 0.0
-        return cls(ground + margin + required, cell, params)
+        (``(k, 3)``, only x and y are used).
+
+        Floors are cached (read-only, shared) by scenario, centres and parameters: every run of
+        an experiment plans the same UAVs from the same points, and building a table takes a
+        few ms."""
+        centers = tuple(map(float, np.asarray(exempt_centers, dtype=float).reshape(-1, 3).ravel()))
+        return _floor_for(cls, scenario, centers, float(spacing), float(exempt_radius), float(cell))
 
     def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Floor altitude (units) at the points ``(x, y)`` (units); 1-D arrays within the
@@ -187,6 +179,35 @@ class AltitudeFloor:
         out += fx
         out += c[0]
         return out
+
+
+@functools.lru_cache(maxsize=32)
+def _floor_for(
+    cls: type[AltitudeFloor],
+    scenario: Scenario,
+    centers: tuple[float, ...],
+    spacing: float,
+    exempt_radius: float,
+    cell: float,
+) -> AltitudeFloor:
+    """:meth:`AltitudeFloor.for_scenario`, cached; ``centers`` flattened ``(k, 3)``."""
+    params = FloorParams(
+        spacing=spacing,
+        cell=cell,
+        min_clearance=scenario.constraints.min_clearance,
+        exempt_radius=exempt_radius,
+    )
+    cell, gx, gy, ground, margin = _terrain_table(scenario, spacing, cell)
+    required = np.full_like(ground, params.min_clearance)
+    free_radius = exempt_radius - spacing - cell * ROOT2
+    if free_radius > 0:
+        for c in np.asarray(centers, dtype=float).reshape(-1, 3):
+            inside = (gx - c[0]) ** 2 + (gy - c[1]) ** 2 < free_radius**2
+            required[inside] = 0.0
+    floor = cls(ground + margin + required, cell, params)
+    for a in (floor.nodes, floor._coef):
+        a.flags.writeable = False
+    return floor
 
 
 @functools.lru_cache(maxsize=8)
