@@ -14,11 +14,16 @@ Prints:
   with the same population and epochs: median wall time, mean final cost, and the ratio of
   median wall times (mealpy / ours) measured in this process.
 
+With ``--uavs 6`` (any N > 1) it times instead, for every algorithm, N-UAV plans with the
+settings of the experiment protocol (``mission bench``: HHO's dives sequential, one optimizer
+run per UAV) against single-UAV plans of the same algorithm as the peer, and projects the
+planning CPU time of the full protocol from them.
+
 Run from the repository root with the project installed with its bench extra
 (``pip install -e ".[bench]"``) or with ``PYTHONPATH=.``.
 
 Usage: python bench/bench_plan.py [--runs 15] [--mealpy-runs 5] [--scenario paper:static-1]
-       [--population 30] [--iterations 200]
+       [--population 30] [--iterations 200] [--uavs 6 [--algorithms hho-pd,hho,pso,ssa]]
 """
 
 from __future__ import annotations
@@ -100,6 +105,65 @@ def bench_optimizer(
     return out
 
 
+PROTOCOL_OPTIONS: dict[str, dict[str, str]] = {
+    "hho-pd": {"dives": "sequential"},
+    "hho": {"dives": "sequential"},
+}
+"""The experiment protocol's optimizer settings (``mission.experiments.runner``): the paper's
+rapid dives, Z evaluated only for the hawks whose Y failed."""
+
+
+def bench_protocol_plans(
+    ref: str, algorithm: str, uavs: int, runs: int, population: int, iterations: int
+) -> dict[str, list[float]]:
+    """Plans as the experiment protocol runs them (one optimizer run per UAV), seeds 0 ..
+    runs-1, after one warm-up plan."""
+    out: dict[str, list[float]] = {"wall_s": [], "cpu_s": [], "cost": [], "feasible": []}
+    kwargs = {
+        "algorithm": algorithm,
+        "uav_count": uavs,
+        "population": population,
+        "iterations": iterations,
+        "max_attempts": 1,
+        "optimizer_options": PROTOCOL_OPTIONS.get(algorithm),
+    }
+    plan(ref, seed=1000, **kwargs)
+    for seed in range(runs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        p = plan(ref, seed=seed, **kwargs)
+        out["wall_s"].append(time.perf_counter() - t0)
+        out["cpu_s"].append(time.process_time() - c0)
+        out["cost"].append(sum(u.cost for u in p.uavs))
+        out["feasible"].append(p.feasible)
+    return out
+
+
+def fleet_main(args: argparse.Namespace) -> None:
+    """``--uavs N``: N-UAV plans per algorithm against single-UAV plans (the peer)."""
+    n, t, u = args.population, args.iterations, args.uavs
+    print(
+        f"{args.scenario}, experiment protocol settings (HHO dives sequential, 1 attempt), "
+        f"N={n}, T={t}, {args.runs} seeded plans each; medians, CPU in brackets"
+    )
+    total = 0.0
+    for algorithm in args.algorithms.split(","):
+        one = bench_protocol_plans(args.scenario, algorithm, 1, args.runs, n, t)
+        many = bench_protocol_plans(args.scenario, algorithm, u, args.runs, n, t)
+        w1, c1 = statistics.median(one["wall_s"]), statistics.median(one["cpu_s"])
+        wn, cn = statistics.median(many["wall_s"]), statistics.median(many["cpu_s"])
+        total += c1 + cn
+        print(
+            f"{algorithm:7s} 1 UAV {w1 * 1e3:6.1f} ms ({c1 * 1e3:6.1f});  {u} UAVs "
+            f"{wn:6.3f} s ({cn:6.3f} s), feasible {sum(many['feasible'])}/{args.runs}, "
+            f"mean cost {np.mean(many['cost']):.3f};  {u}-UAV / 1-UAV CPU {cn / c1:.1f}x"
+        )
+    # 4 scenarios x 50 runs x 2 protocols, each with a 1-UAV and a 6-UAV plan per algorithm.
+    print(
+        f"projected planning CPU of the full protocol (4 scenarios x 50 runs x 2 protocols, "
+        f"as if every plan cost what it costs here): {400 * total:.0f} s"
+    )
+
+
 def bench_mealpy(
     ref: str, runs: int, population: int, iterations: int
 ) -> dict[str, list[float]] | None:
@@ -134,7 +198,12 @@ def main() -> None:
     parser.add_argument("--mealpy-runs", type=int, default=5)
     parser.add_argument("--population", type=int, default=30)
     parser.add_argument("--iterations", type=int, default=200)
+    parser.add_argument("--uavs", type=int, default=1, help="N > 1: time N-UAV plans")
+    parser.add_argument("--algorithms", default="hho-pd,hho,pso,ssa")
     args = parser.parse_args()
+    if args.uavs > 1:
+        fleet_main(args)
+        return
     n, t = args.population, args.iterations
     print(f"{args.scenario}, one UAV, HHO-PD, N={n}, T={t}, D=30")
 

@@ -297,11 +297,12 @@ class PathCost:
         np.maximum(h2, 0.0, out=h2)
         across = (foot > 0.0) & (foot < ell)
         nearest2 = np.minimum(np.where(across, h2, np.inf).min(axis=2), dist2.min(axis=2))
+        ends_clear = nearest2.min() > 1e-100  # no vertex on a threat centre
         nearest = np.sqrt(nearest2, out=nearest2)  # (m, P)
         nearest -= self._threat_r_col
         nearest.min(axis=0, out=margin_out)
         # Q_j / D^4 with Q_j = R_j^4, capped at 1 per threat (the cap never binds outside).
-        index = inverse_fourth_integral(foot, ell, h2, d0, d1)
+        index = inverse_fourth_integral(foot, ell, h2, d0, d1, ends_clear=ends_clear)
         index *= self._threat_r4
         np.minimum(index, ell, out=index)
         return index.sum(axis=(0, 2))
@@ -503,7 +504,13 @@ SERIES_RATIO2 = 1e-4
 
 
 def inverse_fourth_integral(
-    foot: np.ndarray, ell: np.ndarray, h2: np.ndarray, d0: np.ndarray, d1: np.ndarray
+    foot: np.ndarray,
+    ell: np.ndarray,
+    h2: np.ndarray,
+    d0: np.ndarray,
+    d1: np.ndarray,
+    *,
+    ends_clear: bool = False,
 ) -> np.ndarray:
     """``integral over s from 0 to l of ds / ((s - s_f)^2 + h^2)^2`` along straight legs
     (elementwise; 1/units^3): ``foot`` = ``s_f``, ``ell`` = ``l``, ``h2`` = ``h^2``, and
@@ -515,9 +522,12 @@ def inverse_fourth_integral(
     ends, both parts grow like ``1 / h^2`` and cancel; there a leg on one side of the foot uses
     the series ``-1/(3 s^3) + 2 h^2/(5 s^5) - 3 h^4/(7 s^7)`` (relative error below 1e-12) and a
     leg that reaches the foot gives ``inf`` (its true value exceeds ``1e6 / h^3``).
+
+    ``ends_clear`` tells that every ``d0`` and ``d1`` exceeds 1e-100 (the caller knows; it
+    saves two reductions), else it is checked here.
     """
     bad = h2 < SERIES_RATIO2 * np.minimum(d0, d1) + 1e-300
-    if not bad.any() and d0.min() > 1e-100 and d1.min() > 1e-100:
+    if not bad.any() and (ends_clear or (d0.min() > 1e-100 and d1.min() > 1e-100)):
         # h^2 >= 1e-104 and both ends away from the centre: nothing below divides by zero or
         # overflows, so numpy's error state need not be touched (it costs a few us per call).
         return _closed_form(foot, ell, h2, d0, d1)
