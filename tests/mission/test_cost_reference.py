@@ -165,3 +165,24 @@ def test_a_uav_departing_before_the_others_matches_the_reference():
     others = [TimedTrack(verts[0], s.uavs.speed, 5.0), TimedTrack(verts[1], s.uavs.speed, 9.0)]
     c = PathCost(s, starts[0], goals[0], others=others, departure_s=2.0)
     assert_matches(c, populations(c, rng, 12))
+
+
+def test_flights_of_different_lengths_and_reports_of_any_path_match_the_reference():
+    """Earlier flights with 3, 6 and 9 vertices (padded tables), one departing after the
+    candidate arrives, and reports of paths with other vertex counts than the encoding's."""
+    s = load_scenario("paper:static-1").with_uav_count(4)
+    starts, goals = spawn_points(s), landing_points(s)
+    rng = np.random.default_rng(12)
+    others = []
+    for j, (count, departure) in enumerate([(1, 0.0), (4, 1.0), (7, 400.0)], start=1):
+        inner = rng.uniform([20, 10, 5], [120, 80, 15], (count, 3))
+        others.append(TimedTrack(np.vstack([starts[j], inner, goals[j]]), s.uavs.speed, departure))
+    c = PathCost(s, starts[0], goals[0], others=others, departure_s=0.5)
+    assert_matches(c, populations(c, rng, 10))
+    for count in (0, 1, 3, 17):
+        v = np.vstack([starts[0], rng.uniform([5, 5, 4], [145, 95, 19], (count, 3)), goals[0]])
+        got, want = c.report(v), reference(c, v)
+        assert got.feasible == want["feasible"]
+        assert got.cost == pytest.approx(want["cost"], rel=REL, abs=REL)
+        for k, m in want["margins"].items():
+            assert got.margins[k] == pytest.approx(m, rel=REL, abs=REL), (count, k)
