@@ -34,6 +34,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
+from companion.framing import FramePacker, parse_frames
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
@@ -147,7 +148,7 @@ class MavlinkConnection:
         self.stats = LinkStats()
         self.vehicles: dict[int, Vehicle] = {}
         self.transports: list[Transport] = []
-        self._codec_out = new_codec(source_system, source_component)
+        self._packer = FramePacker(source_system, source_component)
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
         self._drivers: list[_MachineDriver[Any]] = []
@@ -221,7 +222,7 @@ class MavlinkConnection:
         if codec is None:
             codec = self._parsers[key] = new_codec(self.source_system, self.source_component)
         try:
-            msgs = codec.parse_buffer(data) or []
+            msgs = parse_frames(codec, data)
         except Exception:
             self.stats.parse_errors += 1
             reset_parser(codec)
@@ -334,9 +335,7 @@ class MavlinkConnection:
 
     def pack(self, msg: Message) -> bytes:
         """``msg`` as a MAVLink 2 packet from our ids (advances our sequence number)."""
-        buf = msg.pack(self._codec_out)
-        self._codec_out.seq = (self._codec_out.seq + 1) % 256
-        return bytes(buf)
+        return self._packer.pack(msg)
 
     def send(self, msg: Message, vehicle: Vehicle | int | None = None) -> None:
         """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
