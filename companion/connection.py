@@ -267,18 +267,21 @@ class MavlinkConnection:
             vehicle = self._discover(msg, now)
         if vehicle is not None:
             vehicle.route = (transport, peer)
-            if vehicle.update(msg, now) and not vehicle.connected:
-                vehicle.connected = True
-                self._emit(LinkEvent("regained", now, sysid=sysid))
             writer = self._tlogs.get(sysid)
             if writer is not None:
                 writer.write(msg.get_msgbuf())
+        # Protocol machines first: their answer leaves before the bookkeeping below is done
+        # (a mission transfer waits for one such answer per item). Nothing they run reads it.
+        if self._drivers:
+            for driver in list(self._drivers):
+                if driver.sysid == sysid:
+                    driver.feed(msg, now)
+        if vehicle is not None and vehicle.update(msg, now) and not vehicle.connected:
+            vehicle.connected = True
+            self._emit(LinkEvent("regained", now, sysid=sysid))
         for sub in self._subs:
             if sub.matches(msg, kind):
                 sub.stream.put(msg)
-        for driver in list(self._drivers):
-            if driver.sysid == sysid:
-                driver.feed(msg)
 
     def _discover(self, heartbeat: Message, now: float) -> Vehicle:
         vehicle = Vehicle(heartbeat, now)
@@ -506,13 +509,13 @@ class _MachineDriver(Generic[T]):
         self._sleeping_until = math.inf
         self._error: BaseException | None = None
 
-    def feed(self, msg: Message) -> None:
-        """A message from the vehicle, in the receive callback."""
+    def feed(self, msg: Message, now: float) -> None:
+        """A message from the vehicle received at ``now`` (connection clock), in the receive
+        callback."""
         machine = self.machine
         if machine.done or self._error is not None or not machine.wants(msg):
             return
         try:
-            now = self.conn.clock()
             out = machine.handle(msg, now)
             if not machine.done and machine.deadline is not None and now >= machine.deadline:
                 out += machine.poll(now)

@@ -137,9 +137,10 @@ class _UdpBase(Transport):
 
     asyncio's own datagram transport receives into a fresh 256 KiB buffer for every datagram,
     which costs tens of microseconds per packet; a mission transfer is one round trip per
-    item, so this reads into one preallocated buffer instead (every datagram pending when the
+    item, so this reads into one preallocated buffer instead (the datagrams pending when the
     socket becomes readable, at most ``MAX_DATAGRAMS_PER_READ`` at a time so other work is not
-    starved) and sends with plain non-blocking ``sendto``."""
+    starved, and none after one whose handling sent a reply) and sends with plain non-blocking
+    ``sendto``."""
 
     _sock: socket.socket | None = None
     _loop: asyncio.AbstractEventLoop | None = None
@@ -172,17 +173,25 @@ class _UdpBase(Transport):
         sock = self._sock
         if sock is None:
             return
+        stats = self.stats
         for _ in range(MAX_DATAGRAMS_PER_READ):
+            sent = stats.packets_out
             try:
                 n, addr = sock.recvfrom_into(self._buffer)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
                 # ICMP port unreachable and the like: the peer is not there (yet); keep going.
-                self.stats.send_errors += 1
-                self.stats.last_error = str(exc)
+                stats.send_errors += 1
+                stats.last_error = str(exc)
                 continue
             self._received(bytes(self._view[:n]), addr)
+            if stats.packets_out != sent:
+                # A reply went out: the peer's next datagram is most likely its answer, a
+                # round trip away, so reading again now would only fail (a system call and
+                # an exception per request of a transfer). The selector is level-triggered:
+                # datagrams already waiting call this again at once.
+                return
 
     def _received(self, data: bytes, addr: tuple) -> None:
         self.stats.bytes_in += len(data)

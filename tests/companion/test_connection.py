@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -344,6 +345,51 @@ def test_mission_round_trip_and_refusal_over_udp():
                 assert err.value.result == MavMissionResult.NO_SPACE
                 peer.state.refuse_upload = None
                 assert await conn.run(MissionDownload(addr), v) == mission  # the old mission stays
+
+    run(main())
+
+
+def test_datagrams_queued_behind_an_answered_request_are_all_delivered():
+    """The UDP reader stops its batch after a datagram whose handling sent a reply (the next
+    one is usually a round trip away); datagrams already queued behind it still arrive."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [MissionItem(16, rel, 0, 0, 0, 0.0, 473977420, 85455940 + k, 10.0) for k in range(2)]
+    codec = mav2.MAVLink(None, 1, 1)
+
+    def frame(msg) -> bytes:
+        data = bytes(msg.pack(codec))
+        codec.seq = (codec.seq + 1) % 256
+        return data
+
+    async def main():
+        async with MavlinkConnection(LOCAL) as conn:
+            port = conn.local_address()[1]
+            vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            vehicle.bind(("127.0.0.1", 0))
+            vehicle.settimeout(2.0)
+            with vehicle:
+                vehicle.sendto(
+                    frame(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)), ("127.0.0.1", port)
+                )
+                v = await conn.wait_vehicle(1, timeout_s=5)
+                stream = conn.messages("SYSTEM_TIME", sysid=1)
+                upload = asyncio.ensure_future(
+                    conn.run(MissionUpload(mission, conn.addressing(v)), v)
+                )
+                await asyncio.sleep(0.05)  # the MISSION_COUNT is out
+                burst = [frame(mav2.MAVLink_mission_request_int_message(245, 191, 0, 0))]
+                burst += [frame(mav2.MAVLink_system_time_message(0, k)) for k in range(30)]
+                for data in burst:  # all queued before the event loop runs again
+                    vehicle.sendto(data, ("127.0.0.1", port))
+                got = [(await stream.get(2.0)).time_boot_ms for _ in range(30)]
+                assert got == list(range(30))
+                parser = mav2.MAVLink(None)
+                answers = []
+                while not any(m.get_type() == "MISSION_ITEM_INT" for m in answers):
+                    answers += parser.parse_buffer(vehicle.recv(1024)) or []
+                item = next(m for m in answers if m.get_type() == "MISSION_ITEM_INT")
+                assert item.seq == 0
+                upload.cancel()
 
     run(main())
 
