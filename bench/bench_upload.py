@@ -3,15 +3,28 @@ MAVSDK's MissionRaw, against the same emulator in the same run.
 
 The emulator runs as a subprocess (``python -m simlink``; PX4 personality over UDP by default,
 one endpoint per client, or ArduPilot over TCP), so it shares no process with the clients. Both
-upload the same wire items (take-off, N - 2 waypoints, land, relative altitudes) in
-alternating order; each figure is the median (and minimum) over ``--repeats`` transfers. On a
-shared machine the minimum is the steadier figure (the least disturbed transfer). MAVSDK runs
-only while it is measured (a fresh session per repetition, one warm-up upload first). Our
-client runs :class:`companion.protocols.mission.VerifiedUpload` (what ``mission upload``
-uses) and :class:`~companion.protocols.mission.MissionDownload`; MAVSDK runs
+upload the same wire items (take-off, N - 2 waypoints, land, relative altitudes), in
+alternating order; each figure is the median (and minimum) over ``--repeats`` repetitions. On
+a shared machine the minimum is the steadier figure (the least disturbed transfer).
+
+Each client runs only while it is measured: every repetition opens a fresh session per client
+(ours: a :class:`~companion.connection.MavlinkConnection`; MAVSDK: a ``Mavsdk`` instance),
+waits for the vehicle, uploads once to warm up, then times one upload and one download, and
+closes. Our client runs :class:`companion.protocols.mission.VerifiedUpload` (what ``mission
+upload`` uses) and :class:`~companion.protocols.mission.MissionDownload`; MAVSDK runs
 ``MissionRaw.upload_mission`` / ``download_mission`` through its Python bindings.
 
-    python -m bench.bench_upload [--items 100] [--repeats 7] [--autopilot px4|ardupilot]
+Like for like: ``VerifiedUpload`` downloads the mission only when the vehicle's final ACK was
+in doubt (lost, or an error after the repeated last item); the bench counts those read-backs
+and the messages resent after a timeout (both 0 on a clean loopback), so "up" is the plain
+protocol upload on both sides; "up+down" adds a full read-back (download) to both.
+
+Besides wall time it prints CPU time per transfer (medians): the bench process's (the client
+measured; the other one is not running) and the emulator's (Linux ``schedstat``). On a busy
+2-core machine the vehicle and the client mostly take turns on one core, so a transfer's wall
+time is close to the sum of the two.
+
+    python -m bench.bench_upload [--items 100] [--repeats 31] [--autopilot px4|ardupilot]
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ import statistics
 import sys
 import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -78,13 +92,48 @@ def as_mavsdk(items: list[MissionItem]) -> list[MavsdkItem]:
     ]  # fmt: skip
 
 
-async def timed(make: Callable[[], Awaitable[object]]) -> float:
-    t0 = time.perf_counter()
-    await make()
-    return time.perf_counter() - t0
+def emulator_cpu_s(pid: int) -> float:
+    """CPU seconds the process ``pid`` has used, all threads (Linux schedstat); NaN elsewhere."""
+    total = 0
+    try:
+        for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+            total += int(stat.read_text().split()[0])
+    except (OSError, ValueError):
+        return math.nan
+    return total * 1e-9
 
 
-async def bench(items_count: int, repeats: int, autopilot: str) -> dict[str, list[float]]:
+Figures = dict[str, list[float]]
+"""Per measured transfer kind ("ours up", ...): wall, client CPU or emulator CPU seconds."""
+
+
+class Meter:
+    """Times transfers: wall seconds, this process's CPU seconds, the emulator's CPU seconds."""
+
+    def __init__(self, emulator_pid: int) -> None:
+        self.emulator_pid = emulator_pid
+        self.wall: Figures = {}
+        self.client_cpu: Figures = {}
+        self.emulator_cpu: Figures = {}
+
+    async def measure(self, name: str, transfer: Callable[[], Awaitable[object]]) -> None:
+        c0, e0, t0 = time.process_time(), emulator_cpu_s(self.emulator_pid), time.perf_counter()
+        await transfer()
+        t1, c1, e1 = time.perf_counter(), time.process_time(), emulator_cpu_s(self.emulator_pid)
+        self.wall.setdefault(name, []).append(t1 - t0)
+        self.client_cpu.setdefault(name, []).append(c1 - c0)
+        self.emulator_cpu.setdefault(name, []).append(e1 - e0)
+
+
+@dataclass
+class OursCounts:
+    read_backs: int = 0
+    """Uploads that VerifiedUpload settled by downloading the mission."""
+    resends: int = 0
+    """Messages our machines resent after a timeout (uploads and downloads)."""
+
+
+async def bench(items_count: int, repeats: int, autopilot: str) -> tuple[Meter, OursCounts]:
     if autopilot == "px4":
         ours_port, theirs_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
         endpoints = [f"udpout://127.0.0.1:{ours_port}", f"udpout://127.0.0.1:{theirs_port}"]
@@ -95,10 +144,10 @@ async def bench(items_count: int, repeats: int, autopilot: str) -> dict[str, lis
         ours_url = theirs_url = f"tcpout://127.0.0.1:{port}"
     args = ["--scenario", "paper:dynamic-1", "--vehicles", "1", "--unit-m", "1"]
     args += ["--autopilot", autopilot, *[f"--endpoint=0={e}" for e in endpoints]]
-    times: dict[str, list[float]] = {
-        k: [] for k in ("ours up", "mavsdk up", "ours down", "mavsdk down")
-    }
-    with SimlinkProcess(args, cwd=str(ROOT)):
+    counts = OursCounts()
+    with SimlinkProcess(args, cwd=str(ROOT)) as sim:
+        assert sim.proc is not None
+        meter = Meter(sim.proc.pid)
         async with MavlinkConnection([ours_url]) as conn:
             vehicle = await conn.wait_vehicle(1, timeout_s=15.0)
             home = await fetch_home(conn, vehicle)
@@ -108,35 +157,44 @@ async def bench(items_count: int, repeats: int, autopilot: str) -> dict[str, lis
             # ArduPilot's home item 0 counts as one of the N items
             mission = Mission(tuple(lawnmower(home, items_count - home_first)), home)
             wire = to_wire(mission, vehicle.autopilot, home)
-            addr = conn.addressing(vehicle)
 
-            async def ours_up() -> None:
-                await conn.run(VerifiedUpload(wire, addr, skip_first=home_first), vehicle)
+        async def ours() -> None:
+            await ours_transfers(ours_url, wire, home_first, meter, counts)
 
-            async def ours_down() -> None:
-                got = await conn.run(MissionDownload(addr), vehicle)
-                assert len(got) == len(wire)
+        async def mavsdk() -> None:
+            await mavsdk_transfers(theirs_url, as_mavsdk(wire), meter)
 
-            async def ours() -> None:
-                times["ours up"].append(await timed(ours_up))
-                times["ours down"].append(await timed(ours_down))
-
-            async def mavsdk() -> None:
-                await mavsdk_transfers(theirs_url, as_mavsdk(wire), times)
-
-            await ours_up()  # warm-up
-            for r in range(repeats):
-                for step in (ours, mavsdk) if r % 2 == 0 else (mavsdk, ours):
-                    await step()
-    return times
+        for r in range(repeats):
+            for step in (ours, mavsdk) if r % 2 == 0 else (mavsdk, ours):
+                await step()
+    return meter, counts
 
 
-async def mavsdk_transfers(
-    url: str, items: list[MavsdkItem], times: dict[str, list[float]]
+async def ours_transfers(
+    url: str, wire: list[MissionItem], home_first: bool, meter: Meter, counts: OursCounts
 ) -> None:
-    """One MAVSDK session: connect, one warm-up upload, then a timed upload and download.
-    MAVSDK is only running while it is measured, so its threads (and any callbacks of its
-    Python bindings) take nothing from our client's measurements, and ours nothing from it."""
+    """One session of our client: connect, one warm-up upload, a timed upload and download."""
+    async with MavlinkConnection([url]) as conn:
+        vehicle = await conn.wait_vehicle(1, timeout_s=15.0)
+        addr = conn.addressing(vehicle)
+
+        def upload() -> VerifiedUpload:
+            return VerifiedUpload(wire, addr, skip_first=home_first)
+
+        await conn.run(upload(), vehicle)
+        up, down = upload(), MissionDownload(addr)
+
+        async def get() -> None:
+            assert len(await conn.run(down, vehicle)) == len(wire)
+
+        await meter.measure("ours up", lambda: conn.run(up, vehicle))
+        await meter.measure("ours down", get)
+        counts.read_backs += up.download is not None
+        counts.resends += up.upload.resends + down.resends
+
+
+async def mavsdk_transfers(url: str, items: list[MavsdkItem], meter: Meter) -> None:
+    """One MAVSDK session: connect, one warm-up upload, then a timed upload and download."""
     gcs = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(gcs) as mavsdk:
         await mavsdk.add_any_connection(url)
@@ -153,31 +211,51 @@ async def mavsdk_transfers(
             assert len(got) == len(items)
 
         await up()
-        times["mavsdk up"].append(await timed(up))
-        times["mavsdk down"].append(await timed(down))
+        await meter.measure("mavsdk up", up)
+        await meter.measure("mavsdk down", down)
+
+
+def _ms(values: list[float]) -> str:
+    return f"{statistics.median(values) * 1e3:8.1f}"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--items", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=31)
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     args = parser.parse_args()
     if args.items < 3 or args.repeats < 1:
         parser.error("--items must be >= 3 and --repeats >= 1")
-    times = asyncio.run(bench(args.items, args.repeats, args.autopilot))
+    meter, counts = asyncio.run(bench(args.items, args.repeats, args.autopilot))
+    wall, ccpu, ecpu = meter.wall, meter.client_cpu, meter.emulator_cpu
+    for who in ("ours", "mavsdk"):  # an upload and its read-back, per repetition
+        for fig in (wall, ccpu, ecpu):
+            fig[f"{who} up+down"] = [a + b for a, b in zip(fig[f"{who} up"], fig[f"{who} down"], strict=True)]  # fmt: skip
     print(
         f"mission transfer of {args.items} items over loopback to simlink ({args.autopilot}), "
-        f"median (min) of {args.repeats}; python {sys.version.split()[0]}"
+        f"{args.repeats} repetitions, each client alone while measured; "
+        f"python {sys.version.split()[0]}"
     )
-    print(f"{'':14} {'median ms':>10} {'min ms':>8} {'items/s':>8}")
-    for name, values in times.items():
-        med = statistics.median(values)
-        print(f"{name:14} {med * 1e3:10.1f} {min(values) * 1e3:8.1f} {args.items / med:8.0f}")
-    for kind in ("up", "down"):
-        ours, theirs = times[f"ours {kind}"], times[f"mavsdk {kind}"]
+    print(
+        f"{'':15} {'median ms':>9} {'min ms':>8} {'items/s':>8} {'client CPU ms':>14} "
+        f"{'simlink CPU ms':>15}"
+    )
+    order = ("up", "down", "up+down")
+    for name in [f"{who} {kind}" for kind in order for who in ("ours", "mavsdk")]:
+        med = statistics.median(wall[name])
         print(
-            f"ours / mavsdk {kind}load time: {statistics.median(ours) / statistics.median(theirs):.2f} "
+            f"{name:15} {med * 1e3:9.1f} {min(wall[name]) * 1e3:8.1f} {args.items / med:8.0f} "
+            f"{_ms(ccpu[name]):>14} {_ms(ecpu[name]):>15}"
+        )
+    print(
+        f"ours: {counts.read_backs} of {args.repeats} uploads needed VerifiedUpload's read-back; "
+        f"{counts.resends} messages resent after a timeout"
+    )
+    for kind in order:
+        ours, theirs = wall[f"ours {kind}"], wall[f"mavsdk {kind}"]
+        print(
+            f"ours / mavsdk {kind:7} time: {statistics.median(ours) / statistics.median(theirs):.2f} "
             f"(medians), {min(ours) / min(theirs):.2f} (minimums); below 1: ours is faster"
         )
 

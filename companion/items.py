@@ -13,10 +13,9 @@ given autopilot stores (ArduPilot: home first).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-
-import numpy as np
 
 from companion.dialect import mavlink
 
@@ -47,9 +46,16 @@ NAV_COMMANDS_WITH_POSITION = {
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 
 
+_FLOAT32 = struct.Struct("<f")
+
+
 def f32(value: float) -> float:
-    """``value`` rounded to the nearest float32 (what MAVLink float fields carry)."""
-    return float(np.float32(value))
+    """``value`` rounded to the nearest float32 (what MAVLink float fields carry); beyond the
+    float32 range, infinity of its sign."""
+    try:
+        return _FLOAT32.unpack(_FLOAT32.pack(value))[0]
+    except OverflowError:
+        return math.copysign(math.inf, value)
 
 
 def _same_float(a: float, b: float) -> bool:

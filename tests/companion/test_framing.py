@@ -152,3 +152,17 @@ def test_parse_frames_matches_parse_buffer_on_hostile_streams():
             mine += parse_frames(codec, chunk)
         assert _outcome(mine) == _outcome(ref), trial
         assert codec.buf_len() == ref_codec.buf_len()
+
+
+def test_f32_rounds_as_numpy_float32_does():
+    from companion.items import f32
+
+    rng = np.random.default_rng(3)
+    values = [0.0, -0.0, 1e-46, -1e-46, 1e-40, 3.4028235e38, 3.4028236e38, 3.5e38, -1e39, 1e308]
+    values += list(rng.normal(0, 1e3, 2000)) + list(
+        rng.uniform(-1, 1, 500) * 10.0 ** rng.integers(-45, 39, 500)
+    )
+    with np.errstate(over="ignore"):
+        for v in values:
+            assert f32(v) == float(np.float32(v)), v
+    assert math.isnan(f32(math.nan)) and f32(math.inf) == math.inf and f32(-math.inf) == -math.inf
