@@ -30,8 +30,9 @@ length, sequence, system id, component id, message id (1 byte), payload, checksu
 
 from __future__ import annotations
 
+import operator
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from fastcrc.crc16 import mcrf4xx
 
@@ -70,7 +71,7 @@ def frame_length(data: bytes | bytearray | memoryview, offset: int = 0) -> int:
 
 # -- decoding -----------------------------------------------------------------------------------
 
-Fields = Callable[[tuple], list]
+Fields = Callable[[tuple], Sequence]
 """Turns a payload's unpacked values (wire order) into constructor arguments."""
 
 
@@ -85,6 +86,8 @@ def _field_builder(cls: type[Message]) -> Fields:
     strings = [i for i, t in enumerate(cls.fieldtypes) if t == "char"]
     if all(n == 1 for _, n in plan):
         picks = [start for start, _ in plan]
+        if not strings and len(picks) > 1:
+            return operator.itemgetter(*picks)  # the common case, without a Python frame
 
         def scalars(values: tuple) -> list:
             fields = [values[i] for i in picks]
@@ -146,7 +149,12 @@ def decode_frame(frame: bytearray) -> Message | None:
     msg._msgbuf = frame
     msg._payload = frame[6:end]  # what pymavlink's decode stores
     msg._crc = crc
-    msg._header = mavlink.MAVLink_header(msgid, 0, frame[3], plen, frame[4], frame[5], frame[6])
+    header = msg._header  # made by the constructor with this msgid and zero flags
+    header.compat_flags = frame[3]
+    header.mlen = plen
+    header.seq = frame[4]
+    header.srcSystem = frame[5]
+    header.srcComponent = frame[6]
     return msg
 
 

@@ -258,9 +258,11 @@ class UdpInTransport(_UdpBase):
         self._set_state(True, "bound")
 
     def send(self, data: bytes, peer: PeerKey | None) -> None:
-        targets = list(self._peers) if peer is None else [peer]
-        for addr in targets:
-            self._sendto(data, addr)  # type: ignore[arg-type]
+        if peer is not None:
+            self._sendto(data, peer)  # type: ignore[arg-type]
+            return
+        for addr in list(self._peers):
+            self._sendto(data, addr)
 
 
 class UdpOutTransport(_UdpBase):
