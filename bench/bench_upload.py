@@ -182,13 +182,20 @@ async def ours_transfers(
             return VerifiedUpload(wire, addr, skip_first=home_first)
 
         await conn.run(upload(), vehicle)
-        up, down = upload(), MissionDownload(addr)
+        machines: list[VerifiedUpload | MissionDownload] = []
+
+        async def put() -> None:  # the machine is made inside the timing, like MAVSDK's items
+            machines.append(upload())
+            await conn.run(machines[-1], vehicle)
 
         async def get() -> None:
-            assert len(await conn.run(down, vehicle)) == len(wire)
+            machines.append(MissionDownload(addr))
+            assert len(await conn.run(machines[-1], vehicle)) == len(wire)
 
-        await meter.measure("ours up", lambda: conn.run(up, vehicle))
+        await meter.measure("ours up", put)
         await meter.measure("ours down", get)
+        up, down = machines
+        assert isinstance(up, VerifiedUpload) and isinstance(down, MissionDownload)
         counts.read_backs += up.download is not None
         counts.resends += up.upload.resends + down.resends
 
