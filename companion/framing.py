@@ -34,8 +34,6 @@ import operator
 import struct
 from collections.abc import Callable, Sequence
 
-from fastcrc.crc16 import mcrf4xx
-
 from companion.dialect import Message, mavlink
 
 MARKER_V1 = mavlink.PROTOCOL_MARKER_V1
@@ -46,7 +44,16 @@ OVERHEAD_V1 = mavlink.HEADER_LEN_V1 + 2
 """Bytes of a MAVLink 1 frame besides its payload: header (with the marker) and checksum."""
 OVERHEAD_V2 = mavlink.HEADER_LEN_V2 + 2
 SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
-CRC_INIT = 0xFFFF
+
+
+def _x25(data: bytes) -> int:
+    return mavlink.x25crc(data).crc
+
+
+crc16: Callable[[bytes], int] = mavlink.mcrf4xx or _x25
+"""CRC-16/MCRF4XX (MAVLink's X.25 checksum, start value 0xFFFF) of ``data``: fastcrc's, which
+pymavlink uses when it is installed (it is one of pymavlink's requirements), else pymavlink's
+own Python one."""
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -138,7 +145,7 @@ def decode_frame(frame: bytearray) -> Message | None:
             return None
         dec = _decoders[msgid] = _Decoder(cls)
     crc = frame[end] | frame[end + 1] << 8
-    if mcrf4xx(bytes(frame[1:end]) + dec.crc_extra, CRC_INIT) != crc:
+    if crc16(bytes(frame[1:end]) + dec.crc_extra) != crc:
         return None
     payload = bytes(frame[HEADER_LEN_V2:end])
     if plen < dec.size:
@@ -230,4 +237,4 @@ class FramePacker:
             MARKER_V2, len(payload), 0, 0, seq,
             self.source_system, self.source_component, msgid & 0xFFFF, msgid >> 16,
         ) + payload  # fmt: skip
-        return frame + _CRC.pack(mcrf4xx(frame[1:] + bytes((cls.crc_extra,)), CRC_INIT))
+        return frame + _CRC.pack(crc16(frame[1:] + bytes((cls.crc_extra,))))

@@ -166,3 +166,13 @@ def test_f32_rounds_as_numpy_float32_does():
         for v in values:
             assert f32(v) == float(np.float32(v)), v
     assert math.isnan(f32(math.nan)) and f32(math.inf) == math.inf and f32(-math.inf) == -math.inf
+
+
+def test_both_checksum_implementations_agree():
+    from companion import framing
+
+    rng = np.random.default_rng(11)
+    assert framing.crc16(b"123456789") == 0x6F91  # the CRC-16/MCRF4XX check value
+    for n in (0, 1, 9, 60, 280):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert framing.crc16(data) == framing._x25(data)
