@@ -34,6 +34,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
+from companion.framing import FramePacker, parse_frames
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
@@ -147,7 +148,7 @@ class MavlinkConnection:
         self.stats = LinkStats()
         self.vehicles: dict[int, Vehicle] = {}
         self.transports: list[Transport] = []
-        self._codec_out = new_codec(source_system, source_component)
+        self._packer = FramePacker(source_system, source_component)
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
         self._drivers: list[_MachineDriver[Any]] = []
@@ -221,7 +222,7 @@ class MavlinkConnection:
         if codec is None:
             codec = self._parsers[key] = new_codec(self.source_system, self.source_component)
         try:
-            msgs = codec.parse_buffer(data) or []
+            msgs = parse_frames(codec, data)
         except Exception:
             self.stats.parse_errors += 1
             reset_parser(codec)
@@ -266,18 +267,21 @@ class MavlinkConnection:
             vehicle = self._discover(msg, now)
         if vehicle is not None:
             vehicle.route = (transport, peer)
-            if vehicle.update(msg, now) and not vehicle.connected:
-                vehicle.connected = True
-                self._emit(LinkEvent("regained", now, sysid=sysid))
             writer = self._tlogs.get(sysid)
             if writer is not None:
                 writer.write(msg.get_msgbuf())
+        # Protocol machines first: their answer leaves before the bookkeeping below is done
+        # (a mission transfer waits for one such answer per item). Nothing they run reads it.
+        if self._drivers:
+            for driver in list(self._drivers):
+                if driver.sysid == sysid:
+                    driver.feed(msg, now)
+        if vehicle is not None and vehicle.update(msg, now) and not vehicle.connected:
+            vehicle.connected = True
+            self._emit(LinkEvent("regained", now, sysid=sysid))
         for sub in self._subs:
             if sub.matches(msg, kind):
                 sub.stream.put(msg)
-        for driver in list(self._drivers):
-            if driver.sysid == sysid:
-                driver.feed(msg)
 
     def _discover(self, heartbeat: Message, now: float) -> Vehicle:
         vehicle = Vehicle(heartbeat, now)
@@ -334,9 +338,7 @@ class MavlinkConnection:
 
     def pack(self, msg: Message) -> bytes:
         """``msg`` as a MAVLink 2 packet from our ids (advances our sequence number)."""
-        buf = msg.pack(self._codec_out)
-        self._codec_out.seq = (self._codec_out.seq + 1) % 256
-        return bytes(buf)
+        return self._packer.pack(msg)
 
     def send(self, msg: Message, vehicle: Vehicle | int | None = None) -> None:
         """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
@@ -507,13 +509,13 @@ class _MachineDriver(Generic[T]):
         self._sleeping_until = math.inf
         self._error: BaseException | None = None
 
-    def feed(self, msg: Message) -> None:
-        """A message from the vehicle, in the receive callback."""
+    def feed(self, msg: Message, now: float) -> None:
+        """A message from the vehicle received at ``now`` (connection clock), in the receive
+        callback."""
         machine = self.machine
         if machine.done or self._error is not None or not machine.wants(msg):
             return
         try:
-            now = self.conn.clock()
             out = machine.handle(msg, now)
             if not machine.done and machine.deadline is not None and now >= machine.deadline:
                 out += machine.poll(now)
