@@ -12,6 +12,7 @@ import argparse
 import os
 import shlex
 import signal
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -154,7 +155,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.report_only:
         try:
-            inputs = build_report(args.out)
+            inputs = build_report(args.out, jobs=args.jobs)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
         print(f"mission bench: rebuilt {args.out / 'REPORT.md'} from {len(inputs.groups)} groups")
@@ -177,6 +178,7 @@ def _run(args: argparse.Namespace) -> int:
             raise CommandError(f"--reference-*: {exc}") from None
     # Executor options (--jobs, --dask) stay out: the same seeds give the same report body.
     command = "mission bench " + shlex.join(_given(args))
+    t0 = time.perf_counter()
     with _sigterm_interrupts():
         inputs = run_bench(
             config,
@@ -185,11 +187,14 @@ def _run(args: argparse.Namespace) -> int:
             command=command,
             progress=not args.no_progress,
             reference=reference,
+            report_jobs=args.jobs,
         )
     t = inputs.timing
+    elapsed = time.perf_counter() - t0
     print(
-        f"mission bench: {args.out / 'REPORT.md'} written; {t.total_s:.1f} s wall time on "
-        f"{t.executor} (load {t.load_before:.2f} -> {t.load_after:.2f})"
+        f"mission bench: {args.out / 'REPORT.md'} written; {elapsed:.1f} s wall time (runs "
+        f"{t.total_s:.1f} s, raw data and report {elapsed - t.total_s:.1f} s) on {t.executor} "
+        f"(load {t.load_before:.2f} -> {t.load_after:.2f}). During the runs: {t.usage_text()}"
     )
     return 0
 

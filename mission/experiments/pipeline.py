@@ -20,15 +20,18 @@ never leaves a half-written file, and REPORT.md is written last.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import math
+import multiprocessing as mp
 import os
 import platform
+import resource
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -54,7 +57,15 @@ from mission.experiments.reference import (
     reference_tasks,
 )
 from mission.experiments.report import ReferenceCost, ReportInputs, Timing, render, summary_data
-from mission.experiments.runner import Backend, RunOutcome, best_paths, run_all
+from mission.experiments.runner import (
+    Backend,
+    RunOutcome,
+    TaskClock,
+    Timed,
+    best_paths,
+    ignore_sigint,
+    run_all,
+)
 from mission.experiments.spec import BenchConfig
 from mission.experiments.stats import compare, flight_stats, group_stats
 from mission.scenario import load_scenario
@@ -92,29 +103,37 @@ def run_bench(
     command: str,
     progress: bool = False,
     reference: ReferenceOptions | None = None,
+    report_jobs: int = 1,
 ) -> ReportInputs:
     """Run every benchmark run (and the reference, unless ``reference`` is ``None``) on
-    ``backend``, store the raw data under ``out/raw`` and build the report from them. Closes
-    ``backend``. Returns the report's inputs.
+    ``backend``, store the raw data under ``out/raw`` and build the report from them (its
+    figures drawn by ``report_jobs`` local processes). Closes ``backend``. Returns the
+    report's inputs.
 
-    The reference tasks are queued first, so they run alongside the benchmark's runs.
+    The reference tasks are queued first (they are the longest tasks), so they run alongside
+    the benchmark's runs.
     """
     for ref in config.scenarios:
         load_scenario(ref)  # a bad scenario fails before any work is done
     started = datetime.now(UTC).isoformat(timespec="seconds")
     load_before = os.getloadavg()[0]
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _own_cpu_s()
     cancel = True
     ref_futures: list[Any] = []
+    ref_clocks: list[TaskClock] = []
     try:
         if reference is not None:
             ref_futures = [
-                backend.submit(execute_reference, task)
+                backend.submit(Timed(execute_reference), task, priority=REFERENCE_PRIORITY)
                 for task in reference_tasks(config, reference)
             ]
-        outcomes, budgets, phase_end = run_all(config, backend, progress=progress)
-        phases = {f"{p} protocol done at": s for p, s in phase_end.items()}
-        refs: list[ReferenceOutcome] = [r for fut in ref_futures for r in fut.result()]
+        executed = run_all(config, backend, progress=progress)
+        phases = {f"{p} protocol done at": s for p, s in executed.phase_end.items()}
+        refs: list[ReferenceOutcome] = []
+        for fut in ref_futures:
+            outcomes, clock = fut.result()
+            refs += outcomes
+            ref_clocks.append(clock)
         if reference is not None:
             phases["reference done at"] = time.perf_counter() - t0
         cancel = False
@@ -124,6 +143,9 @@ def run_bench(
                 fut.cancel()
         backend.close(cancel=cancel)
     total = time.perf_counter() - t0
+    clocks = [*executed.clocks, *ref_clocks]
+    workers = backend.worker_cpu_s()
+    cpu = _own_cpu_s() - cpu0 + (sum(c.cpu_s for c in clocks) if workers is None else workers)
     timing = Timing(
         total_s=total,
         phases_s=phases,
@@ -133,9 +155,29 @@ def run_bench(
         load_after=os.getloadavg()[0],
         started=started,
         platform=f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
+        slots=backend.slots,
+        cpu_s=cpu,
+        tasks=len(clocks),
+        task_wall_s=sum(c.wall_s for c in clocks),
+        task_cpu_s=sum(c.cpu_s for c in clocks),
+        task_waited_s=sum(c.waited_s for c in clocks),
     )
-    write_raw(out, config, command, outcomes, budgets, best_paths(outcomes), refs, timing)
-    return build_report(out)
+    write_raw(
+        out, config, command, executed.outcomes, executed.budgets,
+        best_paths(executed.outcomes), refs, timing,
+    )  # fmt: skip
+    return build_report(out, jobs=report_jobs)
+
+
+REFERENCE_PRIORITY = 1e9
+"""Dask priority of the reference tasks: before every run (see
+:func:`mission.experiments.runner.schedule_priority`)."""
+
+
+def _own_cpu_s() -> float:
+    """CPU seconds (user + system) of this process so far."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def write_raw(
@@ -194,10 +236,10 @@ def _config_from_json(d: dict) -> BenchConfig:
     return BenchConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def build_report(out: Path) -> ReportInputs:
-    """Recompute every statistic from ``out/raw``, draw the figures, and write REPORT.md and
-    summary.json. Raises ``ValueError`` naming the file when the raw data are missing or
-    malformed."""
+def build_report(out: Path, *, jobs: int = 1) -> ReportInputs:
+    """Recompute every statistic from ``out/raw``, draw the figures (on ``jobs`` processes,
+    while this one computes the statistics), and write REPORT.md and summary.json. Raises
+    ``ValueError`` naming the file when the raw data are missing or malformed."""
     raw = out / RAW_DIR
     try:
         bench = json.loads((raw / BENCH_FILE).read_text("utf-8"))
@@ -229,51 +271,15 @@ def build_report(out: Path) -> ReportInputs:
     }
     scenarios = {ref: load_scenario(ref) for ref in config.scenarios}
 
-    groups = group_stats(records)
-    comparisons = compare(records)
-    claims = {p: evaluate_claims(comparisons, p) for p in config.protocols}
-    separations = {ref: s.uavs.separation for ref, s in scenarios.items()}
-    safety = {p: evaluate_safety(records, p, separations) for p in config.protocols}
-
-    fig_dir = out / FIGURES_DIR
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    fig_list: list[tuple[str, str]] = []
-    algs, scen, uavs = list(config.algorithms), list(config.scenarios), list(config.uav_counts)
-    for p in config.protocols:
-        name = f"convergence-{p}.png"
-        with atomic_write(fig_dir / name, "wb") as f:
-            figures.convergence_figure(records, p, scen, uavs, algs, f)
-        fig_list.append(
-            (f"Convergence, {p} protocol (cf. paper Figures 6 and 13)", f"{FIGURES_DIR}/{name}")
-        )
-        name = f"length-{p}.png"
-        with atomic_write(fig_dir / name, "wb") as f:
-            figures.length_boxplot_figure(records, p, scen, uavs, algs, f)
-        fig_list.append(
-            (f"Path length, {p} protocol (cf. Figures 7, 10, 14, 17)", f"{FIGURES_DIR}/{name}")
-        )
-    flown_scenarios = [s for s in scen if any(r.scenario == s and r.flight for r in records)]
-    for p in config.protocols if flown_scenarios else ():
-        name = f"flown-length-{p}.png"
-        with atomic_write(fig_dir / name, "wb") as f:
-            figures.length_boxplot_figure(
-                records, p, flown_scenarios, uavs, algs, f, metric="flown"
-            )
-        fig_list.append(
-            (
-                f"Flown path length with BINN avoidance, {p} protocol (cf. Figures 14, 17)",
-                f"{FIGURES_DIR}/{name}",
-            )
-        )
-    if best:
-        with atomic_write(fig_dir / "maps.png", "wb") as f:
-            figures.maps_figure(scenarios, uavs, algs, best, ref_paths, f)
-        fig_list.append(
-            (
-                "Best paths of the paper's protocol (cf. Figures 5, 8, 11, 15)",
-                f"{FIGURES_DIR}/maps.png",
-            )
-        )
+    fig_jobs = figure_jobs(out / FIGURES_DIR, config, records, scenarios, best, ref_paths)
+    with draw_figures([j for _, j in fig_jobs], processes=jobs):
+        # the statistics are computed here while the figures are drawn
+        groups = group_stats(records)
+        comparisons = compare(records)
+        claims = {p: evaluate_claims(comparisons, p) for p in config.protocols}
+        separations = {ref: s.uavs.separation for ref, s in scenarios.items()}
+        safety = {p: evaluate_safety(records, p, separations) for p in config.protocols}
+    fig_list = [(title, f"{FIGURES_DIR}/{job.path.name}") for title, job in fig_jobs]
 
     inputs = ReportInputs(
         config=config,
@@ -306,6 +312,90 @@ def build_report(out: Path) -> ReportInputs:
     with atomic_write(out / REPORT_FILE) as f:
         f.write(render(inputs))
     return inputs
+
+
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure: ``draw(*args, file, **kwargs)`` writes the PNG ``path`` (a function of
+    :mod:`mission.experiments.figures`, so the job pickles to a worker process)."""
+
+    path: Path
+    draw: Callable[..., None]
+    args: tuple
+    kwargs: dict = field(default_factory=dict)
+    weight: float = 1.0
+
+
+def draw_figure(job: FigureJob) -> None:
+    """Draw ``job`` into its file (through a temporary file renamed into place)."""
+    with atomic_write(job.path, "wb") as f:
+        job.draw(*job.args, f, **job.kwargs)
+
+
+def figure_jobs(
+    fig_dir: Path,
+    config: BenchConfig,
+    records: Sequence[RunRecord],
+    scenarios: dict[str, Any],
+    best: dict[tuple[str, int, str], BestPath],
+    ref_paths: dict[tuple[str, int], list[np.ndarray]],
+) -> list[tuple[str, FigureJob]]:
+    """The report's figures in report order, each with its caption. Each job gets only the
+    records it draws (one protocol's; the box plots without convergence curves) to keep what
+    is sent to a worker small. ``weight``: relative drawing time, longest first."""
+    algs, scen, uavs = list(config.algorithms), list(config.scenarios), list(config.uav_counts)
+    out: list[tuple[str, FigureJob]] = []
+    flown_scenarios = [s for s in scen if any(r.scenario == s and r.flight for r in records)]
+    for p in config.protocols:
+        mine = [r for r in records if r.protocol == p]
+        lean = [replace(r, convergence=()) for r in mine]
+        out.append((
+            f"Convergence, {p} protocol (cf. paper Figures 6 and 13)",
+            FigureJob(fig_dir / f"convergence-{p}.png", figures.convergence_figure,
+                      (mine, p, scen, uavs, algs), weight=3.0),
+        ))  # fmt: skip
+        out.append((
+            f"Path length, {p} protocol (cf. Figures 7, 10, 14, 17)",
+            FigureJob(fig_dir / f"length-{p}.png", figures.length_boxplot_figure,
+                      (lean, p, scen, uavs, algs)),
+        ))  # fmt: skip
+        if flown_scenarios:
+            out.append((
+                f"Flown path length with BINN avoidance, {p} protocol (cf. Figures 14, 17)",
+                FigureJob(fig_dir / f"flown-length-{p}.png", figures.length_boxplot_figure,
+                          (lean, p, flown_scenarios, uavs, algs), {"metric": "flown"}),
+            ))  # fmt: skip
+    if best:
+        out.append((
+            "Best paths of the paper's protocol (cf. Figures 5, 8, 11, 15)",
+            FigureJob(fig_dir / "maps.png", figures.maps_figure,
+                      (scenarios, uavs, algs, best, ref_paths), weight=2.0),
+        ))  # fmt: skip
+    return out
+
+
+@contextmanager
+def draw_figures(jobs: Sequence[FigureJob], *, processes: int) -> Iterator[None]:
+    """Draw ``jobs`` while the body runs: with ``processes > 1`` on that many forked worker
+    processes (heaviest first), otherwise in this process after the body. Raises the first
+    drawing error after the body; on an interrupt the workers are stopped."""
+    n = min(processes, len(jobs))
+    if n <= 1 or "fork" not in mp.get_all_start_methods():
+        yield
+        for job in jobs:
+            draw_figure(job)
+        return
+    order = sorted(jobs, key=lambda j: -j.weight)
+    pool = cf.ProcessPoolExecutor(n, mp_context=mp.get_context("fork"), initializer=ignore_sigint)
+    ok = False
+    try:
+        futures = [pool.submit(draw_figure, job) for job in order]
+        yield
+        for fut in futures:
+            fut.result()
+        ok = True
+    finally:
+        pool.shutdown(wait=True, cancel_futures=not ok)
 
 
 def identical_problem_notes(scenarios: dict[str, Any]) -> list[str]:

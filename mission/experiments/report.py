@@ -47,7 +47,13 @@ class ReferenceCost:
 @dataclass(frozen=True)
 class Timing:
     """How long the benchmark took and on what: seconds of wall time per phase, the executor
-    ("processes: 2" or "dask: tcp://..."), and the 1-minute load average before and after."""
+    ("processes: 2" or "dask: tcp://..."), and the 1-minute load average before and after.
+
+    How well it used the machine (``None`` in reports from before these were measured):
+    ``slots`` tasks could run at once; ``cpu_s`` is the CPU time (user + system, s) of the
+    whole execution, this process and its workers; ``tasks`` tasks (runs and references) ran
+    for ``task_wall_s`` seconds in total, of which ``task_cpu_s`` on a CPU and
+    ``task_waited_s`` waiting for one (run-queue delay, Linux; taken by other processes)."""
 
     total_s: float
     phases_s: dict[str, float]
@@ -57,6 +63,44 @@ class Timing:
     load_after: float
     started: str
     platform: str
+    slots: int | None = None
+    cpu_s: float | None = None
+    tasks: int | None = None
+    task_wall_s: float | None = None
+    task_cpu_s: float | None = None
+    task_waited_s: float | None = None
+
+    @property
+    def utilisation(self) -> float | None:
+        """``cpu_s / (total_s * slots)``: the share of the slots' time spent computing."""
+        if self.cpu_s is None or not self.slots or self.total_s <= 0:
+            return None
+        return self.cpu_s / (self.total_s * self.slots)
+
+    @property
+    def occupancy(self) -> float | None:
+        """``task_wall_s / (total_s * slots)``: the share of the slots' time a task was
+        assigned to them (running or waiting for a CPU); 1 - occupancy is idle scheduling."""
+        if self.task_wall_s is None or not self.slots or self.total_s <= 0:
+            return None
+        return self.task_wall_s / (self.total_s * self.slots)
+
+    def usage_text(self) -> str:
+        """One sentence on CPU use, or "" when not measured."""
+        if self.utilisation is None or self.occupancy is None:
+            return ""
+        text = (
+            f"CPU time {self.cpu_s:.1f} s on {self.slots} slot(s): utilisation "
+            f"CPU / (wall x slots) = {100 * self.utilisation:.1f} %; the {self.tasks} tasks "
+            f"occupied the slots {100 * self.occupancy:.1f} % of the wall time"
+        )
+        if self.task_waited_s is not None and math.isfinite(self.task_waited_s):
+            share = self.task_waited_s / self.task_wall_s if self.task_wall_s else 0.0
+            text += (
+                f" and spent {100 * share:.1f} % of their {self.task_wall_s:.1f} s waiting "
+                "for a CPU (busy with other processes)"
+            )
+        return text + "."
 
 
 @dataclass(frozen=True)
@@ -518,6 +562,8 @@ def _timing_section(inp: ReportInputs) -> list[str]:
         "inflates these times).",
         "",
     ]
+    if t.usage_text():
+        out += [t.usage_text(), ""]
     rows = [
         [
             g.protocol,
@@ -573,6 +619,8 @@ def summary_data(inp: ReportInputs) -> dict:
         },
         "timing": {
             **asdict(inp.timing),
+            "utilisation": inp.timing.utilisation,
+            "occupancy": inp.timing.occupancy,
             "groups": [
                 {
                     "protocol": g.protocol,

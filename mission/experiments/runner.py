@@ -5,19 +5,31 @@ Every run is a pure function of its :class:`~mission.experiments.spec.RunSpec` (
 from its identity), so results never depend on the executor, the number of workers or the
 order in which runs finish; :func:`run_all` returns the outcomes sorted canonically.
 
-Scheduling: the paper's-protocol runs of HHO-PD go first; as soon as all HHO-PD runs of an
+Scheduling (:func:`schedule_key`): longest first. The runs wait in a priority queue, larger
+fleets before smaller ones (a 6-UAV plan takes about 16 times a 1-UAV plan), and within a
+fleet size the paper's-protocol runs of HHO-PD first: as soon as all HHO-PD runs of an
 experiment are done, its equal-evaluation budget is known and that experiment's
-equal-evaluation runs are queued.
+equal-evaluation runs join the queue at their fleet size's priority. Local backends get at
+most :attr:`Backend.capacity` runs at a time (a short window, so that a newly released
+6-UAV run overtakes queued 1-UAV runs and the last runs to finish are short ones); Dask gets
+every run at once with its priority. Each task is measured in its worker
+(:class:`TaskClock`: wall, CPU and time spent waiting for a CPU).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import functools
+import heapq
+import itertools
+import math
+import os
+import resource
 import signal
+import socket
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -48,6 +60,51 @@ evaluations and would shrink HHO's share of an equal-evaluation budget)."""
 
 MAP_POINTS = 120
 """Trajectories kept for the maps are thinned to at most this many points per UAV."""
+
+
+@dataclass(frozen=True)
+class TaskClock:
+    """How one task ran, measured in the worker around the call.
+
+    ``wall_s``: elapsed time; ``cpu_s``: CPU time of the thread that ran it (user + system);
+    ``waited_s``: time it was ready to run but waiting for a CPU (the scheduler's run-queue
+    delay from Linux ``/proc/thread-self/schedstat``; NaN where that is not available).
+    On a machine shared with other work, ``wall_s - cpu_s`` is mostly ``waited_s``. All in
+    seconds. ``worker`` is ``host:pid``."""
+
+    worker: str
+    wall_s: float
+    cpu_s: float
+    waited_s: float
+
+
+def run_queue_delay_s() -> float:
+    """Seconds this thread has spent runnable but not running since it started (Linux
+    schedstat); NaN when unavailable."""
+    try:
+        with open("/proc/thread-self/schedstat", "rb") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+@dataclass(frozen=True)
+class Timed:
+    """``fn`` wrapped to return ``(fn(arg), TaskClock)``; picklable when ``fn`` is a module-level
+    function, so it runs in any worker."""
+
+    fn: Callable[[Any], Any]
+
+    def __call__(self, arg: Any) -> tuple[Any, TaskClock]:
+        w0, c0, q0 = time.perf_counter(), time.thread_time(), run_queue_delay_s()
+        result = self.fn(arg)
+        clock = TaskClock(
+            worker=f"{socket.gethostname()}:{os.getpid()}",
+            wall_s=time.perf_counter() - w0,
+            cpu_s=time.thread_time() - c0,
+            waited_s=run_queue_delay_s() - q0,
+        )
+        return result, clock
 
 
 @dataclass(frozen=True)
@@ -131,18 +188,29 @@ def thin(trajectory: np.ndarray, points: int = MAP_POINTS) -> np.ndarray:
 
 
 class Backend(Protocol):
-    """Where runs execute: futures in, finished futures out."""
+    """Where runs execute: futures in, finished futures out.
+
+    ``slots``: how many tasks run at once (worker processes or threads), the denominator of
+    the utilisation; ``capacity``: how many runs :func:`run_all` keeps submitted at a time
+    (``None``: all at once, ordered by ``priority``, higher first)."""
 
     name: str
+    slots: int
+    capacity: int | None
 
-    def submit(self, fn: Callable[[Any], Any], arg: Any) -> Any: ...
+    def submit(self, fn: Callable[[Any], Any], arg: Any, priority: float = 0.0) -> Any: ...
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]: ...
 
     def close(self, cancel: bool) -> None: ...
 
+    def worker_cpu_s(self) -> float | None:
+        """CPU seconds the workers used outside this process (after :meth:`close`), or
+        ``None`` when only the tasks' own clocks can tell."""
+        ...
 
-def _ignore_sigint() -> None:
+
+def ignore_sigint() -> None:
     # Ctrl-C reaches the whole process group; only the parent reacts and shuts the pool down.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -170,23 +238,43 @@ class _InlineFuture(cf.Future):
         return super().result(timeout)
 
 
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _warm_worker() -> None:
+    """Worker initializer: ignore Ctrl-C (see :func:`ignore_sigint`) and import the planner
+    before the first task, so that no run's clock includes the imports."""
+    ignore_sigint()
+    import mission.optim
+    import mission.planning  # noqa: F401
+
+
 class LocalBackend:
-    """``jobs`` worker processes (``concurrent.futures``); ``jobs = 1`` runs each call in this
-    process, in submission order, when it is waited for."""
+    """``jobs`` worker processes (``concurrent.futures``, kept for the whole benchmark, each
+    with its own cached scenarios); ``jobs = 1`` runs each call in this process, in
+    submission order, when it is waited for."""
 
     def __init__(self, jobs: int) -> None:
         if jobs < 1:
             raise ValueError(f"jobs: must be at least 1, got {jobs}")
-        self.jobs = jobs
+        self.jobs = self.slots = jobs
+        self.capacity = 2 * jobs
         self.name = f"processes: {jobs}" if jobs > 1 else "inline (1 process)"
-        self._pool = cf.ProcessPoolExecutor(jobs, initializer=_ignore_sigint) if jobs > 1 else None
+        self._children0 = _children_cpu_s()
+        self._pool = cf.ProcessPoolExecutor(jobs, initializer=_warm_worker) if jobs > 1 else None
         self._seq = 0
 
-    def submit(self, fn: Callable[[Any], Any], arg: Any) -> cf.Future:
+    def submit(self, fn: Callable[[Any], Any], arg: Any, priority: float = 0.0) -> cf.Future:
+        """Queue ``fn(arg)``; ``priority`` is ignored (the pool runs in submission order)."""
         if self._pool is not None:
             return self._pool.submit(fn, arg)
         self._seq += 1
         return _InlineFuture(fn, arg, self._seq)
+
+    def worker_cpu_s(self) -> float | None:
+        return _children_cpu_s() - self._children0 if self._pool is not None else 0.0
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]:
         if self._pool is None:
@@ -224,9 +312,15 @@ class DaskBackend:
                 ) from None
         self.client = client
         self.name = f"dask: {client.scheduler.address}"
+        self.slots = max(1, sum(client.nthreads().values()))
+        self.capacity = None
 
-    def submit(self, fn: Callable[[Any], Any], arg: Any) -> Any:
-        return self.client.submit(fn, arg, pure=False)
+    def submit(self, fn: Callable[[Any], Any], arg: Any, priority: float = 0.0) -> Any:
+        return self.client.submit(fn, arg, pure=False, priority=priority)
+
+    def worker_cpu_s(self) -> float | None:
+        # in-process workers (an inproc:// LocalCluster) are counted in this process's CPU
+        return 0.0 if self.client.scheduler.address.startswith("inproc://") else None
 
     def wait_any(self, pending: set[Any]) -> tuple[set[Any], set[Any]]:
         res = self._distributed.wait(list(pending), return_when="FIRST_COMPLETED")
@@ -250,53 +344,94 @@ def planned_run_count(config: BenchConfig) -> int:
     return n
 
 
+def estimated_cost(spec: RunSpec) -> float:
+    """A run's planning time relative to a single-UAV run: UAV i of a fleet also checks its
+    separation from the flights of the i - 1 UAVs before it, so a fleet of n costs about
+    n (n + 1) / 2 single-UAV runs (21 for six UAVs; measured about 16, docs/experiments.md).
+    Only the order matters."""
+    return spec.uavs * (spec.uavs + 1) / 2
+
+
+def schedule_priority(spec: RunSpec) -> float:
+    """Higher runs first: the estimated cost, plus one half for the paper's-protocol runs of
+    HHO-PD (they release their experiment's equal-budget runs). The half never reorders
+    fleet sizes, whose costs differ by at least 2."""
+    releases = spec.protocol == "iterations" and spec.algorithm == REFERENCE_ALGORITHM
+    return estimated_cost(spec) + (0.5 if releases else 0.0)
+
+
+@dataclass
+class Executed:
+    """What :func:`run_all` returns: the outcomes (canonical order), the equal-evaluation
+    budget per (scenario, uavs), the wall time (s) from the start to the completion of each
+    protocol's last run, the runs' clocks (completion order), and the run ids in the order
+    they were submitted."""
+
+    outcomes: list[RunOutcome]
+    budgets: dict[tuple[str, int], int]
+    phase_end: dict[str, float]
+    clocks: list[TaskClock] = field(default_factory=list)
+    submitted: list[str] = field(default_factory=list)
+
+
 def run_all(
     config: BenchConfig,
     backend: Backend,
     *,
     progress: bool = False,
     fn: Callable[[RunSpec], RunOutcome] = execute_run,
-) -> tuple[list[RunOutcome], dict[tuple[str, int], int], dict[str, float]]:
-    """Execute every run of ``config``.
+) -> Executed:
+    """Execute every run of ``config``, longest first (:func:`schedule_priority`).
 
-    Returns the outcomes (canonical order), the equal-evaluation budget per (scenario, uavs),
-    and the wall time of each protocol's part in seconds (measured from the start to the
-    completion of its last run). The caller owns ``backend`` (and closes it). On
-    ``KeyboardInterrupt`` the queued runs are cancelled and the interrupt re-raised.
+    The caller owns ``backend`` (and closes it). On ``KeyboardInterrupt`` the queued runs are
+    cancelled and the interrupt re-raised.
     """
     first = iteration_specs(config)
     if "iterations" not in config.protocols:
         first = [s for s in first if s.algorithm == REFERENCE_ALGORITHM]
-    first.sort(key=lambda s: s.algorithm != REFERENCE_ALGORITHM)  # stable: HHO-PD first
     want_eval = "evaluations" in config.protocols
     basis: dict[tuple[str, int], list[int]] = {}
     budgets: dict[tuple[str, int], int] = {}
-    outcomes: list[RunOutcome] = []
-    phase_end: dict[str, float] = {}
+    result = Executed([], {}, {})
+    queue: list[tuple[float, int, RunSpec]] = []
+    order = itertools.count()  # ties keep the order of identity (stable)
+    timed = Timed(fn)
     t0 = time.perf_counter()
     pending: set[Any] = set()
+
+    def enqueue(specs: Iterable[RunSpec]) -> None:
+        for spec in specs:
+            heapq.heappush(queue, (-schedule_priority(spec), next(order), spec))
+
+    def fill() -> None:
+        while queue and (backend.capacity is None or len(pending) < backend.capacity):
+            neg, _, spec = heapq.heappop(queue)
+            pending.add(backend.submit(timed, spec, priority=-neg))
+            result.submitted.append(spec.run_id)
+
     bar = tqdm(
         total=planned_run_count(config), desc="mission bench", unit="run", disable=not progress
     )
     cancel = True
     try:
-        for spec in first:
-            pending.add(backend.submit(fn, spec))
+        enqueue(first)
+        fill()
         while pending:
             done, pending = backend.wait_any(pending)
             for fut in done:
-                out: RunOutcome = fut.result()
-                outcomes.append(out)
+                out, clock = fut.result()
+                result.outcomes.append(out)
+                result.clocks.append(clock)
                 bar.update(1)
                 r = out.record
-                phase_end[r.protocol] = time.perf_counter() - t0
+                result.phase_end[r.protocol] = time.perf_counter() - t0
                 if want_eval and r.protocol == "iterations" and r.algorithm == REFERENCE_ALGORITHM:
                     key = (r.scenario, r.uavs)
                     basis.setdefault(key, []).append(r.evaluations)
                     if len(basis[key]) == config.runs:
                         budgets[key] = evaluation_budget(sorted(basis[key]))
-                        for spec in evaluation_specs(config, key[0], key[1], budgets[key]):
-                            pending.add(backend.submit(fn, spec))
+                        enqueue(evaluation_specs(config, key[0], key[1], budgets[key]))
+            fill()
         cancel = False
     finally:
         bar.close()
@@ -305,11 +440,11 @@ def run_all(
                 fut.cancel()
     scen = list(config.scenarios)
     algs = list(config.algorithms)
-    outcomes.sort(key=lambda o: sort_key(o.record, scen, algs))
-    ordered_budgets = {
+    result.outcomes.sort(key=lambda o: sort_key(o.record, scen, algs))
+    result.budgets = {
         (s, u): budgets[(s, u)] for s in scen for u in config.uav_counts if (s, u) in budgets
     }
-    return outcomes, ordered_budgets, phase_end
+    return result
 
 
 def best_paths(outcomes: Iterable[RunOutcome]) -> dict[tuple[str, str, int, str], BestPath]:
