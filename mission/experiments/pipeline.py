@@ -54,6 +54,7 @@ from mission.experiments.reference import (
     ReferenceOptions,
     ReferenceOutcome,
     execute_reference,
+    planning_problem,
     reference_tasks,
 )
 from mission.experiments.report import ReferenceCost, ReportInputs, Timing, render, summary_data
@@ -134,6 +135,8 @@ def run_bench(
             outcomes, clock = fut.result()
             refs += outcomes
             ref_clocks.append(clock)
+        scen, counts = list(config.scenarios), list(config.uav_counts)
+        refs.sort(key=lambda r: (scen.index(r.cost.scenario), counts.index(r.cost.uavs)))
         if reference is not None:
             phases["reference done at"] = time.perf_counter() - t0
         cancel = False
@@ -402,17 +405,11 @@ def identical_problem_notes(scenarios: dict[str, Any]) -> list[str]:
     """A note for each pair of scenarios whose global planning problems are the same: equal in
     everything the planner reads (the moving obstacles and the names aside)."""
 
-    def problem(s: Any) -> dict:
-        d = s.to_dict()
-        for key in ("name", "description", "obstacles"):
-            d.pop(key, None)
-        return d
-
     refs = list(scenarios)
     notes = []
     for i, a in enumerate(refs):
         for b in refs[i + 1 :]:
-            if problem(scenarios[a]) == problem(scenarios[b]):
+            if planning_problem(scenarios[a]) == planning_problem(scenarios[b]):
                 notes.append(
                     f"{a} and {b} pose the same global planning problem: they differ only in "
                     "their moving obstacles, which the global planner does not see (they are "

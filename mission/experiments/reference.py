@@ -25,7 +25,7 @@ from scipy.optimize import minimize
 from mission.experiments.grid import GridOptions, VoxelGrid, resample
 from mission.experiments.report import ReferenceCost
 from mission.experiments.spec import BenchConfig
-from mission.scenario import load_scenario
+from mission.scenario import Scenario, load_scenario
 
 Objective = Callable[[np.ndarray], np.ndarray]
 
@@ -234,11 +234,14 @@ def total_cost(parts: Sequence[UavReference]) -> float:
 @dataclass(frozen=True)
 class ReferenceTask:
     """Compute the references of one scenario for the given fleet sizes (one task, so the grid
-    work of the single UAV is shared with the fleet's first UAV)."""
+    work of the single UAV is shared with the fleets). ``twins``: scenarios whose single-UAV
+    problem is the same (:func:`single_uav_problem`); the task computes their fleets from the
+    same single-UAV reference instead of searching it again."""
 
     scenario: str
     uav_counts: tuple[int, ...]
     options: ReferenceOptions
+    twins: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -249,8 +252,38 @@ class ReferenceOutcome:
     trajectories: tuple[np.ndarray, ...]
 
 
+def planning_problem(scenario: Scenario) -> dict:
+    """What the global planner and the reference read of a scenario: everything but its
+    name, description and moving obstacles (those are the local planner's)."""
+    d = scenario.to_dict()
+    for key in ("name", "description", "obstacles"):
+        d.pop(key, None)
+    return d
+
+
+def single_uav_problem(scenario: Scenario) -> dict:
+    """:func:`planning_problem` of the scenario with one UAV, without the UAV speed: a single
+    UAV's cost does not depend on its speed (speed only times the flights that later UAVs
+    keep their separation from)."""
+    d = planning_problem(scenario.with_uav_count(1))
+    d["uavs"] = {k: v for k, v in d["uavs"].items() if k != "speed"}
+    return d
+
+
 def reference_tasks(config: BenchConfig, options: ReferenceOptions) -> list[ReferenceTask]:
-    return [ReferenceTask(s, tuple(config.uav_counts), options) for s in config.scenarios]
+    """One task per distinct single-UAV problem of ``config``'s scenarios (in their order),
+    with the other scenarios of the same single-UAV problem as its twins."""
+    groups: list[tuple[dict, list[str]]] = []
+    for ref in config.scenarios:
+        problem = single_uav_problem(load_scenario(ref))
+        for seen, refs in groups:
+            if seen == problem:
+                refs.append(ref)
+                break
+        else:
+            groups.append((problem, [ref]))
+    counts = tuple(config.uav_counts)
+    return [ReferenceTask(refs[0], counts, options, tuple(refs[1:])) for _, refs in groups]
 
 
 FLEET_LIFTS = (0.0, 1.0, 2.0)
@@ -260,7 +293,7 @@ NOTE = "grid Dijkstra + compass search + Nelder-Mead on the planner's cost"
 
 
 def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
-    """The references of one scenario for each fleet size of ``task``. Runs in workers.
+    """The references of ``task.scenario`` and its twins for each fleet size. Runs in workers.
 
     One UAV: grid seeds from start to goal, compass search, polish. Fleets: UAV by UAV in the
     planner's order, each from its own spawn point to its landing point with the planner's
@@ -285,35 +318,37 @@ def execute_reference(task: ReferenceTask) -> list[ReferenceOutcome]:
         objective, grid_seeds(single, start, goal, k, opts), opts, opts.polish_evaluations
     )
     out = []
-    for count in task.uav_counts:
-        if count == 1:
-            parts = [alone]
-        else:
-            scenario = base.with_uav_count(count)
-            starts, goals = spawn_points(scenario), landing_points(scenario)
-            parts = []
-            tracks: list[TimedTrack] = []
-            for i in range(count):
-                cost = PathCost(scenario, starts[i], goals[i], others=tracks)
-                objective = WaypointObjective(cost, k, size)
-                route = shifted(alone.x, starts[i] - start, goals[i] - goal)
-                seeds = [raised(route, dz, objective.upper) for dz in FLEET_LIFTS]
-                part = refine(objective, [*seeds, alone.x], opts, 0, first_feasible=True)
-                parts.append(part)
-                tracks.append(TimedTrack(part.vertices, scenario.uavs.speed))
-        total = total_cost(parts)
-        out.append(
-            ReferenceOutcome(
-                ReferenceCost(
-                    scenario=task.scenario,
-                    uavs=count,
-                    independent=total,
-                    feasible=all(p.feasible for p in parts),
-                    best_known=total,
-                    found_by="independent reference",
-                    note=NOTE,
-                ),
-                tuple(p.vertices for p in parts),
+    for ref in (task.scenario, *task.twins):
+        own = load_scenario(ref)
+        for count in task.uav_counts:
+            if count == 1:
+                parts = [alone]
+            else:
+                scenario = own.with_uav_count(count)
+                starts, goals = spawn_points(scenario), landing_points(scenario)
+                parts = []
+                tracks: list[TimedTrack] = []
+                for i in range(count):
+                    cost = PathCost(scenario, starts[i], goals[i], others=tracks)
+                    objective = WaypointObjective(cost, k, size)
+                    route = shifted(alone.x, starts[i] - start, goals[i] - goal)
+                    seeds = [raised(route, dz, objective.upper) for dz in FLEET_LIFTS]
+                    part = refine(objective, [*seeds, alone.x], opts, 0, first_feasible=True)
+                    parts.append(part)
+                    tracks.append(TimedTrack(part.vertices, scenario.uavs.speed))
+            total = total_cost(parts)
+            out.append(
+                ReferenceOutcome(
+                    ReferenceCost(
+                        scenario=ref,
+                        uavs=count,
+                        independent=total,
+                        feasible=all(p.feasible for p in parts),
+                        best_known=total,
+                        found_by="independent reference",
+                        note=NOTE,
+                    ),
+                    tuple(p.vertices for p in parts),
+                )
             )
-        )
     return out

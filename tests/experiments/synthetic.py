@@ -8,6 +8,10 @@ from mission.experiments.flights import FlightSummary
 from mission.experiments.records import RunRecord
 from mission.experiments.spec import derive_seed
 
+REPORT_SCENARIOS = ("paper:static-1", "paper:dynamic-1")
+REPORT_ALGORITHMS = ("hho-pd", "hho", "pso")
+"""The experiments of the synthetic report (the ``report_dir`` fixture of conftest.py)."""
+
 
 def synthetic_records(
     means: dict[str, float],

@@ -5,6 +5,7 @@ executors (1 process, 2 processes, a Dask LocalCluster), bad input and clean int
 from __future__ import annotations
 
 import csv
+import json
 import os
 import select
 import signal
@@ -123,6 +124,23 @@ def test_small_pipeline_writes_a_complete_report(small: Path) -> None:
     assert len(refs) == 4 and all(r["feasible"] == "yes" for r in refs)
     for r in refs:  # best-known is the lower of the reference and every run
         assert float(r["best-known"]) <= float(r["independent reference"])
+
+
+def test_small_pipeline_measures_its_use_of_the_machine(small: Path) -> None:
+    timing = json.loads((small / "raw" / "bench.json").read_text())["timing"]
+    runs = 2 * 2 * 4 * 3 * 2  # scenarios x fleets x algorithms x runs x protocols
+    assert timing["slots"] == 2 and timing["tasks"] == runs + 2  # + one reference per scenario
+    assert 0 < timing["task_cpu_s"] <= timing["task_wall_s"] + 0.5
+    assert timing["cpu_s"] > 0 and timing["task_wall_s"] <= 2 * timing["total_s"] + 0.5
+    summary = json.loads((small / "summary.json").read_text())["timing"]
+    assert 0 < summary["utilisation"] <= 1.05 and 0 < summary["occupancy"] <= 1.05
+    assert "utilisation CPU / (wall x slots) = " in body_and_timing(small / "REPORT.md")[1]
+
+
+def body_and_timing(report: Path) -> tuple[str, str]:
+    text = report.read_text()
+    i = text.index(TIMING_HEADING)
+    return text[:i], text[i:]
 
 
 def test_small_pipeline_numbers_recompute_from_raw_data(small: Path) -> None:

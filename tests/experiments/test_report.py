@@ -4,70 +4,13 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from mission.cli import main
 from mission.experiments.claims import PAPER_CLAIMS
-from mission.experiments.pipeline import build_report, write_raw
-from mission.experiments.reference import NOTE, ReferenceOutcome
-from mission.experiments.report import TIMING_HEADING, ReferenceCost, Timing
-from mission.experiments.runner import RunOutcome, best_paths
-from mission.experiments.spec import BenchConfig
+from mission.experiments.report import TIMING_HEADING
 from tests.experiments.report_check import check_report, parse_tables
-from tests.experiments.synthetic import synthetic_records
-
-SCENARIOS = ("paper:static-1", "paper:dynamic-1")
-ALGORITHMS = ("hho-pd", "hho", "pso")
-
-
-@pytest.fixture(scope="module")
-def report_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report")
-    recs = []
-    for p in ("iterations", "evaluations"):
-        for i, sc in enumerate(SCENARIOS):
-            for u in (1, 6):
-                recs += synthetic_records(
-                    {"hho-pd": 0.98, "hho": 1.0, "pso": 1.03},
-                    scenario=sc,
-                    uavs=u,
-                    protocol=p,
-                    runs=12,
-                    seed=10 * i + u,
-                )
-    line = np.linspace([10.0, 50.0, 5.57], [130.0, 10.0, 6.38], 30)
-    outcomes = [
-        RunOutcome(r, tuple(line + np.array([0.0, k, 0.0]) for k in range(r.uavs))) for r in recs
-    ]
-    config = BenchConfig(
-        scenarios=SCENARIOS,
-        algorithms=ALGORITHMS,
-        runs=12,
-        uav_counts=(1, 6),
-        protocols=("iterations", "evaluations"),
-    )
-    refs = [
-        ReferenceOutcome(
-            ReferenceCost(s, u, 0.9 * u, True, 0.9 * u, "independent reference", NOTE), (line,) * u
-        )
-        for s in SCENARIOS
-        for u in (1, 6)
-    ]
-    timing = Timing(12.5, {"runs": 12.0}, "inline (1 process)", 2, 0.5, 1.5, "2026-01-01", "test")
-    budgets = {(s, u): 305 for s in SCENARIOS for u in (1, 6)}
-    write_raw(
-        out,
-        config,
-        "mission bench (synthetic)",
-        outcomes,
-        budgets,
-        best_paths(outcomes),
-        refs,
-        timing,
-    )
-    build_report(out)
-    return out
+from tests.experiments.synthetic import REPORT_SCENARIOS
 
 
 def test_report_has_every_section_and_figure(report_dir) -> None:
@@ -103,7 +46,7 @@ def test_report_has_every_section_and_figure(report_dir) -> None:
         assert f"(figures/{name})" in md
     refs = tables[("Reference: best-known cost per experiment", "", "")][0]
     assert {(r["scenario"], r["UAVs"]) for r in refs} == {
-        (s, str(u)) for s in SCENARIOS for u in (1, 6)
+        (s, str(u)) for s in REPORT_SCENARIOS for u in (1, 6)
     }
     assert all(r["found by"] == "independent reference" for r in refs)
     assert "Total wall time **12.5 s**" in md
