@@ -91,7 +91,7 @@ class Timing:
             return ""
         text = (
             f"CPU time {self.cpu_s:.1f} s on {self.slots} slot(s): utilisation "
-            f"CPU / (wall x slots) = {100 * self.utilisation:.1f} %; the {self.tasks} tasks "
+            f"CPU / (wall x slots) = {100 * self.utilisation:.1f} %; {self.tasks} task(s) "
             f"occupied the slots {100 * self.occupancy:.1f} % of the wall time"
         )
         if self.task_waited_s is not None and math.isfinite(self.task_waited_s):
