@@ -164,6 +164,7 @@ def run_bench(
         task_wall_s=sum(c.wall_s for c in clocks),
         task_cpu_s=sum(c.cpu_s for c in clocks),
         task_waited_s=sum(c.waited_s for c in clocks),
+        reference_cpu_s=sum(c.cpu_s for c in ref_clocks),
     )
     write_raw(
         out, config, command, executed.outcomes, executed.budgets,

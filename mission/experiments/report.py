@@ -53,7 +53,8 @@ class Timing:
     ``slots`` tasks could run at once; ``cpu_s`` is the CPU time (user + system, s) of the
     whole execution, this process and its workers; ``tasks`` tasks (runs and references) ran
     for ``task_wall_s`` seconds in total, of which ``task_cpu_s`` on a CPU and
-    ``task_waited_s`` waiting for one (run-queue delay, Linux; taken by other processes)."""
+    ``task_waited_s`` waiting for one (run-queue delay, Linux; taken by other processes);
+    ``reference_cpu_s`` of the tasks' CPU time went to the reference."""
 
     total_s: float
     phases_s: dict[str, float]
@@ -69,6 +70,7 @@ class Timing:
     task_wall_s: float | None = None
     task_cpu_s: float | None = None
     task_waited_s: float | None = None
+    reference_cpu_s: float | None = None
 
     @property
     def utilisation(self) -> float | None:
