@@ -382,7 +382,13 @@ def figure_jobs(
 def draw_figures(jobs: Sequence[FigureJob], *, processes: int) -> Iterator[None]:
     """Draw ``jobs`` while the body runs: with ``processes > 1`` on that many forked worker
     processes (heaviest first), otherwise in this process after the body. Raises the first
-    drawing error after the body; on an interrupt the workers are stopped."""
+    drawing error after the body; on an interrupt the queued drawings are cancelled and the
+    running ones finish.
+
+    Forked rather than spawned: the children start with matplotlib and this package already
+    imported (a spawned child would import them again, about a second each). They touch only
+    matplotlib and their own output file, so the parent's other threads (tqdm's monitor, a
+    closed Dask client's) do not matter to them."""
     n = min(processes, len(jobs))
     if n <= 1 or "fork" not in mp.get_all_start_methods():
         yield

@@ -5,8 +5,8 @@ Every run is a pure function of its :class:`~mission.experiments.spec.RunSpec` (
 from its identity), so results never depend on the executor, the number of workers or the
 order in which runs finish; :func:`run_all` returns the outcomes sorted canonically.
 
-Scheduling (:func:`schedule_key`): longest first. The runs wait in a priority queue, larger
-fleets before smaller ones (a 6-UAV plan takes about 16 times a 1-UAV plan), and within a
+Scheduling (:func:`schedule_priority`): longest first. The runs wait in a priority queue, larger
+fleets before smaller ones (a 6-UAV plan takes 12-17 times a 1-UAV plan), and within a
 fleet size the paper's-protocol runs of HHO-PD first: as soon as all HHO-PD runs of an
 experiment are done, its equal-evaluation budget is known and that experiment's
 equal-evaluation runs join the queue at their fleet size's priority. Local backends get at
@@ -347,7 +347,7 @@ def planned_run_count(config: BenchConfig) -> int:
 def estimated_cost(spec: RunSpec) -> float:
     """A run's planning time relative to a single-UAV run: UAV i of a fleet also checks its
     separation from the flights of the i - 1 UAVs before it, so a fleet of n costs about
-    n (n + 1) / 2 single-UAV runs (21 for six UAVs; measured about 16, docs/experiments.md).
+    n (n + 1) / 2 single-UAV runs (21 for six UAVs; measured 12-17, docs/experiments.md).
     Only the order matters."""
     return spec.uavs * (spec.uavs + 1) / 2
 
