@@ -238,6 +238,12 @@ class _InlineFuture(cf.Future):
         return super().result(timeout)
 
 
+WINDOW_PER_JOB = 4
+"""Runs kept submitted per local worker: enough that the workers never wait for this process
+to hand them the next run (it shares the CPUs with them), few enough that a newly released
+6-UAV run still overtakes most queued 1-UAV runs."""
+
+
 def _children_cpu_s() -> float:
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return ru.ru_utime + ru.ru_stime
@@ -260,7 +266,7 @@ class LocalBackend:
         if jobs < 1:
             raise ValueError(f"jobs: must be at least 1, got {jobs}")
         self.jobs = self.slots = jobs
-        self.capacity = 2 * jobs
+        self.capacity = WINDOW_PER_JOB * jobs if jobs > 1 else 1  # inline: no window needed
         self.name = f"processes: {jobs}" if jobs > 1 else "inline (1 process)"
         self._children0 = _children_cpu_s()
         self._pool = cf.ProcessPoolExecutor(jobs, initializer=_warm_worker) if jobs > 1 else None

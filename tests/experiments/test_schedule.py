@@ -54,7 +54,7 @@ def deterministic(outcomes) -> list:
 
 
 def test_longest_first_and_budgets_released_by_their_basis() -> None:
-    backend = LocalBackend(1)
+    backend = LocalBackend(1)  # in this process, one run submitted at a time: the exact order
     try:
         executed = run_all(CONFIG, backend)
     finally:
@@ -96,6 +96,9 @@ def test_same_results_with_one_or_two_workers_and_in_any_order() -> None:
     # warm worker must not carry anything from one run to the next)
     again = [execute_run(_spec_of(o.record, a.budgets)) for o in reversed(a.outcomes)]
     assert deterministic(reversed(again)) == deterministic(a.outcomes)
+    # two workers: a window of runs is submitted ahead, so the order is longest first up to it
+    sizes = [identity(r)[1] for r in b.submitted]
+    assert sizes[:4] == [3, 3, 3, 3] and sizes[-1] == 1
     worker_ids = {c.worker for c in b.clocks}
     assert len(worker_ids) == 2  # both processes ran runs
     for c in b.clocks:
