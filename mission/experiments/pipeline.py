@@ -350,25 +350,25 @@ def figure_jobs(
     algs, scen, uavs = list(config.algorithms), list(config.scenarios), list(config.uav_counts)
     out: list[tuple[str, FigureJob]] = []
     flown_scenarios = [s for s in scen if any(r.scenario == s and r.flight for r in records)]
+    mine = {p: [r for r in records if r.protocol == p] for p in config.protocols}
+    lean = {p: [replace(r, convergence=()) for r in rs] for p, rs in mine.items()}
     for p in config.protocols:
-        mine = [r for r in records if r.protocol == p]
-        lean = [replace(r, convergence=()) for r in mine]
         out.append((
             f"Convergence, {p} protocol (cf. paper Figures 6 and 13)",
             FigureJob(fig_dir / f"convergence-{p}.png", figures.convergence_figure,
-                      (mine, p, scen, uavs, algs), weight=3.0),
+                      (mine[p], p, scen, uavs, algs), weight=3.0),
         ))  # fmt: skip
         out.append((
             f"Path length, {p} protocol (cf. Figures 7, 10, 14, 17)",
             FigureJob(fig_dir / f"length-{p}.png", figures.length_boxplot_figure,
-                      (lean, p, scen, uavs, algs)),
+                      (lean[p], p, scen, uavs, algs)),
         ))  # fmt: skip
-        if flown_scenarios:
-            out.append((
-                f"Flown path length with BINN avoidance, {p} protocol (cf. Figures 14, 17)",
-                FigureJob(fig_dir / f"flown-length-{p}.png", figures.length_boxplot_figure,
-                          (lean, p, flown_scenarios, uavs, algs), {"metric": "flown"}),
-            ))  # fmt: skip
+    for p in config.protocols if flown_scenarios else ():
+        out.append((
+            f"Flown path length with BINN avoidance, {p} protocol (cf. Figures 14, 17)",
+            FigureJob(fig_dir / f"flown-length-{p}.png", figures.length_boxplot_figure,
+                      (lean[p], p, flown_scenarios, uavs, algs), {"metric": "flown"}),
+        ))  # fmt: skip
     if best:
         out.append((
             "Best paths of the paper's protocol (cf. Figures 5, 8, 11, 15)",
