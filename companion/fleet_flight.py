@@ -24,6 +24,12 @@ predicting it at constant velocity would raise false alarms wherever routes bend
 follows the planner's priorities (UAV 1 planned first): between two vehicles that both fly
 their plans, only the one with the higher system id starts an episode, so they never dodge each
 other at the same time; a vehicle off its plan (avoiding) is everybody's obstacle.
+
+Other sources feed the same flight: :meth:`FleetFlight.add_observation` takes obstacle
+observations (an MQTT feed's tracks go into the same tracker as the MAVLink ones, so one id from
+two sources is one obstacle) and :meth:`FleetFlight.set_remote_vehicle` the vehicles of other
+companions (:mod:`companion.remote_fleet`: avoided like this companion's own, with the same
+right-of-way rule on their planned UAV numbers).
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from companion.fleet_setup import VehicleMission
 from companion.local_frame import LocalFrame
 from companion.obstacle_feeds import RangeScanTracks, adsb_observation
 from companion.prediction import with_reflections
+from companion.remote_fleet import RemoteVehicle
 from companion.tracker import Observation, ObstacleTracker
 from companion.vehicle import Vehicle
 from companion.vehicle_clock import VehicleClock
@@ -69,6 +76,8 @@ OBSTACLE_SAMPLE_S = 0.5
 POSITION_CHECK_S = 0.25
 """A following vehicle re-checks for threats on its own position reports at most this often
 (vehicle s); every obstacle report still triggers a check at once."""
+REMOTE_SOURCE = "fleet"
+"""The source name under which other companions' vehicles appear in the report."""
 STATUSTEXT_KEPT = 200
 """STATUSTEXTs kept per vehicle for the report."""
 
@@ -139,6 +148,8 @@ class FleetFlight:
         self.obstacle_sources: dict[str, set[str]] = {}
         self.statustexts: dict[int, list[list]] = {s: [] for s in self.vehicles}
         self.messages_handled = 0
+        self.remote: dict[str, RemoteVehicle] = {}
+        """Other companions' vehicles by track id (:meth:`set_remote_vehicle`)."""
         self._last_obstacle_sample: dict[str, float] = {}
         latest = self.vehicles[self.reference_sysid].latest.get("GLOBAL_POSITION_INT")
         if latest is not None and not self.clock.synced:
@@ -253,24 +264,50 @@ class FleetFlight:
                 for s, t in self.tracks.items()
                 if s != sysid and t.position is not None and t.airborne
             ]
-            if not others:
-                return found, labels, {}
-            pos = np.array([t.position_at(now_s) for _, t in others])
-            vel = np.array([self._intended_velocity(s, t, now_s) for s, t in others])
-            fleet = Obstacles(pos, vel, np.full(len(others), self.params.uav_radius))
             futures: dict[int, np.ndarray | None] = {}
-            for k, (s, _) in enumerate(others):
-                planned = self._planned_track(s, now_s)
-                if planned is None:
-                    continue  # off its plan (avoiding, taking off): constant velocity
-                # On its plan: a lower-priority vehicle gives way to us; we give way to a
-                # higher-priority one, judged on where its plan takes it.
-                futures[len(found) + k] = None if s > sysid else planned
-            return found.concat(fleet), labels + [f"uav {s}" for s, _ in others], futures
+            if others:
+                pos = np.array([t.position_at(now_s) for _, t in others])
+                vel = np.array([self.intended_velocity(s, t, now_s) for s, t in others])
+                fleet = Obstacles(pos, vel, np.full(len(others), self.params.uav_radius))
+                for k, (s, _) in enumerate(others):
+                    planned = self._planned_track(s, now_s)
+                    if planned is None:
+                        continue  # off its plan (avoiding, taking off): constant velocity
+                    # On its plan: a lower-priority vehicle gives way to us; we give way to a
+                    # higher-priority one, judged on where its plan takes it.
+                    futures[len(found) + k] = None if s > sysid else planned
+                found = found.concat(fleet)
+                labels = labels + [f"uav {s}" for s, _ in others]
+            if self.remote:
+                found, labels = self._with_remote(sysid, now_s, found, labels, futures)
+            return found, labels, futures
 
         return obstacles
 
-    def _intended_velocity(self, sysid: int, track: VehicleTrack, now_s: float) -> np.ndarray:
+    def _with_remote(
+        self,
+        sysid: int,
+        now_s: float,
+        found: Obstacles,
+        labels: list[str],
+        futures: dict[int, np.ndarray | None],
+    ) -> tuple[Obstacles, list[str]]:
+        """Append the other companions' vehicles (:mod:`companion.remote_fleet`) to ``found``,
+        with the known futures of those on their plans (``futures`` is filled in place)."""
+        remote = list(self.remote.values())
+        ours = self.missions[sysid].uav_id
+        base = len(found)
+        for k, rv in enumerate(remote):
+            if rv.on_plan:
+                futures[base + k] = None if rv.gives_way_to(ours) else rv.future(now_s)
+        extra = Obstacles(
+            np.array([rv.position_at(now_s) for rv in remote]),
+            np.array([rv.velocity for rv in remote]),
+            np.array([max(rv.radius, self.params.uav_radius) for rv in remote]),
+        )
+        return found.concat(extra), labels + [rv.track_id for rv in remote]
+
+    def intended_velocity(self, sysid: int, track: VehicleTrack, now_s: float) -> np.ndarray:
         """Where a vehicle is going: the velocity of the setpoints we stream to it while it
         avoids (its next second), else the velocity it reports."""
         sup = self.supervisors[sysid]
@@ -299,12 +336,43 @@ class FleetFlight:
         if track is None:
             return
         self.obstacle_radii[track_id] = track.radius
+        self._sample_obstacle(track_id, track.position_at(now_s), now_s)
+
+    def _sample_obstacle(self, track_id: str, position: np.ndarray, now_s: float) -> None:
         last = self._last_obstacle_sample.get(track_id, -math.inf)
         if now_s - last >= OBSTACLE_SAMPLE_S:
             self._last_obstacle_sample[track_id] = now_s
             self.obstacle_log.setdefault(track_id, []).append(
-                [float(now_s), *(float(v) for v in track.position_at(now_s))]
+                [float(now_s), *(float(v) for v in position)]
             )
+
+    def set_remote_vehicle(self, vehicle: RemoteVehicle) -> None:
+        """Insert or refresh another companion's vehicle (see :mod:`companion.remote_fleet`) and
+        let the following vehicles decide at once. An update older than the one known is
+        ignored."""
+        old = self.remote.get(vehicle.track_id)
+        if old is not None and vehicle.time_s < old.time_s:
+            return
+        self.remote[vehicle.track_id] = vehicle
+        if self.clock.synced:
+            now = self.clock.now()
+            self.obstacle_sources.setdefault(vehicle.track_id, set()).add(REMOTE_SOURCE)
+            self.obstacle_radii[vehicle.track_id] = vehicle.radius
+            self._sample_obstacle(vehicle.track_id, vehicle.position_at(now), now)
+            self._check_following()
+            self.decide()
+
+    def remove_remote_vehicle(self, track_id: str) -> bool:
+        """Forget another companion's vehicle (its updates stopped, or its companion left)."""
+        return self.remote.pop(track_id, None) is not None
+
+    def drop_observation(self, track_id: str, source: str) -> bool:
+        """Remove ``track_id`` from the tracker if ``source`` gave its newest observation (a
+        feed that lost a track must not remove what another source still reports)."""
+        track = self.tracker.get(track_id)
+        if track is None or track.source != source:
+            return False
+        return self.tracker.remove(track_id)
 
     def add_observation(self, obs: Observation) -> bool:
         """Feed one obstacle observation from any source (an MQTT feed, say) and let the
@@ -410,7 +478,7 @@ class FleetFlight:
             t.position_at(now)
             for s, t in self.tracks.items()
             if s != sysid and t.position is not None
-        ]
+        ] + [rv.position_at(now) for rv in self.remote.values()]
         if others:
             centers = np.vstack([centers, np.array(others)])
             radii = np.concatenate([radii, np.full(len(others), self.frame.units(0.5))])

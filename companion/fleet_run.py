@@ -24,7 +24,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ from companion.connection import MavlinkConnection
 from companion.fleet_flight import FleetFlight
 from companion.fleet_setup import (
     DEFAULT_THREAT_BUFFER,
+    FleetSetupError,
     build_missions,
     discover_fleet,
     plan_fleet,
@@ -41,9 +42,12 @@ from companion.fleet_setup import (
 )
 from companion.flight_log import fleet_report, write_report
 from companion.local_frame import LocalFrame
-from companion.mission_commands import EXIT_BAD_INPUT
+from companion.mission_commands import EXIT_BAD_INPUT, EXIT_TIMEOUT
+from companion.mqtt.schema import NAME as _NAME
+from companion.mqtt.settings import BrokerSettings
 from companion.plan_mission import MissionOptions
 from companion.signals import describe, exit_code_for, signals_cancel_task
+from companion.vehicle_clock import VehicleClock
 from mission.binn import BinnParams
 from mission.cli import CommandError
 from mission.flight import world_of
@@ -81,10 +85,47 @@ class RunConfig:
     avoid_speed_factor: float = 1.5
     binn: BinnParams = field(default_factory=BinnParams)
     extra_meta: dict[str, Any] = field(default_factory=dict)
+    fleet_size: int | None = None
+    """UAVs planned together (default: the vehicles found); with ``uavs`` this companion flies
+    only some of them (a fleet split between companions)."""
+    uavs: tuple[int, ...] | None = None
+    """The planned UAV numbers (1-based) this companion flies, in the order of its vehicles'
+    system ids (default: all ``fleet_size``)."""
+    mqtt: BrokerSettings | None = None
+    """Obstacle tracks and fleet state over this broker (:mod:`companion.fleet_mqtt`)."""
+    mqtt_id: str | None = None
+    mqtt_fleet_rate_hz: float = 5.0
+    mqtt_connect_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         if not self.connect:
             raise ValueError("give at least one --connect URL")
+        if self.fleet_size is not None and self.fleet_size < 1:
+            raise ValueError(f"--fleet-size must be at least 1, got {self.fleet_size}")
+        if self.uavs is not None:
+            if self.fleet_size is None:
+                raise ValueError("--uavs needs --fleet-size (how many UAVs are planned together)")
+            if not self.uavs or len(set(self.uavs)) != len(self.uavs):
+                raise ValueError(f"--uavs must name distinct UAVs, got {list(self.uavs)}")
+            bad = [u for u in self.uavs if not 1 <= u <= self.fleet_size]
+            if bad:
+                raise ValueError(
+                    f"--uavs {bad[0]} is not in 1..{self.fleet_size} (the --fleet-size)"
+                )
+            if self.vehicles is not None and self.vehicles != len(self.uavs):
+                raise ValueError(
+                    f"--vehicles {self.vehicles} differs from the {len(self.uavs)} UAVs of --uavs"
+                )
+        if self.mqtt is None and self.mqtt_id is not None:
+            raise ValueError("--mqtt-id needs --mqtt")
+        if self.mqtt_id is not None and not _NAME.fullmatch(self.mqtt_id):
+            raise ValueError(
+                f"--mqtt-id must be 1-32 of letters, digits, '_', '.', '-', got {self.mqtt_id!r}"
+            )
+        if not (math.isfinite(self.mqtt_fleet_rate_hz) and 0 < self.mqtt_fleet_rate_hz <= 100):
+            raise ValueError(
+                f"--mqtt-fleet-rate-hz must be in (0, 100], got {self.mqtt_fleet_rate_hz}"
+            )
         if self.on_exit not in ON_EXIT_ACTIONS:
             raise ValueError(f"--on-exit must be one of {ON_EXIT_ACTIONS}, got {self.on_exit!r}")
         if not (math.isfinite(self.threat_buffer) and self.threat_buffer >= 0):
@@ -134,33 +175,54 @@ async def run_fleet(
         "threat_buffer": config.threat_buffer,
         **config.extra_meta,
     }
-    async with MavlinkConnection(
-        list(config.connect), source_system=config.source_system, tlog_dir=config.tlog_dir
-    ) as conn:
-        vehicles = await discover_fleet(conn, count=config.vehicles, timeout_s=config.timeout_s)
+    clock = VehicleClock()
+    async with contextlib.AsyncExitStack() as stack:
+        mqtt = None
+        if config.mqtt is not None:
+            mqtt = await _connect_mqtt(config, scenario, unit_m, clock, say)
+            stack.push_async_exit(mqtt)
+        conn = await stack.enter_async_context(
+            MavlinkConnection(
+                list(config.connect), source_system=config.source_system, tlog_dir=config.tlog_dir
+            )
+        )
+        count = len(config.uavs) if config.uavs is not None else config.vehicles
+        vehicles = await discover_fleet(conn, count=count, timeout_s=config.timeout_s)
         names = ", ".join(f"{v.sysid} ({v.autopilot_name})" for v in vehicles)
         say(f"companion: {len(vehicles)} vehicle(s): {names}")
+        fleet_size = config.fleet_size or len(vehicles)
+        flying = config.uavs or tuple(range(1, fleet_size + 1))
+        if len(flying) != len(vehicles):
+            raise FleetSetupError(
+                f"found {len(vehicles)} vehicle(s) for the {len(flying)} planned UAV(s) "
+                f"{list(flying)} of a fleet of {fleet_size}: use --vehicles, --fleet-size, --uavs"
+            )
         t0 = time.monotonic()
         fleet_plan = await plan_fleet(
             scenario,
-            len(vehicles),
+            fleet_size,
             algorithm=config.algorithm,
             seed=config.seed,
             iterations=config.iterations,
             threat_buffer=config.threat_buffer,
         )
-        flown_scenario = scenario.with_uav_count(len(vehicles))
+        flown_scenario = scenario.with_uav_count(fleet_size)
         meta["planning"] = {
             "wall_time_s": round(time.monotonic() - t0, 3),
             "feasible": fleet_plan.feasible,
             "min_separation": fleet_plan.min_separation
             if math.isfinite(fleet_plan.min_separation)
             else None,
+            "fleet_size": fleet_size,
+            "uavs": list(flying),
         }
         say(
             f"companion: planned {len(fleet_plan.uavs)} UAV(s) with {config.algorithm} "
             f"in {time.monotonic() - t0:.1f} s (feasible: {fleet_plan.feasible})"
+            + (f"; flying UAV(s) {', '.join(map(str, flying))}" if config.uavs else "")
         )
+        by_id = {u.id: u for u in fleet_plan.uavs}
+        fleet_plan = replace(fleet_plan, uavs=[by_id[u] for u in flying])
         missions = await build_missions(
             conn, vehicles, fleet_plan, options, scenario=flown_scenario
         )
@@ -187,9 +249,12 @@ async def run_fleet(
             params=params,
             world=world_of(flown_scenario),
             obstacle_radius=radius,
+            clock=clock,
             use_range_sensor=config.range_sensor,
             reflect_in=flown_scenario.space if reflect else None,
         )
+        if mqtt is not None:
+            mqtt.attach(flight)
         exit_code = EXIT_NOT_REACHED
         completed = False
         try:
@@ -215,12 +280,52 @@ async def run_fleet(
             if not meta["interrupted"]:
                 all_reached = all(v["reached_goal"] for v in report["vehicles"])
                 exit_code = EXIT_OK if completed and all_reached else EXIT_NOT_REACHED
+            if mqtt is not None:
+                mqtt.detach()
+                report["mqtt"] = mqtt.report()
             report["exit_code"] = exit_code
             report["outcome"] = _outcome(report, completed)
             if config.report is not None:
                 write_report(config.report, report)
             _summary(report, say)
     return exit_code
+
+
+async def _connect_mqtt(
+    config: RunConfig,
+    scenario: Scenario,
+    unit_m: float,
+    clock: VehicleClock,
+    say: Callable[[str], None],
+):
+    """Connect to the broker before anything else (bounded): a refused login, a failed TLS
+    handshake or an unreachable broker stop the run with one line before any vehicle is
+    touched. Returns the entered :class:`~companion.fleet_mqtt.FleetMqtt`."""
+    import os
+
+    from companion.fleet_mqtt import FleetMqtt
+    from companion.mqtt import BrokerError, BrokerUnavailableError
+
+    assert config.mqtt is not None
+    mqtt = FleetMqtt(
+        config.mqtt,
+        companion_id=config.mqtt_id or f"companion-{os.getpid()}",
+        scenario=scenario,
+        unit_m=unit_m,
+        clock=clock,
+        fleet_rate_hz=config.mqtt_fleet_rate_hz,
+        connect_timeout_s=config.mqtt_connect_timeout_s,
+    )
+    try:
+        await mqtt.__aenter__()
+    except BrokerError as exc:
+        code = EXIT_TIMEOUT if isinstance(exc, BrokerUnavailableError) else EXIT_BAD_INPUT
+        raise CommandError(str(exc), code) from None
+    say(
+        f"companion: MQTT broker {config.mqtt.display_url} connected as "
+        f"{mqtt.telemetry.companion_id}"
+    )
+    return mqtt
 
 
 def _time_limit(missions, speed: float) -> float:

@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from companion.mqtt.cli import add_mqtt_arguments
 from mission.binn import BinnParams
 
 RUN_EPILOG = (
@@ -36,8 +37,9 @@ def register_run(sub: argparse._SubParsersAction) -> None:
         help="plan, upload and fly missions with obstacle avoidance",
         description=(
             "Discover the vehicles on the links, plan all of them together, upload the missions, "
-            "arm, take off, fly them with BINN avoidance of moving obstacles (ADS-B and "
-            "OBSTACLE_DISTANCE) and of each other, land, and write a flight report."
+            "arm, take off, fly them with BINN avoidance of moving obstacles (ADS-B, "
+            "OBSTACLE_DISTANCE and, with --mqtt, tracks from an MQTT broker) and of each other "
+            "(and of other companions' vehicles over the broker), land, and write a flight report."
         ),
         epilog=RUN_EPILOG,
     )
@@ -109,8 +111,46 @@ def register_run(sub: argparse._SubParsersAction) -> None:
         help="units added to every threat radius for planning (default 1)",
     )
     p.add_argument("--source-system", type=int, default=245, metavar="N")
+    split = p.add_argument_group(
+        "a fleet split between companions",
+        "every companion plans the whole fleet with the same scenario, algorithm and seed "
+        "(so the plans agree) and flies its own UAVs; with --mqtt they see each other's vehicles",
+    )
+    split.add_argument(
+        "--fleet-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="plan N UAVs together (default: as many as the vehicles found)",
+    )
+    split.add_argument(
+        "--uavs",
+        type=uav_list,
+        default=None,
+        metavar="LIST",
+        help="the planned UAVs this companion flies, e.g. 4-6 or 1,3 (needs --fleet-size); "
+        "its vehicles fly them in the order of their system ids",
+    )
+    add_mqtt_arguments(p)
     _common(p)
     p.set_defaults(func=run_command_handler)
+
+
+def uav_list(text: str) -> tuple[int, ...]:
+    """``"4-6"`` -> (4, 5, 6), ``"1,3"`` -> (1, 3), ``"1-2,5"`` -> (1, 2, 5)."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi) if sep else int(lo)
+            if first < 1 or last < first:
+                raise ValueError
+            out.extend(range(first, last + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--uavs must be UAV numbers from 1 like 4-6 or 1,3, got {text!r}"
+        ) from None
+    return tuple(out)
 
 
 def register_demo(sub: argparse._SubParsersAction) -> None:
@@ -150,6 +190,11 @@ def run_command_handler(args: argparse.Namespace) -> int:
     _logging(args)
     try:
         config = RunConfig(
+            mqtt=_broker(args),
+            mqtt_id=args.mqtt_id,
+            mqtt_fleet_rate_hz=args.mqtt_fleet_rate_hz,
+            fleet_size=args.fleet_size,
+            uavs=args.uavs,
             connect=tuple(args.connect),
             scenario=args.scenario,
             algorithm=args.algorithm,
@@ -174,6 +219,18 @@ def run_command_handler(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CommandError(str(exc), 2) from None
     return run_command(lambda signals: run_fleet(config, signals=signals))
+
+
+def _broker(args: argparse.Namespace):
+    """The broker settings of ``--mqtt`` and the TLS options (None without ``--mqtt``); raises
+    ``ValueError`` (a :class:`~companion.mqtt.BrokerUrlError`) naming what is wrong."""
+    from companion.mqtt.cli import settings_from_args
+
+    if args.mqtt is None:
+        if any((args.mqtt_ca, args.mqtt_cert, args.mqtt_key, args.mqtt_insecure)):
+            raise ValueError("--mqtt-ca, --mqtt-cert, --mqtt-key and --mqtt-insecure need --mqtt")
+        return None
+    return settings_from_args(args.mqtt, args)
 
 
 def demo_command_handler(args: argparse.Namespace) -> int:

@@ -363,6 +363,7 @@ class BrokerConnection:
                     self._reported_fatal.add(str(fatal))
                     log.error("MQTT: %s; still retrying", fatal)
             first = False
+            initial = not self._first_attempt.is_set()
             self._first_attempt.set()
             self.stats.last_error = error_text
             if self._connected.is_set():
@@ -379,7 +380,8 @@ class BrokerConnection:
                 quiet = True
             else:
                 self.stats.failed_attempts += 1
-                quiet = self._outage_since is not None
+                # an owner that requires the connection reports the first failure itself
+                quiet = self._outage_since is not None or (initial and self.require_connection)
                 if self._outage_since is None:
                     self._outage_since = time.monotonic()
             self._client = None

@@ -22,12 +22,13 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion.mqtt.connection import BrokerConnection, WillMessage, stop_task
-from companion.mqtt.schema import NAME, TopicLayout, encode_fleet, encode_status
+from companion.mqtt.schema import MAX_PRIORITY, NAME, TopicLayout, encode_fleet, encode_status
 from companion.mqtt.tracks import Frame
 from mission.geo import enu_to_geodetic
 
@@ -43,7 +44,8 @@ class VehicleState:
 
     ``radius``: the keep-out radius others must respect (units). ``trajectory``: ``(N, 4)``
     rows ``[dt_s, x, y, z]``, the remaining planned path, ``dt_s`` seconds from now (>= 0,
-    increasing).
+    increasing). ``priority``: optional right-of-way rank (lower goes first; the companion
+    sends its planned UAV number).
     """
 
     vehicle_id: str
@@ -51,6 +53,7 @@ class VehicleState:
     velocity: Vec3
     radius: float
     trajectory: np.ndarray = field(default_factory=lambda: _NO_PLAN, compare=False, repr=False)
+    priority: int | None = None
 
     def __post_init__(self) -> None:
         if not NAME.fullmatch(self.vehicle_id):
@@ -70,6 +73,13 @@ class VehicleState:
             )
         if len(t) and (t[0, 0] < 0 or np.any(np.diff(t[:, 0]) <= 0)):
             raise ValueError("VehicleState.trajectory dt_s must start >= 0 and increase")
+        if self.priority is not None and not (
+            isinstance(self.priority, int) and not isinstance(self.priority, bool)
+            and 0 <= self.priority <= MAX_PRIORITY
+        ):  # fmt: skip
+            raise ValueError(
+                f"VehicleState.priority must be an int in 0..{MAX_PRIORITY}, got {self.priority!r}"
+            )
         object.__setattr__(self, "trajectory", t)
 
 
@@ -90,7 +100,12 @@ def thin_trajectory(trajectory: np.ndarray, *, max_points: int, horizon_s: float
 
 
 class FleetPublisher:
-    """Publishes :class:`VehicleState` updates (see the module docstring)."""
+    """Publishes :class:`VehicleState` updates (see the module docstring).
+
+    ``states``: optional callable asked for the current states at every tick, just before
+    publishing (a companion in flight passes one, so each message is as fresh as the tick);
+    :meth:`update` works with or without it.
+    """
 
     def __init__(
         self,
@@ -103,6 +118,7 @@ class FleetPublisher:
         ttl_s: float = 2.0,
         max_points: int = 64,
         horizon_s: float = 120.0,
+        states: Callable[[], Iterable[VehicleState]] | None = None,
         wall_clock=time.time,
         monotonic=time.monotonic,
     ) -> None:
@@ -127,6 +143,8 @@ class FleetPublisher:
         self.layout = TopicLayout(connection.settings.prefix)
         self.published = 0
         self.dropped = 0
+        self._provider = states
+        self._provider_failed = False
         self._wall = wall_clock
         self._mono = monotonic
         self._states: dict[str, tuple[VehicleState, float, float]] = {}
@@ -161,10 +179,22 @@ class FleetPublisher:
             radius_m=state.radius * f.unit_m,
             ttl_s=self.ttl_s,
             trajectory=rows.tolist(),
+            priority=state.priority,
         )
 
     async def publish_once(self) -> int:
-        """Publish every fresh vehicle state once; returns how many went out."""
+        """Publish every fresh vehicle state once (after asking ``states``, if given); returns
+        how many went out."""
+        if self._provider is not None:
+            try:
+                for state in self._provider():
+                    self.update(state)
+            except Exception:
+                if not self._provider_failed:
+                    self._provider_failed = True
+                    log.exception(
+                        "MQTT fleet: the states callback failed (further failures are silent)"
+                    )
         now = self._mono()
         sent = 0
         for vehicle_id, (state, stamp_unix, stamp_mono) in list(self._states.items()):

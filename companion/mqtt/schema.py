@@ -124,6 +124,8 @@ class TrackReport:
     trajectory: np.ndarray = field(default_factory=lambda: _NO_TRAJECTORY, compare=False)
     companion: str | None = None
     vehicle: str | None = None
+    priority: int | None = None
+    """Fleet messages: the vehicle's right-of-way rank (lower goes first), when given."""
 
 
 @dataclass(frozen=True)
@@ -249,9 +251,11 @@ def encode_fleet(
     radius_m: float,
     ttl_s: float | None,
     trajectory: Sequence[Sequence[float]],
+    priority: int | None = None,
 ) -> bytes:
     """The JSON payload of a fleet state (for ``TopicLayout.fleet(companion, vehicle)``);
-    ``trajectory`` rows are ``[dt_s, p0, p1, p2]`` in ``frame``."""
+    ``trajectory`` rows are ``[dt_s, p0, p1, p2]`` in ``frame``; ``priority`` the optional
+    right-of-way rank (lower goes first)."""
     body: dict[str, Any] = {
         "v": SCHEMA_VERSION,
         "companion": companion,
@@ -265,6 +269,8 @@ def encode_fleet(
     }
     if ttl_s is not None:
         body["ttl_s"] = float(ttl_s)
+    if priority is not None:
+        body["priority"] = int(priority)
     return _dumps(body)
 
 
@@ -448,6 +454,7 @@ def decode_fleet(
     _expect(obj, "vehicle", vehicle)
     time_unix, frame, position, velocity, radius_m, ttl_s = _kinematics(obj, now_unix, limits)
     trajectory = _trajectory(_field(obj, "trajectory"), frame, limits)
+    priority = _priority(obj.get("priority"))
     return TrackReport(
         fleet_track_id(companion, vehicle),
         companion,
@@ -460,7 +467,26 @@ def decode_fleet(
         trajectory,
         companion,
         vehicle,
+        priority,
     )
+
+
+MAX_PRIORITY = 1_000_000
+
+
+def _priority(value: Any) -> int | None:
+    """The optional ``priority``: an integer in ``[0, MAX_PRIORITY]`` (absent or null: none)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PayloadRejected(
+            RejectKind.WRONG_TYPE, f"priority must be an integer, got {type(value).__name__}"
+        )
+    if not 0 <= value <= MAX_PRIORITY:
+        raise PayloadRejected(
+            RejectKind.OUT_OF_RANGE, f"priority {value} is outside [0, {MAX_PRIORITY}]"
+        )
+    return value
 
 
 def _trajectory(rows: Any, frame: str, limits: Limits) -> np.ndarray:

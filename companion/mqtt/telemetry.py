@@ -13,13 +13,13 @@ from __future__ import annotations
 import contextlib
 import secrets
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
 from companion.mqtt.connection import Backoff, BrokerConnection
 from companion.mqtt.feed import FeedOptions, TrackFeed
-from companion.mqtt.fleet import FleetPublisher, status_will
+from companion.mqtt.fleet import FleetPublisher, VehicleState, status_will
 from companion.mqtt.settings import BrokerSettings
 from companion.mqtt.tracks import Frame, TrackEvent
 
@@ -28,7 +28,8 @@ class MqttTelemetry:
     """``connection`` (:class:`BrokerConnection`), ``feed`` (:class:`TrackFeed`) and ``fleet``
     (:class:`FleetPublisher`) of one companion, entered and left together.
 
-    ``session`` is a fresh random nonce per process: it makes the MQTT client id unique and
+    ``fleet_states`` is asked for this companion's vehicles at every fleet tick (see
+    :class:`FleetPublisher`). ``session`` is a fresh random nonce per process: it makes the MQTT client id unique and
     lets a companion notice another one using the same ``companion_id``.
     """
 
@@ -47,6 +48,7 @@ class MqttTelemetry:
         connect_timeout_s: float = 5.0,
         require_connection: bool = False,
         rng: np.random.Generator | None = None,
+        fleet_states: Callable[[], Iterable[VehicleState]] | None = None,
     ) -> None:
         self.session = secrets.token_hex(4)
         self.companion_id = companion_id
@@ -75,6 +77,7 @@ class MqttTelemetry:
             frame=frame,
             rate_hz=fleet_rate_hz,
             ttl_s=fleet_ttl_s,
+            states=fleet_states,
         )
         self._stack: contextlib.AsyncExitStack | None = None
 

@@ -78,6 +78,8 @@ class ObstacleTrack:
     radius: float
     ttl_s: float
     trajectory: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False, repr=False)
+    priority: int | None = None
+    """Fleet tracks: the vehicle's right-of-way rank (lower goes first), if its companion sent one."""
 
     def __post_init__(self) -> None:
         if not self.track_id:
@@ -149,6 +151,7 @@ def track_from_report(
         radius=report.radius_m / frame.unit_m,
         ttl_s=ttl_s,
         trajectory=trajectory,
+        priority=report.priority,
     )
 
 
