@@ -22,9 +22,10 @@
   route from where it is, at the cruise speed, over ``horizon_s``). Vehicles on the ground or
   lost are not published, so they go stale at the receivers.
 
-Before the flight exists (discovery, planning, upload), events are kept only by the feed; when
-:meth:`FleetMqtt.attach` is called the live tracks are handed over. Times: the feed runs on the
-flight's :class:`~companion.vehicle_clock.VehicleClock`.
+Before the flight exists (discovery, planning, upload), events are kept only by the feed; from
+:meth:`FleetMqtt.attach` on they go to the flight. Times: the feed runs on the flight's
+:class:`~companion.vehicle_clock.VehicleClock` (vehicle seconds); tracks heard before it was
+synced are not handed over (their times would be on another clock).
 """
 
 from __future__ import annotations
@@ -95,8 +96,8 @@ class FleetMqtt:
         self.flight: FleetFlight | None = None
         self.counts: Counter[str] = Counter()
         self.losses: list[list[Any]] = []
-        """``[wall_s since start, vehicle_s, track id, reason]`` of the first lost tracks."""
-        self._wall0 = time.monotonic()
+        """``[monotonic_s, vehicle_s, track id, reason]`` of the first lost tracks
+        (``monotonic_s``: ``time.monotonic()``, the machine's clock shared by its processes)."""
         self.telemetry = MqttTelemetry(
             settings,
             frame=frame,
@@ -127,11 +128,11 @@ class FleetMqtt:
     # -- the flight ----------------------------------------------------------------------------
 
     def attach(self, flight: FleetFlight) -> None:
-        """From now on, events go to ``flight``; the live tracks are handed over at once."""
+        """From now on, events go to ``flight``. Tracks heard before are not handed over: their
+        times were taken before the vehicle clock was synced (they are refreshed within their
+        time-to-live anyway)."""
         flight.tracker.source_stale_after_s.setdefault(MQTT_SOURCE, MQTT_STALE_AFTER_S)
         self.flight = flight
-        for track in self.telemetry.feed.tracks().values():
-            self.on_event(track)
 
     def detach(self) -> None:
         self.flight = None
@@ -144,7 +145,7 @@ class FleetMqtt:
             if len(self.losses) < LOSSES_KEPT:
                 self.losses.append(
                     [
-                        round(time.monotonic() - self._wall0, 3),
+                        round(time.monotonic(), 3),
                         round(event.time_s, 3),
                         event.track_id,
                         event.reason.value,
@@ -154,7 +155,7 @@ class FleetMqtt:
                 flight.remove_remote_vehicle(event.track_id)
                 flight.drop_observation(event.track_id, MQTT_SOURCE)
             return
-        if flight is None:
+        if flight is None or not self.clock.synced:
             return
         if event.origin is TrackOrigin.FLEET:
             self.counts["fleet_updates"] += 1

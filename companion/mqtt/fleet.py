@@ -103,8 +103,9 @@ class FleetPublisher:
     """Publishes :class:`VehicleState` updates (see the module docstring).
 
     ``states``: optional callable asked for the current states at every tick, just before
-    publishing (a companion in flight passes one, so each message is as fresh as the tick);
-    :meth:`update` works with or without it.
+    publishing (a companion in flight passes one, so each message is as fresh as the tick); it
+    replaces what :meth:`update` recorded, so a vehicle it leaves out is not published again
+    and goes stale at the receivers at once.
     """
 
     def __init__(
@@ -187,7 +188,9 @@ class FleetPublisher:
         how many went out."""
         if self._provider is not None:
             try:
-                for state in self._provider():
+                fresh = list(self._provider())
+                self._states.clear()  # a vehicle it no longer gives is not published again
+                for state in fresh:
                     self.update(state)
             except Exception:
                 if not self._provider_failed:
