@@ -9,7 +9,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 EXIT_SIGINT = 128 + signal.SIGINT
@@ -50,3 +53,21 @@ def exit_code_for(received: list[int]) -> int:
 def describe(code: int) -> str:
     """The one-word message for an exit by signal."""
     return "interrupted" if code == EXIT_SIGINT else "terminated"
+
+
+def run_until_signal(main: Coroutine[Any, Any, T]) -> T | int:
+    """``asyncio.run(main)`` with SIGINT / SIGTERM cancelling it cleanly: returns ``main``'s
+    result, or 130 / 143 (:func:`exit_code_for`) when a signal stopped it. For commands whose
+    coroutine returns an exit code (``python -m companion.mqtt watch``)."""
+    received: list[int] = []
+
+    async def runner() -> T | int:
+        try:
+            with signals_cancel_task(received):
+                return await main
+        except asyncio.CancelledError:
+            if received:
+                return exit_code_for(received)
+            raise
+
+    return asyncio.run(runner())

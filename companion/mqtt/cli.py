@@ -17,9 +17,8 @@ import contextlib
 import json
 import logging
 import os
-import signal
 import sys
-from collections.abc import Callable, Coroutine, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -31,6 +30,7 @@ from companion.mqtt.schema import Limits
 from companion.mqtt.settings import BrokerSettings, BrokerUrlError, TlsOptions, parse_broker_url
 from companion.mqtt.telemetry import MqttTelemetry
 from companion.mqtt.tracks import Frame, ObstacleTrack, TrackEvent
+from companion.signals import run_until_signal
 from mission.scenario import Scenario, ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -131,34 +131,6 @@ def telemetry_from_args(
         feed_options=FeedOptions(limits=limits_for(scenario, frame)),
         fleet_rate_hz=args.mqtt_fleet_rate_hz,
     )
-
-
-def run_until_signal(main: Coroutine[Any, Any, int]) -> int:
-    """Run ``main``; SIGINT / SIGTERM cancel it cleanly and give 130 / 143."""
-
-    async def runner() -> int:
-        loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
-        received: list[int] = []
-
-        def stop(sig: signal.Signals) -> None:
-            received.append(int(sig))
-            task.cancel()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop, sig)
-        try:
-            return await main
-        except asyncio.CancelledError:
-            if received:
-                return 128 + received[0]
-            raise
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.remove_signal_handler(sig)
-
-    return asyncio.run(runner())
 
 
 def _event_json(event: TrackEvent) -> str:

@@ -369,3 +369,27 @@ def test_two_companions_with_the_same_id_are_told(broker: MosquittoBroker, caplo
     with caplog.at_level(logging.ERROR, logger="companion.mqtt"):
         run(main())
     assert any("another companion also calls itself 'c1'" in r.getMessage() for r in caplog.records)
+
+
+def test_a_states_provider_is_asked_every_tick_and_what_it_leaves_out_goes_stale(
+    broker: MosquittoBroker,
+):
+    given = [vehicle("uav1", 10.0), vehicle("uav2", 30.0)]
+    ranked = VehicleState("uav3", (5.0, 5.0, 5.0), (0.0, 0.0, 0.0), 0.5, priority=3)
+
+    async def main():
+        async with (
+            telemetry(broker, "c1") as c1,
+            telemetry(broker, "c2", fleet_states=lambda: [*given, ranked]),
+        ):
+            names = {"fleet:c2:uav1", "fleet:c2:uav2", "fleet:c2:uav3"}
+            await wait_until(lambda: names <= set(c1.feed.tracks()), 5.0, "three vehicles")
+            assert c1.feed.tracks()["fleet:c2:uav3"].priority == 3
+            given.pop()  # uav2 is no longer given: not published again, stale within its ttl
+            await wait_until(
+                lambda: "fleet:c2:uav2" not in c1.feed.tracks(), 4.0, "uav2 to go stale"
+            )
+            return c1.feed.stats
+
+    stats = run(main())
+    assert stats.rejected == {} and stats.lost_stale == 1

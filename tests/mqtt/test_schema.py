@@ -144,3 +144,29 @@ def test_encoders_refuse_non_finite_values():
             velocity_m_s=[0, 0, 0],
             radius_m=1.0,
         )
+
+
+def test_fleet_priority_is_optional_and_validated():
+    def fleet(**extra):
+        body = json.loads(
+            encode_fleet(
+                companion="c2", vehicle="uav1", time_unix=NOW, frame="enu",
+                position=[1.0, 2.0, 3.0], velocity_m_s=[0.0, 0.0, 0.0], radius_m=10.0,
+                ttl_s=2.0, trajectory=[], priority=4,
+            )
+        )  # fmt: skip
+        body.update(extra)
+        return json.dumps(body).encode()
+
+    assert decode_fleet("c2", "uav1", fleet(), NOW).priority == 4
+    assert decode_fleet("c2", "uav1", fleet(priority=None), NOW).priority is None
+    for bad, kind in (
+        (True, RejectKind.WRONG_TYPE),
+        (1.5, RejectKind.WRONG_TYPE),
+        ("1", RejectKind.WRONG_TYPE),
+        (-1, RejectKind.OUT_OF_RANGE),
+        (10**7, RejectKind.OUT_OF_RANGE),
+    ):
+        with pytest.raises(PayloadRejected) as info:
+            decode_fleet("c2", "uav1", fleet(priority=bad), NOW)
+        assert info.value.kind is kind, bad

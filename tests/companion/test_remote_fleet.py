@@ -1,0 +1,139 @@
+"""Other companions' vehicles in a flight, without sockets: right of way on the planned UAV
+numbers, vehicles off their plans avoided at constant velocity, and the MQTT bridge's
+translation both ways (:mod:`companion.fleet_mqtt`)."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from companion.avoidance import AvoidanceParams, Phase
+from companion.connection import MavlinkConnection
+from companion.fleet_flight import FleetFlight
+from companion.fleet_mqtt import MQTT_SOURCE, FleetMqtt
+from companion.fleet_setup import VehicleMission
+from companion.items import GeoPoint
+from companion.mqtt import LossReason, ObstacleTrack, TrackLost, TrackOrigin, parse_broker_url
+from companion.remote_fleet import RemoteVehicle
+from companion.tracker import Observation
+from mission.scenario import load_scenario
+from tests.companion.test_fleet_flight import FRAME, HOME, ROUTE, _position, _vehicle
+
+
+def _flight(uav_id: int = 2) -> FleetFlight:
+    conn = MavlinkConnection("udpin://127.0.0.1:0")  # never opened: nothing is sent
+    vehicle, heartbeat = _vehicle()
+    mission = VehicleMission(
+        sysid=1, uav_id=uav_id, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
+        home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=10.0,
+        trajectory=ROUTE, departure_s=0.0,
+    )  # fmt: skip
+    flight = FleetFlight(
+        conn, [vehicle], [mission], frame=FRAME,
+        params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
+    )  # fmt: skip
+    flight.handle(heartbeat)
+    for k in range(10):  # 1 s of telemetry flying east along the route
+        flight.handle(_position(20.0 + 0.1 * k, 1.7 * 0.1 * k))
+    flight.decide()
+    assert flight.supervisors[1].phase is Phase.FOLLOW
+    return flight
+
+
+def _crossing(flight: FleetFlight, *, priority: int | None, on_plan: bool) -> RemoteVehicle:
+    """A vehicle 12 units ahead flying west along our route: on a collision course."""
+    now = flight.clock.now()
+    start = np.array([14.0, 50.0, 10.0])
+    velocity = np.array([-1.7, 0.0, 0.0])
+    trajectory = np.zeros((0, 4))
+    if on_plan:
+        trajectory = np.array([[now + t, *(start + velocity * t)] for t in (0.0, 5.0, 10.0)])
+    return RemoteVehicle(
+        "fleet:c2:uav7", "c2", now, start, velocity, 2.0, trajectory, priority=priority
+    )
+
+
+@pytest.mark.parametrize(
+    ("priority", "on_plan", "avoids"),
+    [
+        (1, True, True),  # it goes first (1 < our 2): we give way, judged on its plan
+        (3, True, False),  # it gives way to us: no episode of ours
+        (3, False, True),  # off its plan (avoiding): everybody's obstacle
+        (None, True, True),  # no rank: judged on its plan
+    ],
+)
+def test_right_of_way_with_another_companions_vehicle(priority, on_plan, avoids) -> None:
+    async def main() -> None:
+        flight = _flight(uav_id=2)
+        flight.set_remote_vehicle(_crossing(flight, priority=priority, on_plan=on_plan))
+        sup = flight.supervisors[1]
+        assert (sup.phase is Phase.AVOIDING) is avoids
+        if avoids:
+            assert sup.episodes[0].reason == "fleet:c2:uav7"
+            assert flight.links[1].setpoints_sent == 1
+        assert flight.obstacle_sources["fleet:c2:uav7"] == {"fleet"}
+        assert flight.remove_remote_vehicle("fleet:c2:uav7")
+        assert not flight.remote
+        await flight.close()
+
+    asyncio.run(main())
+
+
+def test_a_lost_feed_track_leaves_the_tracker_only_if_the_feed_gave_its_newest_report() -> None:
+    async def main() -> None:
+        flight = _flight()
+        now = flight.clock.now()
+        far = np.array([0.0, 0.0, 10.0])
+        flight.add_observation(Observation("adsb:ABCDEF", "adsb", now, far, np.zeros(3), 4.0))
+        assert not flight.drop_observation("adsb:ABCDEF", MQTT_SOURCE)  # ADS-B still has it
+        flight.add_observation(Observation("adsb:ABCDEF", "mqtt", now + 0.1, far, np.zeros(3), 4.0))
+        assert flight.tracker.get("adsb:ABCDEF").sources == {"adsb", "mqtt"}  # one obstacle
+        assert flight.drop_observation("adsb:ABCDEF", MQTT_SOURCE)
+        assert flight.tracker.get("adsb:ABCDEF") is None
+        await flight.close()
+
+    asyncio.run(main())
+
+
+def test_the_bridge_translates_feed_events_and_publishes_our_vehicles() -> None:
+    async def main() -> None:
+        flight = _flight(uav_id=2)
+        bridge = FleetMqtt(
+            parse_broker_url("mqtt://127.0.0.1:1/test"),  # never entered: no connection
+            companion_id="c1",
+            scenario=load_scenario("paper:dynamic-1"),
+            unit_m=1.0,
+            clock=flight.clock,
+        )
+        bridge.attach(flight)
+        now = flight.clock.now()
+        track = ObstacleTrack(
+            "fleet:c2:uav7", "c2", TrackOrigin.FLEET, now, (60.0, 80.0, 10.0), (0.0, 1.0, 0.0),
+            3.0, 2.0, np.array([[now, 60.0, 80.0, 10.0], [now + 5.0, 60.0, 85.0, 10.0]]),
+            priority=7,
+        )  # fmt: skip
+        bridge.on_event(track)
+        remote = flight.remote["fleet:c2:uav7"]
+        assert remote.priority == 7 and remote.on_plan and remote.companion == "c2"
+        obstacle = ObstacleTrack(
+            "radar:9", "radar-1", TrackOrigin.OBSTACLE, now, (90.0, 90.0, 10.0), (0.0, 0.0, 0.0),
+            4.0, 2.0,
+        )  # fmt: skip
+        bridge.on_event(obstacle)
+        assert flight.tracker.get("radar:9").source == MQTT_SOURCE
+        bridge.on_event(TrackLost("radar:9", LossReason.STALE, now + 1.0))
+        bridge.on_event(TrackLost("fleet:c2:uav7", LossReason.OFFLINE, now + 1.0))
+        assert flight.tracker.get("radar:9") is None and not flight.remote
+        assert bridge.counts["lost_stale"] == 1 and bridge.counts["lost_offline"] == 1
+        (state,) = bridge.vehicle_states()
+        assert state.vehicle_id == "uav2" and state.priority == 2
+        assert state.radius == flight.params.separation
+        plan = state.trajectory
+        assert plan[0, 0] == 0.0 and np.all(np.diff(plan[:, 0]) > 0)
+        np.testing.assert_allclose(plan[-1, 1:], ROUTE[-1])  # the rest of the route
+        np.testing.assert_allclose(plan[0, 1:], state.position)
+        await flight.close()
+
+    asyncio.run(main())

@@ -1,0 +1,48 @@
+"""``companion run``'s options for a split fleet and for MQTT: parsed and refused with a
+message naming the option."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from companion.fleet_run import RunConfig
+from companion.mqtt import parse_broker_url
+from companion.run_cli import uav_list
+
+
+def test_uav_lists():
+    assert uav_list("4-6") == (4, 5, 6)
+    assert uav_list("1,3") == (1, 3)
+    assert uav_list("1-2, 5") == (1, 2, 5)
+    for bad in ("0-2", "3-1", "a", "", "1-"):
+        with pytest.raises(argparse.ArgumentTypeError, match="--uavs"):
+            uav_list(bad)
+
+
+@pytest.mark.parametrize(
+    ("changes", "words"),
+    [
+        ({"uavs": (1, 2)}, "--uavs needs --fleet-size"),
+        ({"uavs": (4, 7), "fleet_size": 6}, "--uavs 7 is not in 1..6"),
+        ({"uavs": (1, 1), "fleet_size": 6}, "distinct"),
+        ({"uavs": (1, 2), "fleet_size": 6, "vehicles": 3}, "--vehicles 3 differs"),
+        ({"fleet_size": 0}, "--fleet-size must be at least 1"),
+        ({"mqtt_id": "c1"}, "--mqtt-id needs --mqtt"),
+        ({"mqtt": parse_broker_url("mqtt://h/p"), "mqtt_id": "a:b"}, "--mqtt-id must be"),
+        ({"mqtt": parse_broker_url("mqtt://h/p"), "mqtt_fleet_rate_hz": 0.0}, "rate"),
+    ],
+)
+def test_bad_split_and_mqtt_options_are_refused(changes, words):
+    with pytest.raises(ValueError, match=words):
+        RunConfig(connect=("udpin://0.0.0.0:14540",), scenario="paper:dynamic-1", **changes)
+
+
+def test_a_split_fleet_config():
+    config = RunConfig(
+        connect=("udpin://0.0.0.0:14543",), scenario="paper:dynamic-1", fleet_size=6,
+        uavs=(4, 5, 6), mqtt=parse_broker_url("mqtt://alice:pw@127.0.0.1:1883/site"),
+        mqtt_id="c2",
+    )  # fmt: skip
+    assert config.mqtt.prefix == "site" and "pw" not in repr(config)
