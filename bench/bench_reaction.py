@@ -50,9 +50,22 @@ PX4_MISSION = (4 << 16) | (4 << 24)
 OBSTACLE_RADIUS = 4.0
 
 
-def _peer(companion_port: int, peer_port: int, trials: int, seed: int, out: mp.Queue) -> None:
-    """The scripted vehicle (see the module docstring); puts the latencies (s) on ``out``."""
+def _peer(
+    companion_port: int,
+    peer_port: int,
+    trials: int,
+    seed: int,
+    out: mp.Queue,
+    mqtt: tuple[str, int, str] | None = None,
+) -> None:
+    """The scripted vehicle (see the module docstring); puts the latencies (s) on ``out``.
+
+    With ``mqtt = (host, port, prefix)`` every other trial (the even ones) puts the obstacle
+    on ``prefix/obstacles/adsb:C0FFE0`` instead of sending ADSB_VEHICLE (the same id: one
+    obstacle, whichever way it came), with paho-mqtt's client publishing from its own thread;
+    ``out`` then gets ``(channel, latency)`` pairs."""
     rng = np.random.default_rng(seed)
+    publish = _mqtt_publisher(mqtt) if mqtt is not None else None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", peer_port))
     sock.setblocking(False)
@@ -141,14 +154,21 @@ def _peer(companion_port: int, peer_port: int, trials: int, seed: int, out: mp.Q
         pump(time.monotonic() + float(rng.uniform(0.3, 0.8)))
         here = position(time.monotonic() - t0)
         ahead = here + np.array([rng.uniform(15.0, 25.0), rng.uniform(-1.0, 1.0), 0.0])
+        over_mqtt = publish is not None and len(latencies) % 2 == 0
         msg = adsb(ahead, 270.0, 3.0)
         sent = time.monotonic()
-        send(msg)
+        if over_mqtt:
+            publish(ahead, (-3.0, 0.0, 0.0))
+        else:
+            send(msg)
         reply, arrived = pump(
             sent + 5.0, stop_on=lambda m: m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"
         )
-        latencies.append(arrived - sent if reply is not None else math.inf)
+        latency = arrived - sent if reply is not None else math.inf
+        latencies.append(("mqtt" if over_mqtt else "adsb", latency) if mqtt else latency)
         handbacks = state["handbacks"]
+        if over_mqtt:
+            publish(far, (0.0, 0.0, 0.0))
         send(adsb(far, 0.0, 0.0))
         # wait until the companion hands back (MISSION again), at most 10 s
         deadline = time.monotonic() + 10.0
@@ -156,6 +176,30 @@ def _peer(companion_port: int, peer_port: int, trials: int, seed: int, out: mp.Q
             pump(time.monotonic() + 0.05)
     out.put(latencies)
     sock.close()
+
+
+def _mqtt_publisher(mqtt: tuple[str, int, str]):
+    """``publish(position, velocity)``: the obstacle as an MQTT track (schema v1, ENU metres;
+    the frame's unit is 1 m) from a paho-mqtt client whose network loop runs in a thread."""
+    import json
+
+    import paho.mqtt.client as paho
+
+    host, port, prefix = mqtt
+    client = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id="bench-radar")
+    client.connect(host, port)
+    client.loop_start()
+    topic = f"{prefix}/obstacles/adsb:C0FFE0"
+
+    def publish(position, velocity) -> None:
+        body = {
+            "v": 1, "id": "adsb:C0FFE0", "source": "bench", "time": time.time(), "frame": "enu",
+            "position": [float(c) for c in position], "velocity_m_s": list(velocity),
+            "radius_m": OBSTACLE_RADIUS, "ttl_s": 5.0,
+        }  # fmt: skip
+        client.publish(topic, json.dumps(body), qos=0)
+
+    return publish
 
 
 async def _companion(port: int, peer_port: int, trials: int, done: mp.Queue) -> list[float]:

@@ -77,21 +77,21 @@ def vehicle_name(uav_id: int) -> str:
 
 class FleetMqtt:
     """See the module docstring. ``settings``: the broker; ``companion_id``: ours on the
-    broker; ``clock``: the flight's clock (vehicle seconds); ``frame`` from the scenario."""
+    broker; ``frame``: the planning frame; ``clock``: the flight's clock (vehicle seconds);
+    :meth:`for_scenario` builds one for a scenario."""
 
     def __init__(
         self,
         settings: BrokerSettings,
         *,
         companion_id: str,
-        scenario: Scenario,
-        unit_m: float,
+        frame: Frame,
         clock: VehicleClock,
+        feed_options: FeedOptions | None = None,
         fleet_rate_hz: float = 5.0,
         connect_timeout_s: float = 5.0,
         rng: np.random.Generator | None = None,
     ) -> None:
-        frame = Frame.of(scenario, unit_m)
         self.clock = clock
         self.flight: FleetFlight | None = None
         self.counts: Counter[str] = Counter()
@@ -104,13 +104,24 @@ class FleetMqtt:
             companion_id=companion_id,
             clock=clock.now,
             on_event=self.on_event,
-            feed_options=FeedOptions(limits=limits_for(scenario, frame)),
+            feed_options=feed_options,
             fleet_rate_hz=fleet_rate_hz,
             connect_timeout_s=connect_timeout_s,
             require_connection=True,
             rng=rng,
             fleet_states=self.vehicle_states,
         )
+
+    @classmethod
+    def for_scenario(
+        cls, settings: BrokerSettings, *, scenario: Scenario, unit_m: float, **kw: Any
+    ) -> FleetMqtt:
+        """The bridge for ``scenario`` flown at ``unit_m`` metres per unit: its frame, and the
+        feed's validation limits widened to its speeds and sizes
+        (:func:`companion.mqtt.cli.limits_for`)."""
+        frame = Frame.of(scenario, unit_m)
+        options = FeedOptions(limits=limits_for(scenario, frame))
+        return cls(settings, frame=frame, feed_options=options, **kw)
 
     @property
     def settings(self) -> BrokerSettings:

@@ -307,7 +307,7 @@ async def _connect_mqtt(
     from companion.mqtt import BrokerError, BrokerUnavailableError
 
     assert config.mqtt is not None
-    mqtt = FleetMqtt(
+    mqtt = FleetMqtt.for_scenario(
         config.mqtt,
         companion_id=config.mqtt_id or f"companion-{os.getpid()}",
         scenario=scenario,

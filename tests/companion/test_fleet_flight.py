@@ -47,19 +47,26 @@ def _position(t_s: float, x: float) -> mavlink.MAVLink_message:
     return msg
 
 
+def make_flight(uav_id: int = 1) -> tuple[FleetFlight, mavlink.MAVLink_message]:
+    """One PX4 vehicle flying ``ROUTE`` as planned UAV ``uav_id``, on a connection that is never
+    opened (nothing is sent); and its HEARTBEAT."""
+    conn = MavlinkConnection("udpin://127.0.0.1:0")
+    vehicle, heartbeat = _vehicle()
+    mission = VehicleMission(
+        sysid=1, uav_id=uav_id, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
+        home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=10.0,
+        trajectory=ROUTE, departure_s=0.0,
+    )  # fmt: skip
+    flight = FleetFlight(
+        conn, [vehicle], [mission], frame=FRAME,
+        params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
+    )  # fmt: skip
+    return flight, heartbeat
+
+
 def test_an_observation_from_any_source_starts_an_episode_at_once() -> None:
     async def main() -> FleetFlight:
-        conn = MavlinkConnection("udpin://127.0.0.1:0")  # never opened: nothing is sent
-        vehicle, heartbeat = _vehicle()
-        mission = VehicleMission(
-            sysid=1, uav_id=1, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
-            home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=10.0,
-            trajectory=ROUTE, departure_s=0.0,
-        )  # fmt: skip
-        flight = FleetFlight(
-            conn, [vehicle], [mission], frame=FRAME,
-            params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
-        )  # fmt: skip
+        flight, heartbeat = make_flight()
         far = Observation("adsb:ABCDEF", "mqtt", 0.0, np.array([0.0, 0.0, 10.0]), np.zeros(3), 4.0)
         assert not flight.add_observation(far)  # no vehicle time yet: nothing to put on it
         flight.handle(heartbeat)

@@ -9,31 +9,18 @@ import asyncio
 import numpy as np
 import pytest
 
-from companion.avoidance import AvoidanceParams, Phase
-from companion.connection import MavlinkConnection
+from companion.avoidance import Phase
 from companion.fleet_flight import FleetFlight
 from companion.fleet_mqtt import MQTT_SOURCE, FleetMqtt
-from companion.fleet_setup import VehicleMission
-from companion.items import GeoPoint
 from companion.mqtt import LossReason, ObstacleTrack, TrackLost, TrackOrigin, parse_broker_url
 from companion.remote_fleet import RemoteVehicle
 from companion.tracker import Observation
 from mission.scenario import load_scenario
-from tests.companion.test_fleet_flight import FRAME, HOME, ROUTE, _position, _vehicle
+from tests.companion.test_fleet_flight import ROUTE, _position, make_flight
 
 
 def _flight(uav_id: int = 2) -> FleetFlight:
-    conn = MavlinkConnection("udpin://127.0.0.1:0")  # never opened: nothing is sent
-    vehicle, heartbeat = _vehicle()
-    mission = VehicleMission(
-        sysid=1, uav_id=uav_id, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
-        home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=10.0,
-        trajectory=ROUTE, departure_s=0.0,
-    )  # fmt: skip
-    flight = FleetFlight(
-        conn, [vehicle], [mission], frame=FRAME,
-        params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
-    )  # fmt: skip
+    flight, heartbeat = make_flight(uav_id)
     flight.handle(heartbeat)
     for k in range(10):  # 1 s of telemetry flying east along the route
         flight.handle(_position(20.0 + 0.1 * k, 1.7 * 0.1 * k))
@@ -100,7 +87,7 @@ def test_a_lost_feed_track_leaves_the_tracker_only_if_the_feed_gave_its_newest_r
 def test_the_bridge_translates_feed_events_and_publishes_our_vehicles() -> None:
     async def main() -> None:
         flight = _flight(uav_id=2)
-        bridge = FleetMqtt(
+        bridge = FleetMqtt.for_scenario(
             parse_broker_url("mqtt://127.0.0.1:1/test"),  # never entered: no connection
             companion_id="c1",
             scenario=load_scenario("paper:dynamic-1"),
