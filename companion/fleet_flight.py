@@ -158,6 +158,7 @@ class FleetFlight:
         self._checked: dict[int, float] = {}
         self._planned_cache: dict[tuple[int, float], np.ndarray | None] = {}
         self._finished = asyncio.Event()
+        self._decision_scheduled = False
         self._task: asyncio.Task | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -346,10 +347,10 @@ class FleetFlight:
                 [float(now_s), *(float(v) for v in position)]
             )
 
-    def set_remote_vehicle(self, vehicle: RemoteVehicle) -> None:
+    def set_remote_vehicle(self, vehicle: RemoteVehicle, *, defer: bool = False) -> None:
         """Insert or refresh another companion's vehicle (see :mod:`companion.remote_fleet`) and
-        let the following vehicles decide at once. An update older than the one known is
-        ignored."""
+        let the following vehicles decide (at once, or with ``defer`` as soon as the caller
+        yields: see :meth:`add_observation`). An update older than the one known is ignored."""
         old = self.remote.get(vehicle.track_id)
         if old is not None and vehicle.time_s < old.time_s:
             return
@@ -360,7 +361,7 @@ class FleetFlight:
             self.obstacle_radii[vehicle.track_id] = vehicle.radius
             self._sample_obstacle(vehicle.track_id, vehicle.position_at(now), now)
             self._check_following()
-            self.decide()
+            self._decide_now_or_soon(defer)
 
     def remove_remote_vehicle(self, track_id: str) -> bool:
         """Forget another companion's vehicle (its updates stopped, or its companion left)."""
@@ -374,15 +375,35 @@ class FleetFlight:
             return False
         return self.tracker.remove(track_id)
 
-    def add_observation(self, obs: Observation) -> bool:
+    def add_observation(self, obs: Observation, *, defer: bool = False) -> bool:
         """Feed one obstacle observation from any source (an MQTT feed, say) and let the
-        following vehicles decide at once; returns whether the tracker took it."""
+        following vehicles decide; returns whether the tracker took it.
+
+        The decision is made at once, or with ``defer`` in a callback scheduled on the event
+        loop (once, however many observations come before it runs): a source that hands over a
+        burst of messages without yielding (a broker connection draining its queue) then costs
+        one decision per burst, as a burst of MAVLink reports does, instead of one per message.
+        Without a backlog the callback runs right after the message."""
         if not self.clock.synced or not self.tracker.observe(obs):
             return False
         self._record_obstacle(obs.track_id, obs.source, self.clock.now())
         self._check_following()
-        self.decide()
+        self._decide_now_or_soon(defer)
         return True
+
+    def _decide_now_or_soon(self, defer: bool) -> None:
+        if not defer:
+            self.decide()
+        elif not self._decision_scheduled:
+            self._decision_scheduled = True
+            asyncio.get_running_loop().call_soon(self._deferred_decide)
+
+    def _deferred_decide(self) -> None:
+        self._decision_scheduled = False
+        try:
+            self.decide()
+        except Exception:
+            log.exception("error in a deferred avoidance decision")
 
     def _check_following(self) -> None:
         self._dirty.update(s for s, sup in self.supervisors.items() if sup.phase is Phase.FOLLOW)

@@ -3,6 +3,9 @@
 :class:`FleetMqtt` joins a :class:`~companion.mqtt.MqttTelemetry` to a
 :class:`~companion.fleet_flight.FleetFlight`:
 
+- **Decisions.** Both hand their news over with ``defer=True``: the following vehicles decide
+  in one event-loop callback after the connection has handed over what it had queued, so a
+  burst of messages costs one decision, not one per message.
 - **Obstacles in.** Every validated obstacle track of the feed becomes an
   :class:`~companion.tracker.Observation` with source ``"mqtt"`` for the flight's tracker
   (:meth:`FleetFlight.add_observation`), the same tracker the ADS-B and range-sensor tracks go to:
@@ -170,9 +173,9 @@ class FleetMqtt:
             return
         if event.origin is TrackOrigin.FLEET:
             self.counts["fleet_updates"] += 1
-            flight.set_remote_vehicle(_remote(event))
+            flight.set_remote_vehicle(_remote(event), defer=True)
         else:
-            taken = flight.add_observation(_observation(event))
+            taken = flight.add_observation(_observation(event), defer=True)
             self.counts["obstacle_updates" if taken else "obstacle_ignored"] += 1
 
     # -- our vehicles --------------------------------------------------------------------------

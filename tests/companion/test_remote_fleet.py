@@ -124,3 +124,28 @@ def test_the_bridge_translates_feed_events_and_publishes_our_vehicles() -> None:
         await flight.close()
 
     asyncio.run(main())
+
+
+def test_deferred_observations_cost_one_decision_per_burst() -> None:
+    async def main() -> None:
+        flight = _flight()
+        decisions = []
+        original = flight.decide
+        flight.decide = lambda: (decisions.append(1), original())[1]  # type: ignore[method-assign]
+        now = flight.clock.now()
+        for k in range(50):  # a burst the broker connection hands over without yielding
+            far = np.array([0.0, 200.0 + k, 10.0])
+            flight.add_observation(
+                Observation(f"r{k}", "mqtt", now, far, np.zeros(3), 1.0), defer=True
+            )
+        ahead = Observation(
+            "r99", "mqtt", now, np.array([20.0, 50.0, 10.0]), np.array([-3.0, 0, 0]), 4.0
+        )
+        flight.add_observation(ahead, defer=True)
+        assert decisions == [] and flight.supervisors[1].phase is Phase.FOLLOW
+        await asyncio.sleep(0)  # the connection's reader yields: one decision for all of them
+        assert decisions == [1] and flight.supervisors[1].phase is Phase.AVOIDING
+        assert flight.links[1].setpoints_sent == 1
+        await flight.close()
+
+    asyncio.run(main())

@@ -36,12 +36,17 @@ def simlink_mqtt_args(
     endpoints: Sequence[str],
     mqtt_url: str | None,
     mqtt_rate_hz: float = 10.0,
+    adsb_range_m: float | None = None,
 ) -> list[str]:
-    """The emulator with ADS-B and OBSTACLE_DISTANCE off: obstacles only over ``mqtt_url``."""
+    """The emulator with OBSTACLE_DISTANCE off and ADS-B off too unless ``adsb_range_m`` is
+    given: obstacles only over ``mqtt_url``."""
+    adsb = ["--adsb-rate-hz", "0"]
+    if adsb_range_m is not None:
+        adsb = ["--adsb-rate-hz", "2", "--adsb-range-m", f"{adsb_range_m:g}"]
     args = [
         "--scenario", scenario, "--vehicles", str(vehicles), "--speedup", f"{speedup:g}",
         "--unit-m", f"{unit_m:g}", "--report", str(report),
-        "--adsb-rate-hz", "0", "--obstacle-distance-rate-hz", "0",
+        *adsb, "--obstacle-distance-rate-hz", "0",
     ]  # fmt: skip
     if mqtt_url is not None:
         args += ["--mqtt", mqtt_url, "--mqtt-rate-hz", f"{mqtt_rate_hz:g}"]
@@ -180,11 +185,13 @@ def fly_over_broker(
     simlink_mqtt_url: str | None = None,
     during: Callable[[list[CompanionProcess]], dict[str, Any] | None] | None = None,
     timeout_s: float = COMPANION_TIMEOUT_S,
+    adsb_range_m: float | None = None,
 ) -> BrokerFlight:
     """Start the emulator with ``sum(len(vehicles))`` PX4 vehicles publishing its obstacles to
     ``simlink_mqtt_url`` (default ``mqtt_url``), then one companion per ``(vehicle indices,
     extra args)``, each on its own vehicles' links; ``during(companions)`` runs once they all
-    started; returns when every companion exited (the emulator is stopped after them)."""
+    started; returns when every companion exited (the emulator is stopped after them).
+    ``adsb_range_m``: also broadcast ADS-B (off by default)."""
     count = sum(len(v) for v, _ in companions)
     ports = [free_port() for _ in range(count)]
     referee_path = out / "simlink-report.json"
@@ -197,6 +204,7 @@ def fly_over_broker(
         report=referee_path,
         endpoints=[f"udpout://127.0.0.1:{p}" for p in ports],
         mqtt_url=simlink_mqtt_url or mqtt_url,
+        adsb_range_m=adsb_range_m,
     )
     procs: list[CompanionProcess] = []
     extra: dict[str, Any] = {}

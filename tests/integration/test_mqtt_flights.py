@@ -220,6 +220,8 @@ async def _publish_bad(url_host: str, port: int, prefix: str) -> Counter:
 def test_bad_payloads_mid_flight_are_counted_logged_once_and_never_reach_the_planner(
     tmp_path: Path,
 ):
+    """Mid-flight, every kind of bad payload and a flood arrive on the companion's topics.
+    ADS-B is on as well here: each obstacle is heard both ways and is one track."""
     with MosquittoBroker(tmp_path / "broker") as broker:
 
         def hostile(companions: list[CompanionProcess]) -> dict:
@@ -234,6 +236,7 @@ def test_bad_payloads_mid_flight_are_counted_logged_once_and_never_reach_the_pla
             unit_m=1.0,
             companions=[((0,), ["--mqtt-id", "c1"])],
             during=hostile,
+            adsb_range_m=50.0,
         )
     (companion,) = flight.companions
     assert companion.returncode == 0, companion.stdout + companion.stderr
@@ -252,8 +255,10 @@ def test_bad_payloads_mid_flight_are_counted_logged_once_and_never_reach_the_pla
     assert "Traceback" not in companion.stderr
     # nothing rejected reached the tracker: only the emulator's obstacles and the flood's
     # admitted share (valid, far outside the space) are known
-    ids = {o["id"] for o in report["obstacles"]}
-    assert ids <= OBSTACLES | {"flood-1"} and ids >= OBSTACLES, ids
+    sources = {o["id"]: o["sources"] for o in report["obstacles"]}
+    assert set(sources) <= OBSTACLES | {"flood-1"}, sources
+    for track_id in OBSTACLES:  # one obstacle, heard both ways
+        assert sources[track_id] == ["adsb", "mqtt"], sources
     feed = report["mqtt"]["feed"]
     assert feed["received"] == (
         feed["accepted"] + sum(rejected.values()) + feed["own_ignored"] + feed["status"]
