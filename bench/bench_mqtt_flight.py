@@ -85,22 +85,26 @@ async def _companion(port: int, url: str, done: mp.Queue) -> list[float]:
             conn, [vehicle], [mission], frame=FRAME, params=params, world=None,
             obstacle_radius=OBSTACLE_RADIUS, clock=clock, use_range_sensor=False,
         )  # fmt: skip
-        inside: list[float] = []
         link = flight.links[1]
         original = bridge.on_event
+        handed: list[float] = []
 
         def timed(event) -> None:
-            started = time.monotonic()
-            before = len(link.first_setpoint_wall_s)
+            handed.append(time.monotonic())
             original(event)
-            if len(link.first_setpoint_wall_s) > before:
-                inside.append(link.first_setpoint_wall_s[-1] - started)
 
         bridge.telemetry.feed._on_event = timed  # the feed's callback, timed
         bridge.attach(flight)
         async with flight:
             while done.empty():
                 await asyncio.sleep(0.2)
+        # trial k's episode is the k-th; the even trials came over MQTT: from the last feed
+        # callback before its first setpoint to that setpoint's sendto
+        inside = []
+        for t in link.first_setpoint_wall_s[::2]:
+            before = [h for h in handed if h <= t]
+            if before:
+                inside.append(t - before[-1])
         return inside
 
 
