@@ -336,7 +336,10 @@ class BrokerConnection:
             return None
         if self._task is not None:
             await stop_task(self._task)
-        return await stack.__aexit__(*exc_info)
+        # The owner's exception is not handed to our TaskGroup (its tasks are stopped
+        # already): a TaskGroup would wrap it in an ExceptionGroup.
+        await stack.__aexit__(None, None, None)
+        return None
 
     # --- the background task -------------------------------------------------------------
 

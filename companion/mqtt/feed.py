@@ -252,7 +252,10 @@ class TrackFeed:
             return None
         self._closing = True
         await stop_task(self._expiry_task)
-        return await stack.__aexit__(*exc_info)
+        # The owner's exception is not handed to our TaskGroup (its tasks are stopped
+        # already): a TaskGroup would wrap it in an ExceptionGroup.
+        await stack.__aexit__(None, None, None)
+        return None
 
     async def _expiry_loop(self) -> None:
         while not self._closing:

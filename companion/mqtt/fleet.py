@@ -249,7 +249,10 @@ class FleetPublisher:
             return None
         try:
             await stop_task(self._task)
-            return await stack.__aexit__(*exc_info)
+            # The owner's exception is not handed to our TaskGroup (its tasks are stopped
+            # already): a TaskGroup would wrap it in an ExceptionGroup.
+            await stack.__aexit__(None, None, None)
+            return None
         finally:
             payload = encode_status(
                 companion=self.companion_id,

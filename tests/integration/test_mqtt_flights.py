@@ -29,7 +29,7 @@ from tests.integration.mqtt_flights import (
     simlink_mqtt_args,
 )
 from tests.mqtt.payloads import bad_fleet_cases, bad_obstacle_cases, obstacle_bytes
-from tests.mqtt_broker import MosquittoBroker
+from tests.mqtt_broker import MosquittoBroker, TlsMaterial
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -262,4 +262,35 @@ def test_bad_payloads_mid_flight_are_counted_logged_once_and_never_reach_the_pla
     feed = report["mqtt"]["feed"]
     assert feed["received"] == (
         feed["accepted"] + sum(rejected.values()) + feed["own_ignored"] + feed["status"]
+    )
+
+
+def test_mqtts_options_reach_the_broker_before_anything_else(tmp_path: Path):
+    """``--mqtt mqtts://`` with the TLS options: an untrusted broker certificate stops the run
+    (exit 2, one line); with ``--mqtt-ca`` and the client certificate the companion connects
+    and goes on to look for vehicles (none here: exit 4 after ``--timeout``)."""
+    tls = TlsMaterial.generate(tmp_path / "tls")
+    with MosquittoBroker(tmp_path / "broker", tls=tls, require_certificate=True) as broker:
+        base = [sys.executable, "-m", "companion", "run", "--scenario", SCENARIO, "--timeout",
+                "1", "--connect", f"udpin://127.0.0.1:{free_port()}", "--mqtt", broker.url()]  # fmt: skip
+        untrusted = subprocess.run(base, capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert untrusted.returncode == 2, untrusted.stderr
+        (line,) = untrusted.stderr.strip().splitlines()
+        assert line.startswith("companion: error: TLS with the MQTT broker mqtts://127.0.0.1:")
+        trusted = subprocess.run(
+            [*base, "--mqtt-ca", str(tls.ca_file), "--mqtt-cert", str(tls.client_cert),
+             "--mqtt-key", str(tls.client_key)],
+            capture_output=True, text=True, timeout=60, cwd=ROOT,
+        )  # fmt: skip
+    assert f"MQTT broker mqtts://127.0.0.1:{broker.port}/test connected" in trusted.stdout
+    assert trusted.returncode == 4, trusted.stdout + trusted.stderr  # no vehicle answered
+    assert "Traceback" not in trusted.stderr + untrusted.stderr
+    missing = subprocess.run(
+        [*base, "--mqtt-ca", str(tmp_path / "nope.pem")],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert (
+        missing.returncode == 2
+        and "nope.pem" in missing.stderr
+        and "does not exist" in missing.stderr
     )

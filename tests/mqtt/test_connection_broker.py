@@ -240,3 +240,23 @@ def test_cancellation_closes_everything_and_says_offline(broker: MosquittoBroker
     assert b'"online":true' in statuses[0] and b'"online":false' in statuses[-1]
     log = broker.log_tail(50)
     assert "Client c5-" in log and "disconnected." in log
+
+
+def test_an_error_of_the_owner_leaves_the_context_as_itself(broker: MosquittoBroker):
+    """An exception raised inside ``async with MqttTelemetry(...)`` comes out unchanged (not
+    wrapped in an ExceptionGroup by the background tasks' TaskGroups), and nothing is left
+    running."""
+    settings = parse_broker_url(broker.url())
+
+    class OwnersError(Exception):
+        pass
+
+    async def main():
+        before = set(asyncio.all_tasks())
+        with pytest.raises(OwnersError, match="no vehicle"):
+            async with MqttTelemetry(settings, frame=FRAME, companion_id="c6", backoff=FAST):
+                raise OwnersError("no vehicle")
+        await asyncio.sleep(0.01)
+        return [t for t in asyncio.all_tasks() - before if not t.done()]
+
+    assert run(main()) == []
