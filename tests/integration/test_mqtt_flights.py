@@ -114,7 +114,10 @@ def test_a_fleet_split_between_two_companions_keeps_its_separation_through_the_b
     tmp_path: Path,
 ):
     """Six emulated vehicles, UAVs 1-3 flown by companion c1 and 4-6 by c2, each on its own
-    MAVLink links and with no ADS-B: each sees the other's vehicles only over the broker."""
+    MAVLink links and with no ADS-B: each sees the other's vehicles only over the broker. The
+    fleet rate is 20 per wall second: at 4x that is 5 per vehicle second, what the default
+    5 Hz gives a real-time flight."""
+    RATE = ("--mqtt-fleet-rate-hz", "20")
     with MosquittoBroker(tmp_path / "broker") as broker:
         flight = fly_over_broker(
             tmp_path / "flight",
@@ -123,8 +126,8 @@ def test_a_fleet_split_between_two_companions_keeps_its_separation_through_the_b
             speedup=4.0,
             unit_m=5.0,
             companions=[
-                ((0, 1, 2), ["--mqtt-id", "c1", "--fleet-size", "6", "--uavs", "1-3"]),
-                ((3, 4, 5), ["--mqtt-id", "c2", "--fleet-size", "6", "--uavs", "4-6"]),
+                ((0, 1, 2), ["--mqtt-id", "c1", "--fleet-size", "6", "--uavs", "1-3", *RATE]),
+                ((3, 4, 5), ["--mqtt-id", "c2", "--fleet-size", "6", "--uavs", "4-6", *RATE]),
             ],
         )
     for c in flight.companions:
