@@ -336,7 +336,10 @@ class BrokerConnection:
             return None
         if self._task is not None:
             await stop_task(self._task)
-        return await stack.__aexit__(*exc_info)
+        # The owner's exception is not handed to our TaskGroup (its tasks are stopped
+        # already): a TaskGroup would wrap it in an ExceptionGroup.
+        await stack.__aexit__(None, None, None)
+        return None
 
     # --- the background task -------------------------------------------------------------
 
@@ -363,6 +366,7 @@ class BrokerConnection:
                     self._reported_fatal.add(str(fatal))
                     log.error("MQTT: %s; still retrying", fatal)
             first = False
+            initial = not self._first_attempt.is_set()
             self._first_attempt.set()
             self.stats.last_error = error_text
             if self._connected.is_set():
@@ -379,7 +383,8 @@ class BrokerConnection:
                 quiet = True
             else:
                 self.stats.failed_attempts += 1
-                quiet = self._outage_since is not None
+                # an owner that requires the connection reports the first failure itself
+                quiet = self._outage_since is not None or (initial and self.require_connection)
                 if self._outage_since is None:
                     self._outage_since = time.monotonic()
             self._client = None
