@@ -12,9 +12,11 @@ printed as one line on stderr, exit code 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from importlib.metadata import entry_points
 
 from mission import __version__
@@ -31,6 +33,27 @@ PLUGIN_GROUP = "mission.commands"
 """Entry point group of command modules contributed by other installed packages."""
 
 EXIT_USAGE = 2
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised by a command's handler so that it unwinds like Ctrl-C (temporary files
+    removed, workers stopped) and :func:`main` exits 143 with ``mission: terminated``."""
+
+
+@contextlib.contextmanager
+def sigterm_unwinds() -> Iterator[None]:
+    """While inside, SIGTERM raises :class:`Terminated` in the main thread."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class CommandError(Exception):
@@ -80,6 +103,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CommandError as exc:
         print(exc.line("mission"), file=sys.stderr)
         return exc.exit_code
+    except Terminated:
+        print("mission: terminated", file=sys.stderr)
+        return EXIT_SIGTERM
     except KeyboardInterrupt:
         print("mission: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_SIGINT

@@ -11,13 +11,10 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import signal
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
-from mission.cli import CommandError
+from mission.cli import CommandError, sigterm_unwinds
 from mission.experiments.flights import flights_available
 from mission.experiments.spec import PROTOCOLS, BenchConfig, expand_scenarios
 
@@ -136,20 +133,6 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
         raise CommandError(f"bench: {exc}") from None
 
 
-@contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """SIGTERM stops the benchmark like Ctrl-C: queued runs cancelled, workers stopped."""
-
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _run(args: argparse.Namespace) -> int:
     from mission.experiments.pipeline import build_report, run_bench
 
@@ -179,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     # Executor options (--jobs, --dask) stay out: the same seeds give the same report body.
     command = "mission bench " + shlex.join(_given(args))
     t0 = time.perf_counter()
-    with _sigterm_interrupts():
+    with sigterm_unwinds():
         inputs = run_bench(
             config,
             args.out,

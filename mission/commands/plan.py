@@ -8,11 +8,10 @@ is infeasible (a warning names the UAVs), 2 for bad arguments or input (one line
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
-from mission.cli import CommandError
+from mission.cli import CommandError, sigterm_unwinds
 from mission.optim import ALGORITHMS
 from mission.paths import ENCODINGS
 from mission.planning import Plan, plan, plan_json, write_atomically
@@ -42,16 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
+    with sigterm_unwinds():
         return _run(args)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _terminate(signum: int, frame: object) -> None:
-    """SIGTERM: unwind like Ctrl-C (temporary files removed, nothing half-written)."""
-    raise SystemExit(128 + signum)
 
 
 def _run(args: argparse.Namespace) -> int:

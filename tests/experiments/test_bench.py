@@ -272,8 +272,8 @@ def test_sigterm_stops_workers_and_keeps_the_previous_report(tmp_path: Path) -> 
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    assert proc.returncode == 130
-    assert "mission: interrupted" in err and "Traceback" not in err
+    assert proc.returncode == 143
+    assert "mission: terminated" in err and "Traceback" not in err
     # the forked workers carry the parent's command line: none may be left running
     assert not [pid for pid in processes_mentioning(f"--out={out}") if pid != os.getpid()]
     assert (out / "REPORT.md").read_text() == "previous report\n"

@@ -225,6 +225,6 @@ def test_sigterm_stops_planning_and_writes_nothing(tmp_path: Path):
         _, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
-    assert proc.returncode in (143, -signal.SIGTERM), err
-    assert "Traceback" not in err
+    assert proc.returncode == 143, err
+    assert "mission: terminated" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
