@@ -37,24 +37,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.*, ben
 import aiomqtt
 
 from bench.bench_reaction import (
-    FRAME,
     HOME,
-    OBSTACLE_RADIUS,
-    ROUTE,
-    SPEED,
-    Z,
     _peer,
     _stats,
+    reaction_flight,
 )
-from companion.avoidance import AvoidanceParams
 from companion.connection import MavlinkConnection
-from companion.fleet_flight import FleetFlight
 from companion.fleet_mqtt import FleetMqtt
-from companion.fleet_setup import VehicleMission
-from companion.items import GeoPoint
 from companion.mqtt import Frame, encode_obstacle, parse_broker_url
 from companion.vehicle_clock import VehicleClock
-from mission.binn import BinnParams
 from simlink.process import SimlinkProcess
 from tests.integration.flights import free_port
 from tests.integration.mqtt_flights import MISSIONS_STARTED, CompanionProcess
@@ -73,18 +64,7 @@ async def _companion(port: int, url: str, done: mp.Queue) -> list[float]:
     )
     async with bridge, MavlinkConnection(f"udpin://127.0.0.1:{port}") as conn:
         vehicle = await conn.wait_vehicle(timeout_s=10.0)
-        mission = VehicleMission(
-            sysid=1, uav_id=1, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
-            home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=Z,
-            trajectory=ROUTE, departure_s=0.0,
-        )  # fmt: skip
-        params = AvoidanceParams(
-            speed=SPEED, separation=2.0, binn=BinnParams(period_s=0.2), start_tolerance=1e9
-        )
-        flight = FleetFlight(
-            conn, [vehicle], [mission], frame=FRAME, params=params, world=None,
-            obstacle_radius=OBSTACLE_RADIUS, clock=clock, use_range_sensor=False,
-        )  # fmt: skip
+        flight = reaction_flight(conn, vehicle, clock)
         link = flight.links[1]
         original = bridge.on_event
         handed: list[float] = []

@@ -38,6 +38,8 @@ from companion.fleet_flight import FleetFlight
 from companion.fleet_setup import VehicleMission
 from companion.items import GeoPoint
 from companion.local_frame import LocalFrame
+from companion.vehicle import Vehicle
+from companion.vehicle_clock import VehicleClock
 from mission.binn import BinnParams
 from mission.scenario import Home
 
@@ -202,21 +204,29 @@ def _mqtt_publisher(mqtt: tuple[str, int, str]):
     return publish
 
 
+def reaction_flight(
+    conn: MavlinkConnection, vehicle: Vehicle, clock: VehicleClock | None = None
+) -> FleetFlight:
+    """The companion's flight of one vehicle along :data:`ROUTE`, as both reaction benchmarks
+    fly it (BINN period 0.2 s, no range sensor, any start position accepted)."""
+    mission = VehicleMission(
+        sysid=1, uav_id=1, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
+        home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=Z,
+        trajectory=ROUTE, departure_s=0.0,
+    )  # fmt: skip
+    params = AvoidanceParams(
+        speed=SPEED, separation=2.0, binn=BinnParams(period_s=0.2), start_tolerance=1e9
+    )
+    return FleetFlight(
+        conn, [vehicle], [mission], frame=FRAME, params=params, world=None,
+        obstacle_radius=OBSTACLE_RADIUS, clock=clock, use_range_sensor=False,
+    )  # fmt: skip
+
+
 async def _companion(port: int, peer_port: int, trials: int, done: mp.Queue) -> list[float]:
     async with MavlinkConnection(f"udpin://127.0.0.1:{port}") as conn:
         vehicle = await conn.wait_vehicle(timeout_s=10.0)
-        mission = VehicleMission(
-            sysid=1, uav_id=1, autopilot=vehicle.autopilot, route=ROUTE, wire=(),
-            home=GeoPoint(HOME.lat, HOME.lon, HOME.alt_m), takeoff_alt_m=Z,
-            trajectory=ROUTE, departure_s=0.0,
-        )  # fmt: skip
-        params = AvoidanceParams(
-            speed=SPEED, separation=2.0, binn=BinnParams(period_s=0.2), start_tolerance=1e9
-        )
-        flight = FleetFlight(
-            conn, [vehicle], [mission], frame=FRAME, params=params, world=None,
-            obstacle_radius=OBSTACLE_RADIUS, use_range_sensor=False,
-        )  # fmt: skip
+        flight = reaction_flight(conn, vehicle)
         inside: list[float] = []
         link = flight.links[1]
         original = flight.handle
