@@ -83,6 +83,12 @@ class Decision(StrEnum):
     """The episode ended: set the current mission item to the resume vertex's, back to AUTO."""
 
 
+def companion_binn() -> BinnParams:
+    """The BINN parameters the companion flies with: the defaults, with the target
+    candidate's way judged against the moving obstacles (``BinnParams.target_way``)."""
+    return BinnParams(target_way=True)
+
+
 @dataclass(frozen=True)
 class AvoidanceParams:
     """How the supervisor decides; distances in units, speeds in units/s, times in seconds.
@@ -100,7 +106,7 @@ class AvoidanceParams:
 
     speed: float
     separation: float
-    binn: BinnParams = field(default_factory=BinnParams)
+    binn: BinnParams = field(default_factory=companion_binn)
     uav_margin: float = 0.5
     uav_avoid_margin: float = 1.5
     rejoin_lookahead_cells: float = 3.0

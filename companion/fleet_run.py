@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from companion.avoidance import AvoidanceParams
+from companion.avoidance import AvoidanceParams, companion_binn
 from companion.connection import MavlinkConnection
 from companion.fleet_flight import FleetFlight
 from companion.fleet_setup import (
@@ -83,7 +83,7 @@ class RunConfig:
     threat_buffer: float = DEFAULT_THREAT_BUFFER
     reflections: bool | None = None
     avoid_speed_factor: float = 1.5
-    binn: BinnParams = field(default_factory=BinnParams)
+    binn: BinnParams = field(default_factory=companion_binn)
     extra_meta: dict[str, Any] = field(default_factory=dict)
     fleet_size: int | None = None
     """UAVs planned together (default: the vehicles found); with ``uavs`` this companion flies

@@ -10,7 +10,9 @@ wrong -- the obstacle comes back -- and a vehicle that passed behind it is caugh
 horizon, its mirror image in that plane (a *reflection*: mirrored position, mirrored velocity
 component). Before the turn the reflection lies beyond the plane, between it and the wall; after
 the turn it is exactly where the obstacle goes. Local planning and threat checks then avoid both,
-which is conservative before the turn and right after it. Units: scenario units and seconds.
+which is conservative before the turn and right after it. A track extrapolated past its turning
+plane (reported before the turn, predicted to now at constant velocity) gets its reflection too:
+that is where the obstacle is. Units: scenario units and seconds.
 """
 
 from __future__ import annotations
@@ -36,8 +38,12 @@ def with_reflections(
     plane = np.where(v > 0, hi, lo)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_turn = np.where(v != 0, (plane - p) / v, np.inf)
-    inside = (p >= lo - 1e-9) & (p <= hi + 1e-9) & (hi > lo)
-    turns = inside & (t_turn >= 0) & (t_turn <= horizon_s)
+    # Where the obstacle comes from must lie inside: above ``lo`` when it heads for ``hi`` and
+    # below ``hi`` when it heads for ``lo``. It may be *past* the plane it heads for: a track
+    # last reported before the turn and extrapolated to now (t_turn < 0). It has turned then,
+    # and its reflection is where it really is; up to ``horizon_s`` past the turn is accepted.
+    behind = np.where(v > 0, p >= lo - 1e-9, p <= hi + 1e-9)
+    turns = behind & (hi > lo) & (np.abs(t_turn) <= horizon_s)
     rows, axes = np.nonzero(turns)
     if len(rows) == 0:
         return obstacles, np.arange(n)

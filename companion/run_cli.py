@@ -8,8 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
+from companion.avoidance import companion_binn
 from companion.mqtt.cli import add_mqtt_arguments
-from mission.binn import BinnParams
 
 RUN_EPILOG = (
     "exit codes: 0 every vehicle reached its goal, 5 some did not (or the time limit passed), "
@@ -214,7 +214,7 @@ def run_command_handler(args: argparse.Namespace) -> int:
             threat_buffer=args.threat_buffer,
             avoid_speed_factor=args.avoid_speed_factor,
             reflections=False if args.no_reflections else None,
-            binn=BinnParams(),
+            binn=companion_binn(),
         )
     except ValueError as exc:
         raise CommandError(str(exc), 2) from None

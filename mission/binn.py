@@ -114,10 +114,21 @@ class BinnParams:
     """Neural integration time per update (s of the network's own time)."""
     substeps: int = 3
     """Exact exponential sub-steps per update (inputs held within a sub-step)."""
+    target_way: bool = False
+    """Judge the target candidate's reference neuron against the moving obstacles on the way
+    to the target (from the candidate's cell straight towards the target, at the step's speed,
+    over the reference window), as it is judged against the static world, instead of on the
+    candidate's straight continuation. Off: the semantics of the offline flights in the
+    committed experiment results. On (the companion's choice): a target that an obstacle will
+    cross no longer looks safe because the straight continuation dives under it."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "target_way":
+                if not isinstance(value, bool):
+                    raise ValueError(f"BinnParams.target_way must be True or False, got {value!r}")
+                continue
             if f.name == "substeps":
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                     raise ValueError(
@@ -493,6 +504,22 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
     return floor + (1.0 - floor) * share
 
 
+def _way_severity(
+    start: np.ndarray, target: np.ndarray, speed: float, obstacles: Obstacles, params: BinnParams
+) -> float:
+    """Reference severity (see :func:`_obstacle_conflicts`) of the flight that reaches
+    ``start`` at the end of the step (T) and then heads straight for ``target`` and on at
+    ``speed`` units/s; a target reached already leaves the UAV holding there."""
+    way = np.asarray(target, dtype=float) - start
+    length = math.sqrt(float(way @ way))
+    velocity = way * (speed / length) if length > 1e-9 else np.zeros(3)
+    # The line start + v (t - T) is the line (start - v T) + v t: the same closed form.
+    _, severity, _ = _obstacle_conflicts(
+        start - velocity * params.period_s, velocity[None], obstacles, params
+    )
+    return float(severity[0])
+
+
 _BACK_FRACTIONS = np.array([0.5, 1.0])
 """Where the target candidate's way to the target is checked against the static world."""
 
@@ -554,6 +581,8 @@ def binn_step(
         gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
+    if params.target_way and len(obstacles):
+        severity[target_index] = _way_severity(cand[target_index], tgt, speed, obstacles, params)
     if static is not None:
         # The target candidate's continuation is the way to the target (on the feasible global
         # path), not the straight line beyond it: checked at its middle and its end instead.

@@ -224,6 +224,27 @@ def test_the_way_back_to_the_path_is_not_judged_by_its_straight_continuation() -
     assert step.reference_inputs[step.chosen] == 2 * PARAMS.E
 
 
+def test_target_way_judges_the_target_candidate_on_the_way_to_the_target() -> None:
+    # The target lies 17 degrees left of straight ahead, so the target candidate is straight
+    # ahead; an obstacle sits beyond the target on the way there and on (its reach 2 + 1.5 =
+    # 3.5 units), 4.5 units off the straight continuation: clear of the straight line by 1
+    # unit, right in the way of the flight to the target.
+    st = _state()
+    target = st.position + np.array([5.0, 1.5, 0.0])
+    ob = _one(st.position + np.array([11.0, 4.5, 0.0]), radius=2.0)
+    straight = binn_step(st, ob, PARAMS, target=target)
+    way = binn_step(st, ob, BinnParams(target_way=True), target=target)
+    assert straight.reference_inputs[0] == 2 * PARAMS.E  # candidate 0 is the target one
+    assert way.reference_inputs[0] < -PARAMS.E  # the way in, held well inside the reach
+    assert np.array_equal(
+        np.delete(way.reference_inputs, 0), np.delete(straight.reference_inputs, 0)
+    )
+    assert way.activities[0] < straight.activities[0]
+    # Nothing in the way: both judge the target candidate alike.
+    free = binn_step(st, Obstacles.none(), BinnParams(target_way=True), target=target)
+    assert free.chosen == 0 and free.reference_inputs[0] == 2 * PARAMS.E
+
+
 def test_all_blocked_takes_the_least_bad_step() -> None:
     st = _state()
     # The UAV is inside a sphere centred 1 unit behind it, which drifts north.
@@ -299,6 +320,8 @@ def test_params_validate_and_name_the_field() -> None:
         BinnParams(path_gain=1.0)
     with pytest.raises(ValueError, match="substeps"):
         BinnParams(substeps=0)
+    with pytest.raises(ValueError, match=r"BinnParams\.target_way"):
+        BinnParams(target_way=1)
     with pytest.raises(ValueError, match=r"UavState\.speed"):
         UavState(np.zeros(3), np.zeros(3), 0.0)
     with pytest.raises(ValueError, match="disagree in count"):
