@@ -85,9 +85,8 @@ class Decision(StrEnum):
 
 def companion_binn() -> BinnParams:
     """The BINN parameters the companion flies with: the defaults, with the target
-    candidate's way and the other candidates' levelled continuations judged against the moving
-    obstacles (``BinnParams.target_way``, ``BinnParams.level_continuations``)."""
-    return BinnParams(target_way=True, level_continuations=True)
+    candidate's way judged against the moving obstacles (``BinnParams.target_way``)."""
+    return BinnParams(target_way=True)
 
 
 @dataclass(frozen=True)

@@ -116,24 +116,18 @@ class BinnParams:
     """Exact exponential sub-steps per update (inputs held within a sub-step)."""
     target_way: bool = False
     """Judge the target candidate's reference neuron against the moving obstacles on the way
-    to the target (from the candidate's cell straight towards the target at the step's speed,
-    then on level in the same horizontal direction), as it is judged against the static world,
-    instead of on the candidate's straight continuation. Off: the semantics of the offline
-    flights in the committed experiment results. On (the companion's choice): a target that an
-    obstacle will cross no longer looks safe because the straight continuation dives under it."""
-    level_continuations: bool = False
-    """Judge the other candidates' reference neurons on continuations that level off where
-    they reach the floor (the ground under the candidate's cell plus the minimum clearance) or
-    the top of the space, instead of diving through the ground under an obstacle or climbing
-    out of the space over it. Needs a static world; off like ``target_way``, on in the
-    companion."""
+    to the target (from the candidate's cell straight towards the target, at the step's speed,
+    over the reference window), as it is judged against the static world, instead of on the
+    candidate's straight continuation. Off: the semantics of the offline flights in the
+    committed experiment results. On (the companion's choice): a target that an obstacle will
+    cross no longer looks safe because the straight continuation dives under it."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("target_way", "level_continuations"):
+            if f.name == "target_way":
                 if not isinstance(value, bool):
-                    raise ValueError(f"BinnParams.{f.name} must be True or False, got {value!r}")
+                    raise ValueError(f"BinnParams.target_way must be True or False, got {value!r}")
                 continue
             if f.name == "substeps":
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -282,18 +276,6 @@ class StaticWorld:
             inside = np.minimum(pts, np.asarray(self.space.size) - pts).min(axis=1)
             margin = np.minimum(margin, inside)
         return margin
-
-    def floor_and_ceiling(self, points: np.ndarray) -> tuple[np.ndarray, float]:
-        """The lowest height (units) a UAV may fly at above each of the ``(N, 3)`` points (the
-        ground plus ``min_clearance``; -inf without terrain) and the highest (the top of the
-        space; inf without one)."""
-        pts = np.asarray(points, dtype=float)
-        if self.terrain is None:
-            floor = np.full(len(pts), -np.inf)
-        else:
-            floor = self.terrain.height(pts[:, 0], pts[:, 1]) + self.min_clearance
-        ceiling = float(self.space.size[2]) if self.space is not None else math.inf
-        return floor, ceiling
 
     def violations(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
         """Boolean mask of the ``(N, 3)`` points whose :meth:`margins` are negative."""
@@ -522,97 +504,20 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
     return floor + (1.0 - floor) * share
 
 
-def _piece_severity(
-    starts: np.ndarray,
-    t_start: np.ndarray,
-    velocities: np.ndarray,
-    t_end: np.ndarray,
-    obstacles: Obstacles,
-    params: BinnParams,
-) -> np.ndarray:
-    """Reference severity (as in :func:`_obstacle_conflicts`) of N straight pieces of flight:
-    piece n is at ``starts[n]`` at ``t_start[n]`` s and flies ``velocities[n]`` until
-    ``t_end[n]``; only its part inside the reference window [T, 2T + H] counts (0 if none)."""
-    period = params.period_s
-    lo = np.maximum(t_start, period)[:, None]  # (N, 1)
-    hi = np.minimum(t_end, 2.0 * period + params.reference_horizon_s)[:, None]
-    reach = obstacles.radii + params.safety_margin  # (K,)
-    # Relative position at time t: (starts - v t_start - q) + (v - u) t, a line in t.
-    rel0 = (starts - velocities * t_start[:, None])[:, None, :] - obstacles.positions  # (N, K, 3)
-    rel_v = velocities[:, None, :] - obstacles.velocities  # (N, K, 3)
-    a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
-    b = (rel0 * rel_v).sum(-1)
-    d0 = (rel0 * rel0).sum(-1)
-    t_c = np.minimum(np.maximum(-b / a, lo), hi)
-    closest = np.sqrt(np.maximum(d0 + t_c * (2.0 * b + a * t_c), 0.0))
-    depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
-    disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
-    t_in = np.maximum((-b - np.sqrt(disc)) / a, lo)
-    severity = (depth * _time_factor(t_in, params)).max(axis=1)
-    return np.where(hi[:, 0] > lo[:, 0], severity, 0.0)
-
-
 def _way_severity(
     start: np.ndarray, target: np.ndarray, speed: float, obstacles: Obstacles, params: BinnParams
 ) -> float:
-    """Reference severity of the flight that reaches ``start`` at the end of the step (T),
-    heads straight for ``target`` at ``speed`` units/s and then flies on level in the same
-    horizontal direction (the global path it rejoins is no dive); a target reached already
-    leaves the UAV holding there."""
+    """Reference severity (see :func:`_obstacle_conflicts`) of the flight that reaches
+    ``start`` at the end of the step (T) and then heads straight for ``target`` and on at
+    ``speed`` units/s; a target reached already leaves the UAV holding there."""
     way = np.asarray(target, dtype=float) - start
     length = math.sqrt(float(way @ way))
-    period = params.period_s
-    if length <= 1e-9:
-        still = np.zeros((1, 3))
-        return float(_piece_severity(start[None], np.array([period]), still, np.array([np.inf]),
-                                     obstacles, params)[0])  # fmt: skip
-    arrive = period + length / speed
-    level = np.array([way[0], way[1], 0.0])
-    flat = math.hypot(way[0], way[1])
-    level = level * (speed / flat) if flat > 1e-9 else np.zeros(3)
-    severity = _piece_severity(
-        np.array([start, target]),
-        np.array([period, arrive]),
-        np.array([way * (speed / length), level]),
-        np.array([arrive, np.inf]),
-        obstacles,
-        params,
+    velocity = way * (speed / length) if length > 1e-9 else np.zeros(3)
+    # The line start + v (t - T) is the line (start - v T) + v t: the same closed form.
+    _, severity, _ = _obstacle_conflicts(
+        start - velocity * params.period_s, velocity[None], obstacles, params
     )
-    return float(severity.max())
-
-
-def _level_severity(
-    cand: np.ndarray,
-    velocities: np.ndarray,
-    floor: np.ndarray,
-    ceiling: float,
-    obstacles: Obstacles,
-    params: BinnParams,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Reference severities of the candidates' continuations when each levels off where it
-    reaches its ``floor`` (N,) or the ``ceiling`` (units) and flies on horizontally; and the
-    mask of the candidates whose continuation does level off within the reference window."""
-    period = params.period_s
-    end = 2.0 * period + params.reference_horizon_s
-    z, vz = cand[:, 2], velocities[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_down = np.where(vz < 0, period + np.maximum(z - floor, 0.0) / -vz, np.inf)
-        t_up = np.where(vz > 0, period + np.maximum(ceiling - z, 0.0) / vz, np.inf)
-    t_level = np.minimum(t_down, t_up)
-    levels = t_level < end
-    if not levels.any():
-        return np.zeros(len(cand)), levels
-    idx = np.flatnonzero(levels)
-    t_l = t_level[idx]
-    v = velocities[idx]
-    turn = cand[idx] + v * (t_l - period)[:, None]
-    flat = v * np.array([1.0, 1.0, 0.0])
-    severity = np.zeros(len(cand))
-    severity[idx] = np.maximum(
-        _piece_severity(cand[idx], np.full(len(idx), period), v, t_l, obstacles, params),
-        _piece_severity(turn, t_l, flat, np.full(len(idx), np.inf), obstacles, params),
-    )
-    return severity, levels
+    return float(severity[0])
 
 
 _BACK_FRACTIONS = np.array([0.5, 1.0])
@@ -676,10 +581,6 @@ def binn_step(
         gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
-    if params.level_continuations and len(obstacles) and static is not None:
-        floor, ceiling = static.floor_and_ceiling(cand)
-        levelled, levels = _level_severity(cand, dirs * speed, floor, ceiling, obstacles, params)
-        severity = np.where(levels, levelled, severity)
     if params.target_way and len(obstacles):
         severity[target_index] = _way_severity(cand[target_index], tgt, speed, obstacles, params)
     if static is not None:

@@ -245,43 +245,6 @@ def test_target_way_judges_the_target_candidate_on_the_way_to_the_target() -> No
     assert free.chosen == 0 and free.reference_inputs[0] == 2 * PARAMS.E
 
 
-def test_level_continuations_do_not_dive_under_an_obstacle_through_the_ground() -> None:
-    # Flat ground at 0, clearance 5; the UAV at 10 heads east at 2 units/s. The forward-down
-    # candidate (45 degrees) stays above the floor over the static check (3 s) but its straight
-    # continuation then dives through the ground, 4.2 units beneath an obstacle (reach 2 + 1.5
-    # = 3.5) at height 7.5; levelled at the floor (height 5) it passes 2.5 units from its centre.
-    world = StaticWorld(Terrain.peaks(0.0, []), 5.0, (), Space((100.0, 100.0, 20.0)))
-    st = _state(position=(50.0, 50.0, 10.0))
-    target = st.position + np.array([3.0, 0.0, 0.0])
-    ob = _one((58.5, 50.0, 7.5), radius=2.0)
-    dive = int(np.flatnonzero((CANDIDATE_CELLS == (1, 0, -1)).all(axis=1))[0])
-    straight = binn_step(st, ob, PARAMS, target=target, world=world)
-    level = binn_step(st, ob, BinnParams(level_continuations=True), target=target, world=world)
-    assert straight.reference_inputs[dive] == 0.0
-    assert level.reference_inputs[dive] < -0.5 * PARAMS.E  # depth 0.5 (1 unit inside the reach)
-    # Continuations that never reach the floor or the ceiling are judged exactly as before.
-    kept = np.abs(level.directions[:, 2]) < 1e-9
-    assert np.allclose(level.reference_inputs[kept], straight.reference_inputs[kept], atol=1e-9)
-
-
-def test_level_continuations_match_the_straight_ones_where_nothing_levels_off() -> None:
-    # High above flat ground under a tall sky: no continuation reaches the floor or the
-    # ceiling within the window, so both judgements agree for every candidate and obstacle.
-    world = StaticWorld(Terrain.peaks(0.0, []), 5.0, (), Space((200.0, 200.0, 200.0)))
-    st = _state(position=(100.0, 100.0, 100.0))
-    rng = np.random.default_rng(3)
-    obs = Obstacles(
-        st.position + rng.uniform(-15.0, 15.0, (6, 3)),
-        rng.uniform(-3.0, 3.0, (6, 3)),
-        rng.uniform(1.0, 4.0, 6),
-    )
-    target = st.position + np.array([6.0, 1.0, 0.0])
-    straight = binn_step(st, obs, PARAMS, target=target, world=world)
-    level = binn_step(st, obs, BinnParams(level_continuations=True), target=target, world=world)
-    assert np.allclose(level.reference_inputs, straight.reference_inputs, atol=1e-9)
-    assert level.chosen == straight.chosen
-
-
 def test_all_blocked_takes_the_least_bad_step() -> None:
     st = _state()
     # The UAV is inside a sphere centred 1 unit behind it, which drifts north.
@@ -359,8 +322,6 @@ def test_params_validate_and_name_the_field() -> None:
         BinnParams(substeps=0)
     with pytest.raises(ValueError, match=r"BinnParams\.target_way"):
         BinnParams(target_way=1)
-    with pytest.raises(ValueError, match=r"BinnParams\.level_continuations"):
-        BinnParams(level_continuations="yes")
     with pytest.raises(ValueError, match=r"UavState\.speed"):
         UavState(np.zeros(3), np.zeros(3), 0.0)
     with pytest.raises(ValueError, match="disagree in count"):
