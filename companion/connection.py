@@ -34,7 +34,15 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
-from companion.framing import FramePacker, parse_frames
+from companion.framing import (
+    FramePacker,
+    Packed,
+    checksum_ok,
+    decode_frame,
+    parse_frames,
+    payload_in,
+    single_frame,
+)
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
@@ -65,6 +73,9 @@ class LinkStats:
     """Partial frames left at the end of a UDP datagram (dropped)."""
     parse_errors: int = 0
     """Exceptions from the codec (the peer's parser state is reset)."""
+    raw_fed: int = 0
+    """Frames a protocol machine took as raw payloads, undecoded (``Machine.frame_ids``: the
+    fast path of a transfer's round trips); counted in ``packets_in`` too."""
     packets_out: int = 0
     own_echoes: int = 0
     """Our own packets received back (e.g. through a broadcast loop), ignored."""
@@ -92,7 +103,10 @@ class _Subscription:
     sysid: int | None
 
     def matches(self, msg: Message, kind: str) -> bool:
-        if self.sysid is not None and msg.get_srcSystem() != self.sysid:
+        return self.wants(kind, msg.get_srcSystem())
+
+    def wants(self, kind: str, sysid: int) -> bool:
+        if self.sysid is not None and sysid != self.sysid:
             return False
         return self.types is None or kind in self.types
 
@@ -152,6 +166,9 @@ class MavlinkConnection:
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
         self._drivers: list[_MachineDriver[Any]] = []
+        self._fast: dict[int, _MachineDriver[Any]] = {}
+        """Drivers whose machine takes raw payloads, by ``sysid << 24 | msgid``: the only
+        driver running for that vehicle, for each id in its machine's ``frame_ids``."""
         self._event_streams: list[MessageStream[LinkEvent]] = []
         self._tlogs: dict[int, TlogWriter] = {}
         self._tasks: list[asyncio.Task] = []
@@ -217,6 +234,8 @@ class MavlinkConnection:
     # -- Sink interface (called by transports) -------------------------------------------------
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
+        if self._fast and self._fed_raw(transport, peer, data, datagram):
+            return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -250,6 +269,49 @@ class MavlinkConnection:
         )
 
     # -- receive path --------------------------------------------------------------------------
+
+    def _fed_raw(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> bool:
+        """The fast path of a transfer's round trip: ``data`` is exactly one unsigned MAVLink 2
+        frame with a right checksum, of a message id the only machine running for its vehicle
+        takes as a raw payload (``Machine.frame_ids``), and the machine took it. Then its
+        answer has been sent and the frame accounted for like any other (statistics, route,
+        tlog, and a decoded copy for every stream that wants it); only ``Vehicle.latest`` does
+        not get it. False: nothing was done, the bytes take the normal path."""
+        ids = single_frame(data)
+        if ids is None:
+            return False
+        sysid, compid, msgid = ids
+        driver = self._fast.get(sysid << 24 | msgid)
+        if driver is None or (sysid == self.source_system and compid == self.source_component):
+            return False
+        if not datagram:
+            codec = self._parsers.get((id(transport), peer))
+            if codec is not None and codec.buf_len():
+                return False  # these bytes continue a partial frame
+        spec = driver.specs[msgid]
+        if not checksum_ok(data, spec[0]):
+            return False
+        vehicle = driver.vehicle
+        route = vehicle.route
+        vehicle.route = (transport, peer)
+        if not driver.feed_payload(msgid, payload_in(data, spec[1]), self.clock()):
+            vehicle.route = route
+            return False
+        stats = self.stats
+        stats.packets_in += 1
+        stats.raw_fed += 1
+        writer = self._tlogs.get(sysid)
+        if writer is not None:
+            writer.write(data)
+        if self._subs:
+            kind = spec[2]
+            wanting = [sub for sub in self._subs if sub.wants(kind, sysid)]
+            if wanting:
+                msg = decode_frame(bytearray(data))
+                if msg is not None:
+                    for sub in wanting:
+                        sub.stream.put(msg)
+        return True
 
     def _dispatch(self, msg: Message, kind: str, transport: Transport, peer: PeerKey) -> None:
         sysid = msg.get_srcSystem()
@@ -336,11 +398,11 @@ class MavlinkConnection:
 
     # -- send path -----------------------------------------------------------------------------
 
-    def pack(self, msg: Message) -> bytes:
+    def pack(self, msg: Message | Packed) -> bytes:
         """``msg`` as a MAVLink 2 packet from our ids (advances our sequence number)."""
         return self._packer.pack(msg)
 
-    def send(self, msg: Message, vehicle: Vehicle | int | None = None) -> None:
+    def send(self, msg: Message | Packed, vehicle: Vehicle | int | None = None) -> None:
         """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
         on, or to every peer of every link when ``vehicle`` is None or not routable yet."""
         data = self.pack(msg)
@@ -358,7 +420,9 @@ class MavlinkConnection:
         for writer in self._tlogs.values():
             writer.write(data)
 
-    def send_all(self, msgs: Iterable[Message], vehicle: Vehicle | int | None = None) -> None:
+    def send_all(
+        self, msgs: Iterable[Message | Packed], vehicle: Vehicle | int | None = None
+    ) -> None:
         for msg in msgs:
             self.send(msg, vehicle)
 
@@ -491,10 +555,25 @@ class MavlinkConnection:
         deadlines, when it is done, or when the connection closes."""
         driver = _MachineDriver(self, machine, vehicle)
         self._drivers.append(driver)
+        self._route_raw()
         try:
             return await driver.drive()
         finally:
             self._drivers.remove(driver)
+            self._route_raw()
+
+    def _route_raw(self) -> None:
+        """Rebuild :attr:`_fast`: a vehicle's frames go the fast path only while one machine
+        runs for it (with two, each message is offered to both, decoded)."""
+        by_sysid: dict[int, list[_MachineDriver[Any]]] = {}
+        for driver in self._drivers:
+            by_sysid.setdefault(driver.sysid, []).append(driver)
+        self._fast = {
+            sysid << 24 | msgid: drivers[0]
+            for sysid, drivers in by_sysid.items()
+            if len(drivers) == 1
+            for msgid in drivers[0].machine.frame_ids
+        }
 
 
 class _MachineDriver(Generic[T]):
@@ -508,6 +587,11 @@ class _MachineDriver(Generic[T]):
         self._wake = asyncio.Event()
         self._sleeping_until = math.inf
         self._error: BaseException | None = None
+        self.specs: dict[int, tuple[bytes, int, str]] = {}
+        """Per id of ``machine.frame_ids``: its ``crc_extra`` byte, payload size, type name."""
+        for msgid in machine.frame_ids:
+            cls = mavlink.mavlink_map[msgid]
+            self.specs[msgid] = (bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
 
     def feed(self, msg: Message, now: float) -> None:
         """A message from the vehicle received at ``now`` (connection clock), in the receive
@@ -522,6 +606,31 @@ class _MachineDriver(Generic[T]):
             self.conn.send_all(out, self.vehicle)
         except Exception as exc:  # a broken machine must fail its run, not the receive path
             self._error = exc
+        self._woken()
+
+    def feed_payload(self, msgid: int, payload: bytes, now: float) -> bool:
+        """A message of ``msgid`` (one of ``machine.frame_ids``) from the vehicle as its raw
+        payload; False when the machine declined it (then it is to be decoded and fed)."""
+        machine = self.machine
+        if machine.done or self._error is not None:
+            return False
+        try:
+            out: list[Message | Packed] | None = machine.handle_payload(
+                msgid, self.sysid, payload, now
+            )
+            if out is None:
+                return False
+            if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                out += machine.poll(now)
+            self.conn.send_all(out, self.vehicle)
+        except Exception as exc:  # a broken machine must fail its run, not the receive path
+            self._error = exc
+        self._woken()
+        return True
+
+    def _woken(self) -> None:
+        """Wake :meth:`drive` when the machine finished, failed or moved its deadline earlier."""
+        machine = self.machine
         deadline = machine.deadline
         if (
             machine.done

@@ -33,6 +33,7 @@ from __future__ import annotations
 import operator
 import struct
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 from companion.dialect import Message, mavlink
 
@@ -191,7 +192,58 @@ def parse_frames(codec: mavlink.MAVLink, data: bytes | bytearray) -> list[Messag
     return msgs
 
 
+def single_frame(data: bytes) -> tuple[int, int, int] | None:
+    """``(system id, component id, message id)`` when ``data`` is exactly one unsigned
+    MAVLink 2 frame by its header (the checksum is not checked: see :func:`checksum_ok`),
+    else ``None``. The common datagram of a request/answer link, looked at without decoding."""
+    n = len(data)
+    if n < OVERHEAD_V2 or data[0] != MARKER_V2 or data[2] or data[1] + OVERHEAD_V2 != n:
+        return None
+    return data[5], data[6], data[7] | data[8] << 8 | data[9] << 16
+
+
+def checksum_ok(data: bytes, crc_extra: bytes) -> bool:
+    """True when the single unsigned MAVLink 2 frame ``data`` has the right checksum for a
+    message with ``crc_extra`` (one byte)."""
+    end = len(data) - 2
+    return crc16(data[1:end] + crc_extra) == data[end] | data[end + 1] << 8
+
+
+def payload_in(data: bytes, size: int) -> bytes:
+    """The payload of the single MAVLink 2 frame ``data`` at its full length ``size`` (the
+    trailing zero bytes MAVLink 2 drops are put back; extra bytes are cut, as pymavlink does)."""
+    payload = data[HEADER_LEN_V2:-2]
+    n = len(payload)
+    if n < size:
+        return payload + bytes(size - n)
+    return payload[:size] if n > size else payload
+
+
 # -- encoding -----------------------------------------------------------------------------------
+
+
+class Packed(NamedTuple):
+    """A message encoded in advance, ready to be framed by :meth:`FramePacker.frame`: its id,
+    its ``crc_extra`` and its payload with MAVLink 2's trailing zero bytes already dropped
+    (see :func:`packed`). Protocol machines may answer with these instead of pymavlink
+    messages on a hot path (a mission upload's items), to skip building and packing a
+    message object per answer."""
+
+    msgid: int
+    crc_extra: int
+    payload: bytes
+
+    def message(self) -> Message:
+        """The pymavlink message these bytes encode (for tests, logs and error messages)."""
+        cls = mavlink.mavlink_map[self.msgid]
+        full = self.payload + bytes(cls.unpacker.size - len(self.payload))
+        return cls(*_field_builder(cls)(cls.unpacker.unpack(full)))
+
+
+def packed(cls: type[Message], payload: bytes) -> Packed:
+    """``payload`` (the full-length payload of a ``cls`` message in wire order, as ``struct``
+    packs it) as a :class:`Packed` message."""
+    return Packed(cls.id, cls.crc_extra, payload.rstrip(b"\x00") or payload[:1])
 
 
 def _return_payload(
@@ -225,16 +277,23 @@ class FramePacker:
         self.source_component = source_component
         self.seq = 0
 
-    def pack(self, msg: Message) -> bytes:
-        """``msg`` as one frame with the next sequence number."""
+    def pack(self, msg: Message | Packed) -> bytes:
+        """``msg`` (a pymavlink message or a :class:`Packed` one) as one frame with the next
+        sequence number."""
+        if type(msg) is Packed:
+            return self.frame(*msg)
         full = payload_of(msg)
-        payload = full.rstrip(b"\x00") or full[:1]  # MAVLink 2 keeps at least one byte
         cls = type(msg)  # not msg.id: a field may be called "id" (RAW_IMU's is)
-        msgid = cls.id
+        # MAVLink 2 drops trailing zero bytes but keeps at least one
+        return self.frame(cls.id, cls.crc_extra, full.rstrip(b"\x00") or full[:1])
+
+    def frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        """A frame of message ``msgid`` around ``payload`` (trailing zeros already dropped)
+        with the next sequence number."""
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
         frame = _HEADER_V2.pack(
             MARKER_V2, len(payload), 0, 0, seq,
             self.source_system, self.source_component, msgid & 0xFFFF, msgid >> 16,
         ) + payload  # fmt: skip
-        return frame + _CRC.pack(crc16(frame[1:] + bytes((cls.crc_extra,))))
+        return frame + _CRC.pack(crc16(frame[1:] + bytes((crc_extra,))))

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 from companion.dialect import Message
+from companion.framing import Packed
 
 T = TypeVar("T")
 
@@ -61,6 +62,9 @@ class Machine(ABC, Generic[T]):
     """
 
     message_types: ClassVar[frozenset[str]] = frozenset()
+    frame_ids: ClassVar[frozenset[int]] = frozenset()
+    """Message ids :meth:`handle_payload` may take before they are decoded (a fast path for
+    the messages of a transfer's round trips; empty: every message goes to :meth:`handle`)."""
 
     def __init__(self) -> None:
         self.deadline: float | None = None
@@ -79,6 +83,16 @@ class Machine(ABC, Generic[T]):
     @abstractmethod
     def poll(self, now: float) -> list[Message]:
         """Called at or after ``deadline``; handles timeouts and periodic sends."""
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        """Feed one received message of an id in :attr:`frame_ids` as its raw payload (full
+        length, wire order, checksum already checked), from ``src_system``; returns what to
+        send, as :meth:`handle` would. ``None`` declines (the machine is unchanged, and the
+        message is decoded and given to :meth:`handle`). By default every message is
+        declined."""
+        return None
 
     def wants(self, msg: Message) -> bool:
         return msg.get_type() in self.message_types

@@ -36,10 +36,12 @@ Clear: ``MISSION_CLEAR_ALL`` resent every ``timeout_s`` until a ``MISSION_ACK``.
 from __future__ import annotations
 
 import enum
+import struct
 from collections.abc import Sequence
 from typing import Any
 
 from companion.dialect import Message, mavlink
+from companion.framing import Packed, packed
 from companion.items import LEGACY_TO_INT_FRAME, MissionItem
 from companion.protocols.base import Addressing, Machine, ProtocolError
 
@@ -168,11 +170,32 @@ class _MissionMachine(Machine[object]):
         return True
 
 
+_ITEM_INT = mavlink.MAVLink_mission_item_int_message
+_ITEM_INT_WIRE = struct.Struct("<ffffiifHHBBBBBB")
+"""MISSION_ITEM_INT's payload: param1-4, x, y, z, seq, command, target_system,
+target_component, frame, current, autocontinue, mission_type (checked against pymavlink's
+class below and, byte for byte, in the tests)."""
+_REQUEST_WIRE = struct.Struct("<HBBB")
+"""MISSION_REQUEST_INT's and MISSION_REQUEST's payload: seq, target_system, target_component,
+mission_type."""
+_REQUESTS = (mavlink.MAVLink_mission_request_int_message, mavlink.MAVLink_mission_request_message)
+if _ITEM_INT.unpacker.format != _ITEM_INT_WIRE.format or _ITEM_INT.ordered_fieldnames != [
+    "param1", "param2", "param3", "param4", "x", "y", "z", "seq", "command", "target_system",
+    "target_component", "frame", "current", "autocontinue", "mission_type",
+] or any(c.unpacker.format != _REQUEST_WIRE.format for c in _REQUESTS):  # fmt: skip
+    raise ImportError("pymavlink's mission message layout is not the one this module packs")
+
+
 class MissionUpload(_MissionMachine):
-    """Uploads ``items`` (item i gets ``seq`` i; the first is marked current)."""
+    """Uploads ``items`` (item i gets ``seq`` i; the first is marked current).
+
+    Requests also take the fast path of :meth:`handle_payload`: their payload is read without
+    a pymavlink message, and the item goes out as a :class:`~companion.framing.Packed`
+    MISSION_ITEM_INT (what :meth:`handle` answers, as bytes)."""
 
     operation = "upload"
     message_types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
+    frame_ids = frozenset(c.id for c in _REQUESTS)
 
     def __init__(
         self,
@@ -227,6 +250,16 @@ class MissionUpload(_MissionMachine):
             mission_type=self.mission_type,
         )
 
+    def _packed_item(self, seq: int) -> Packed:
+        """:meth:`_item` as bytes, without the message object."""
+        self._last_sent = seq
+        it, addr = self.items[seq], self.addr
+        return packed(_ITEM_INT, _ITEM_INT_WIRE.pack(
+            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
+            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
+            self.mission_type,
+        ))  # fmt: skip
+
     def start(self, now: float) -> list[Message]:
         self.deadline = now + self.timeout_s
         self._stall_deadline = now + self.stall_timeout_s
@@ -258,19 +291,40 @@ class MissionUpload(_MissionMachine):
             # An ACCEPTED ack before all items were requested is a stale ack of an earlier
             # transaction (or a confused peer): ignore it; timeouts bound the wait.
             return []
-        seq = msg.seq
+        return [self._item(msg.seq)] if self._requested(msg.seq, now) else []
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        """A MISSION_REQUEST_INT or MISSION_REQUEST as its payload (see :meth:`handle`)."""
+        seq, target_system, target_component, mission_type = _REQUEST_WIRE.unpack(payload)
+        addr = self.addr
+        if (
+            self.done
+            or src_system != addr.target_system
+            or target_system not in (0, addr.own_system)
+            or target_component not in (0, addr.own_component)
+            or mission_type != self.mission_type
+        ):
+            return None  # not ours: handle() ignores it
+        return [self._packed_item(seq)] if self._requested(seq, now) else []
+
+    def _requested(self, seq: int, now: float) -> bool:
+        """The vehicle asked for item ``seq``: True when it is to be sent, False when the
+        request failed the upload (an item beyond the mission)."""
         if not 0 <= seq < len(self.items):
-            return self._fail(
+            self._fail(
                 MissionTransferError(
                     "upload", f"vehicle requested item {seq} of a {len(self.items)}-item mission"
                 )
             )
+            return False
         if seq not in self.requested:
             self.requested.add(seq)
             self.retries_done = 0
             self._stall_deadline = now + self.stall_timeout_s
         self.deadline = min(now + self.timeout_s, self._stall_deadline)
-        return [self._item(seq)]
+        return True
 
     def poll(self, now: float) -> list[Message]:
         if self.done or self.deadline is None or now < self.deadline:
@@ -412,6 +466,7 @@ class VerifiedUpload(Machine[int]):
     """
 
     message_types = MissionUpload.message_types | MissionDownload.message_types
+    frame_ids = MissionUpload.frame_ids
 
     def __init__(
         self,
@@ -457,6 +512,17 @@ class VerifiedUpload(Machine[int]):
         if self.done or not cur.wants(msg):
             return []
         return cur.handle(msg, now) + self._settle(now)
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        if self.done or self.download is not None:
+            return None
+        out = self.upload.handle_payload(msgid, src_system, payload, now)
+        if out is None or not self.upload.done:
+            self.deadline = self.upload.deadline
+            return out
+        return out + self._settle(now)  # type: ignore[operator]
 
     def poll(self, now: float) -> list[Message]:
         if self.done:
