@@ -37,10 +37,9 @@ from companion.dialect import Message, mavlink, new_codec, reset_parser
 from companion.framing import (
     FramePacker,
     Packed,
-    checksum_ok,
+    checked_payload,
     decode_frame,
     parse_frames,
-    payload_in,
     single_frame,
 )
 from companion.protocols.base import Addressing, Machine
@@ -288,13 +287,14 @@ class MavlinkConnection:
             codec = self._parsers.get((id(transport), peer))
             if codec is not None and codec.buf_len():
                 return False  # these bytes continue a partial frame
-        spec = driver.specs[msgid]
-        if not checksum_ok(data, spec[0]):
+        crc_extra, size, kind = driver.specs[msgid]
+        payload = checked_payload(data, crc_extra, size)
+        if payload is None:
             return False
         vehicle = driver.vehicle
         route = vehicle.route
         vehicle.route = (transport, peer)
-        if not driver.feed_payload(msgid, payload_in(data, spec[1]), self.clock()):
+        if not driver.feed_payload(msgid, payload, self.clock()):
             vehicle.route = route
             return False
         stats = self.stats
@@ -304,7 +304,6 @@ class MavlinkConnection:
         if writer is not None:
             writer.write(data)
         if self._subs:
-            kind = spec[2]
             wanting = [sub for sub in self._subs if sub.wants(kind, sysid)]
             if wanting:
                 msg = decode_frame(bytearray(data))
@@ -405,7 +404,7 @@ class MavlinkConnection:
     def send(self, msg: Message | Packed, vehicle: Vehicle | int | None = None) -> None:
         """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
         on, or to every peer of every link when ``vehicle`` is None or not routable yet."""
-        data = self.pack(msg)
+        data = self._packer.pack(msg)
         self.stats.packets_out += 1
         target = self.vehicles.get(vehicle) if isinstance(vehicle, int) else vehicle
         if target is not None and target.route is not None:
@@ -622,7 +621,9 @@ class _MachineDriver(Generic[T]):
                 return False
             if not machine.done and machine.deadline is not None and now >= machine.deadline:
                 out += machine.poll(now)
-            self.conn.send_all(out, self.vehicle)
+            send, vehicle = self.conn.send, self.vehicle
+            for msg in out:
+                send(msg, vehicle)
         except Exception as exc:  # a broken machine must fail its run, not the receive path
             self._error = exc
         self._woken()

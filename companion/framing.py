@@ -202,21 +202,20 @@ def single_frame(data: bytes) -> tuple[int, int, int] | None:
     return data[5], data[6], data[7] | data[8] << 8 | data[9] << 16
 
 
-def checksum_ok(data: bytes, crc_extra: bytes) -> bool:
-    """True when the single unsigned MAVLink 2 frame ``data`` has the right checksum for a
-    message with ``crc_extra`` (one byte)."""
+def checked_payload(data: bytes, crc_extra: bytes, size: int) -> bytes | None:
+    """The payload of the single unsigned MAVLink 2 frame ``data`` (see :func:`single_frame`)
+    at its full length ``size`` (the trailing zero bytes MAVLink 2 drops put back, extra bytes
+    cut, as pymavlink does), or ``None`` when its checksum is wrong for a message with
+    ``crc_extra`` (one byte)."""
     end = len(data) - 2
-    return crc16(data[1:end] + crc_extra) == data[end] | data[end + 1] << 8
-
-
-def payload_in(data: bytes, size: int) -> bytes:
-    """The payload of the single MAVLink 2 frame ``data`` at its full length ``size`` (the
-    trailing zero bytes MAVLink 2 drops are put back; extra bytes are cut, as pymavlink does)."""
-    payload = data[HEADER_LEN_V2:-2]
-    n = len(payload)
+    if crc16(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
+        return None
+    n = end - HEADER_LEN_V2
+    if n == size:
+        return data[HEADER_LEN_V2:end]
     if n < size:
-        return payload + bytes(size - n)
-    return payload[:size] if n > size else payload
+        return data[HEADER_LEN_V2:end] + bytes(size - n)
+    return data[HEADER_LEN_V2 : HEADER_LEN_V2 + size]
 
 
 # -- encoding -----------------------------------------------------------------------------------

@@ -194,13 +194,8 @@ class _UdpBase(Transport):
                 return
 
     def _received(self, data: bytes, addr: tuple) -> None:
-        self.stats.bytes_in += len(data)
-        peer = (addr[0], addr[1])
-        self._note_peer(peer)
-        self.sink.on_bytes(self, peer, data, True)
-
-    def _note_peer(self, peer: tuple[str, int]) -> None:
-        pass
+        """One datagram from ``addr``, for the sink."""
+        raise NotImplementedError
 
     def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
         sock = self._sock
@@ -250,8 +245,11 @@ class UdpInTransport(_UdpBase):
         host, port = self._sock.getsockname()[:2]
         return (host, port)
 
-    def _note_peer(self, peer: tuple[str, int]) -> None:
+    def _received(self, data: bytes, addr: tuple) -> None:
+        self.stats.bytes_in += len(data)
+        peer = (addr[0], addr[1])
         self._peers[peer] = None
+        self.sink.on_bytes(self, peer, data, True)
 
     async def open(self) -> None:
         await self._open_socket(bind=True)

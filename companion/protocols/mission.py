@@ -41,7 +41,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from companion.dialect import Message, mavlink
-from companion.framing import Packed, packed
+from companion.framing import Packed
 from companion.items import LEGACY_TO_INT_FRAME, MissionItem
 from companion.protocols.base import Addressing, Machine, ProtocolError
 
@@ -175,6 +175,8 @@ _ITEM_INT_WIRE = struct.Struct("<ffffiifHHBBBBBB")
 """MISSION_ITEM_INT's payload: param1-4, x, y, z, seq, command, target_system,
 target_component, frame, current, autocontinue, mission_type (checked against pymavlink's
 class below and, byte for byte, in the tests)."""
+_new_packed = tuple.__new__
+"""Makes a :class:`Packed` from a tuple without the NamedTuple's Python-level ``__new__``."""
 _REQUEST_WIRE = struct.Struct("<HBBB")
 """MISSION_REQUEST_INT's and MISSION_REQUEST's payload: seq, target_system, target_component,
 mission_type."""
@@ -250,16 +252,6 @@ class MissionUpload(_MissionMachine):
             mission_type=self.mission_type,
         )
 
-    def _packed_item(self, seq: int) -> Packed:
-        """:meth:`_item` as bytes, without the message object."""
-        self._last_sent = seq
-        it, addr = self.items[seq], self.addr
-        return packed(_ITEM_INT, _ITEM_INT_WIRE.pack(
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
-            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
-            self.mission_type,
-        ))  # fmt: skip
-
     def start(self, now: float) -> list[Message]:
         self.deadline = now + self.timeout_s
         self._stall_deadline = now + self.stall_timeout_s
@@ -307,7 +299,18 @@ class MissionUpload(_MissionMachine):
             or mission_type != self.mission_type
         ):
             return None  # not ours: handle() ignores it
-        return [self._packed_item(seq)] if self._requested(seq, now) else []
+        if not self._requested(seq, now):
+            return []
+        # _item(seq) as bytes, without the message object
+        self._last_sent = seq
+        it = self.items[seq]
+        payload = _ITEM_INT_WIRE.pack(
+            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
+            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
+            self.mission_type,
+        ).rstrip(b"\x00")  # fmt: skip
+        # never empty (MAVLink 2 keeps one byte): target_system is at least 1
+        return [_new_packed(Packed, (_ITEM_INT.id, _ITEM_INT.crc_extra, payload))]
 
     def _requested(self, seq: int, now: float) -> bool:
         """The vehicle asked for item ``seq``: True when it is to be sent, False when the

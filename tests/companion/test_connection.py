@@ -394,6 +394,101 @@ def test_datagrams_queued_behind_an_answered_request_are_all_delivered():
     run(main())
 
 
+def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_path):
+    """A mission upload's requests reach the machine undecoded (``LinkStats.raw_fed``) when
+    a datagram is exactly one well-formed request; a corrupt one is a bad packet and not
+    answered, one for another mission type is ignored, one sharing its datagram with another
+    frame is answered through the normal path; streams and the tlog still see every valid
+    request, and the items sent are the bytes pymavlink would pack."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [
+        MissionItem(16, rel, 0, 0, 0, float("nan"), 473977420, 85455940 + k, 10.0 + k)
+        for k in range(3)
+    ]
+    codec = mav2.MAVLink(None, 1, 1)
+
+    def frame(msg) -> bytes:
+        data = bytes(msg.pack(codec))
+        codec.seq = (codec.seq + 1) % 256
+        return data
+
+    def request(seq: int, mission_type: int = 0, cls=mav2.MAVLink_mission_request_int_message):
+        return frame(cls(245, 191, seq, mission_type))
+
+    async def main(tlog_dir: Path):
+        async with MavlinkConnection(LOCAL, tlog_dir=tlog_dir) as conn:
+            loop = asyncio.get_running_loop()
+            port = conn.local_address()[1]
+            vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            vehicle.bind(("127.0.0.1", 0))
+            vehicle.setblocking(False)
+            parser = mav2.MAVLink(None)
+
+            async def answer(*datagrams: bytes, expect: bool = True):
+                for data in datagrams:
+                    vehicle.sendto(data, ("127.0.0.1", port))
+                try:
+                    async with asyncio.timeout(1.0 if expect else 0.2):
+                        while True:
+                            for m in parser.parse_buffer(await loop.sock_recv(vehicle, 2048)) or []:
+                                if m.get_type() in ("MISSION_COUNT", "MISSION_ITEM_INT"):
+                                    return m
+                except TimeoutError:
+                    return None
+
+            with vehicle:
+                vehicle.sendto(
+                    frame(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)), ("127.0.0.1", port)
+                )
+                v = await conn.wait_vehicle(1, timeout_s=5)
+                stream = conn.messages(["MISSION_REQUEST_INT", "MISSION_REQUEST"], sysid=1)
+                upload = asyncio.ensure_future(
+                    conn.run(MissionUpload(mission, conn.addressing(v)), v)
+                )
+                assert (await answer()).get_type() == "MISSION_COUNT"
+                corrupt = bytearray(request(0))
+                corrupt[-1] ^= 0x5A
+                assert await answer(bytes(corrupt), expect=False) is None
+                assert conn.stats.bad_packets == 1
+                assert await answer(request(0, mission_type=2), expect=False) is None
+                items = [await answer(request(0))]
+                legacy = mav2.MAVLink_mission_request_message
+                items.append(await answer(request(1, cls=legacy)))
+                both = request(2) + frame(mav2.MAVLink_system_time_message(0, 5))
+                items.append(await answer(both))
+                assert [m.seq for m in items] == [0, 1, 2]
+                assert [MissionItem.from_message(m) for m in items] == mission
+                assert [m.current for m in items] == [1, 0, 0]
+                reference = mav2.MAVLink(None, 245, 191)
+                for m in items:  # byte for byte what pymavlink packs (but for the sequence)
+                    reference.seq = m.get_seq()
+                    ref = mission[m.seq].to_message(m.seq, target_system=1, target_component=1,
+                                                    current=m.seq == 0)  # fmt: skip
+                    assert bytes(m.get_msgbuf()) == bytes(ref.pack(reference))
+                vehicle.sendto(
+                    frame(mav2.MAVLink_mission_ack_message(245, 191, 0, 0)), ("127.0.0.1", port)
+                )
+                assert await asyncio.wait_for(upload, 2.0) == 3
+                assert conn.stats.raw_fed == 2  # items 0 and 1
+                got = []
+                while (m := stream.get_nowait()) is not None:
+                    got.append((m.get_type(), m.seq, m.mission_type))
+                assert got == [
+                    ("MISSION_REQUEST_INT", 0, 2),
+                    ("MISSION_REQUEST_INT", 0, 0),
+                    ("MISSION_REQUEST", 1, 0),
+                    ("MISSION_REQUEST_INT", 2, 0),
+                ]
+                assert v.latest["SYSTEM_TIME"].time_boot_ms == 5
+
+    run(main(tmp_path))
+    reader = mav2.MAVLink(None)
+    reader.robust_parsing = True  # the tlog's timestamps between the frames are skipped
+    logged = reader.parse_buffer((tmp_path / "vehicle-1.tlog").read_bytes()) or []
+    requests = [m.seq for m in logged if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST")]
+    assert requests == [0, 0, 1, 2]  # what the vehicle sent that was well formed
+
+
 def test_bad_urls_and_busy_ports_fail_clearly():
     with pytest.raises(LinkUrlError, match="unknown scheme 'ftp'"):
         MavlinkConnection("ftp://x:1")

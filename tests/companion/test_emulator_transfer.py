@@ -50,6 +50,9 @@ def test_upload_and_download_through_a_link_losing_20_percent_each_way(autopilot
             wire = to_wire(mission, vehicle.autopilot, home)
             up = VerifiedUpload(wire, addr, skip_first=ardupilot)
             assert await conn.run(up, vehicle) == len(wire)
+            # requests took the connection's raw path (PX4: MISSION_REQUEST_INT over UDP;
+            # ArduPilot: the legacy MISSION_REQUEST over TCP)
+            assert conn.stats.raw_fed > 0
             if not ardupilot:
                 # PX4 re-acks a repeated last item, so it never needs the checking download
                 assert up.download is None

@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 
 from companion.dialect import mavlink, new_codec
-from companion.framing import FramePacker, decode_frame, frame_length, parse_frames
+from companion.framing import (
+    FramePacker,
+    checked_payload,
+    decode_frame,
+    frame_length,
+    packed,
+    parse_frames,
+    payload_of,
+    single_frame,
+)
 
 CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda c: c.id)
 INT_RANGES = {
@@ -57,6 +66,12 @@ def _same(a, b) -> bool:
     return type(a) is type(b) and a == b
 
 
+def assert_fields_equal(mine, ref) -> None:
+    assert type(mine) is type(ref)
+    for name in ref.fieldnames:
+        assert _same(getattr(mine, name), getattr(ref, name)), name
+
+
 def assert_same_message(mine, ref) -> None:
     assert type(mine) is type(ref)
     for name in ref.fieldnames:
@@ -88,6 +103,15 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(zero_fraction):
             decoded = decode_frame(bytearray(mine))
             assert decoded is not None, cls.msgname
             assert_same_message(decoded, decoder.decode(bytearray(ref)))
+            # the raw path: header fields, checked full-length payload, Packed framing
+            assert single_frame(mine) == (245, 191, cls.id)
+            full = payload_of(msg)
+            assert checked_payload(mine, bytes((cls.crc_extra,)), len(full)) == full
+            assert checked_payload(mine, bytes((cls.crc_extra ^ 1,)), len(full)) is None
+            packer.seq = seq
+            again = packed(type(msg), full)
+            assert packer.pack(again) == ref, cls.msgname
+            assert_fields_equal(again.message(), msg)
 
 
 def test_frames_the_short_path_leaves_to_pymavlink():
@@ -105,6 +129,9 @@ def test_frames_the_short_path_leaves_to_pymavlink():
     signed = bytes(heartbeat.pack(signer))
     for frame in (bad_crc, unknown, frame_v1, signed, good[:-1]):
         assert decode_frame(bytearray(frame)) is None
+    for frame in (frame_v1, signed, good[:-1], good + good, b"\xfd" + good):
+        assert single_frame(bytes(frame)) is None  # only exactly one unsigned v2 frame
+    assert single_frame(bytes(unknown)) == (1, 1, 12345)  # ids are read, not judged
     assert frame_length(frame_v1) == len(frame_v1)
     assert frame_length(signed) == len(signed)
     assert frame_length(b"\xfd\x09\x02") == 0  # unknown incompat flag

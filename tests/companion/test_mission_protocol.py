@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from companion.framing import FramePacker, Packed, payload_of
 from companion.items import MissionItem
 from companion.protocols.base import Addressing
 from companion.protocols.mission import (
@@ -20,6 +21,7 @@ from companion.protocols.mission import (
     MissionTransferError,
     MissionUpload,
     SetCurrentItem,
+    VerifiedUpload,
 )
 from tests.companion.mission_server import MissionServer
 from tests.companion.wire import (
@@ -191,6 +193,80 @@ def test_upload_stalls_out_when_the_vehicle_repeats_the_same_request_forever():
     assert up.done and t <= up.stall_timeout_s + 0.5
     with pytest.raises(MissionTransferError, match="no request for a new item"):
         up.outcome()
+
+
+def _wire_bytes(msgs) -> list[bytes]:
+    """What the connection would send for ``msgs`` (Packed or pymavlink messages)."""
+    packer = FramePacker(*OWN)
+    return [packer.pack(m) for m in msgs]
+
+
+@pytest.mark.parametrize("verified", [False, True])
+def test_requests_as_raw_payloads_drive_the_upload_as_decoded_ones_do(verified):
+    """The fast path (``handle_payload``, used by the connection for MISSION_REQUEST_INT and
+    MISSION_REQUEST) answers with the same bytes and leaves the machine in the same state as
+    ``handle``, for a hostile mix of requests: duplicates, out of order, legacy, addressed to
+    another system or component, for another mission type, from another system, and finally
+    one beyond the mission (which fails both)."""
+    rng = np.random.default_rng(5)
+    mission = [
+        *items(6),
+        MissionItem(mav2.MAV_CMD_DO_CHANGE_SPEED, mav2.MAV_FRAME_MISSION, 1, 2.5, -1, 0,
+                    0, 0, 0, autocontinue=False),
+        MissionItem(mav2.MAV_CMD_NAV_LAND, REL, math.inf, -0.0, 3.4e38, math.nan,
+                    -900_000_000, 1_800_000_000, -12.5),
+    ]  # fmt: skip
+    kind = VerifiedUpload if verified else MissionUpload
+    by_msg, by_payload = kind(mission, ADDR), kind(mission, ADDR)
+    assert by_payload.frame_ids == {mav2.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+                                    mav2.MAVLINK_MSG_ID_MISSION_REQUEST}  # fmt: skip
+    assert _wire_bytes(by_msg.start(0.0)) == _wire_bytes(by_payload.start(0.0))
+    declined = 0
+    for step in range(200):
+        now = 0.01 * step
+        cls = mav2.MAVLink_mission_request_int_message
+        if rng.random() < 0.3:
+            cls = mav2.MAVLink_mission_request_message
+        target = OWN
+        if rng.random() < 0.1:
+            target = (int(rng.choice([0, 77])), int(rng.choice([0, OWN[1], 5])))
+        mission_type = 0 if rng.random() < 0.9 else 2
+        sysid = 1 if rng.random() < 0.95 else 9
+        seq = int(rng.integers(0, len(mission))) if step < 199 else len(mission) + 2
+        msg = from_vehicle(cls(*target, seq, mission_type), sysid)
+        out_msg = by_msg.handle(msg, now) if by_msg.wants(msg) else []
+        out = by_payload.handle_payload(cls.id, sysid, payload_of(msg), now)
+        if out is None:
+            declined += 1
+            out = by_payload.handle(msg, now)
+            assert out == []
+        assert all(type(m) is Packed for m in out)
+        assert _wire_bytes(out) == _wire_bytes(out_msg), step
+        for m in out:
+            assert m.message().seq == seq
+        inner_msg = by_msg.upload if verified else by_msg
+        inner = by_payload.upload if verified else by_payload
+        assert inner.requested == inner_msg.requested
+        assert (inner.deadline, inner.done) == (inner_msg.deadline, inner_msg.done)
+        assert (by_payload.deadline, by_payload.done) == (by_msg.deadline, by_msg.done)
+    assert declined > 10
+    assert by_msg.failed and by_payload.failed
+    with pytest.raises(MissionTransferError, match="requested item 10 of a 8-item mission"):
+        by_payload.outcome()
+    late = payload_of(request_int(0))
+    assert by_payload.handle_payload(51, 1, late, 3.0) is None  # a finished machine declines
+
+
+def test_verified_upload_leaves_its_checking_download_to_decoded_messages():
+    up = VerifiedUpload(items(2), ADDR)
+    up.start(0.0)
+    for seq in range(2):
+        (item,) = up.handle_payload(51, 1, payload_of(request_int(seq)), 0.0)
+        assert item.message().seq == seq
+    up.poll(1.6)  # the final ack is lost: the last item goes again
+    (out,) = up.handle(mission_ack(mav2.MAV_MISSION_ERROR), 1.7)
+    assert out.get_type() == "MISSION_REQUEST_LIST" and up.download is not None
+    assert up.handle_payload(51, 1, payload_of(request_int(0)), 1.8) is None
 
 
 def test_empty_upload_completes_on_ack():
