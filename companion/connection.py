@@ -35,12 +35,13 @@ import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
 from companion.framing import (
+    MARKER_V2,
+    OVERHEAD_V2,
     FramePacker,
     Packed,
     checked_payload,
     decode_frame,
     parse_frames,
-    single_frame,
 )
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
@@ -233,8 +234,22 @@ class MavlinkConnection:
     # -- Sink interface (called by transports) -------------------------------------------------
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
-        if self._fast and self._fed_raw(transport, peer, data, datagram):
-            return
+        fast = self._fast
+        if fast:
+            # The raw path of a transfer's round trips: ``data`` is exactly one unsigned
+            # MAVLink 2 frame (framing.single_frame, inlined) of a message id that the only
+            # machine running for its vehicle takes undecoded (Machine.frame_ids).
+            n = len(data)
+            if (
+                n >= OVERHEAD_V2
+                and data[0] == MARKER_V2
+                and not data[2]
+                and data[1] + OVERHEAD_V2 == n
+            ):
+                msgid = data[7] | data[8] << 8 | data[9] << 16
+                driver = fast.get(data[5] << 24 | msgid)
+                if driver is not None and driver.take_raw(transport, peer, data, msgid, datagram):
+                    return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -269,48 +284,15 @@ class MavlinkConnection:
 
     # -- receive path --------------------------------------------------------------------------
 
-    def _fed_raw(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> bool:
-        """The fast path of a transfer's round trip: ``data`` is exactly one unsigned MAVLink 2
-        frame with a right checksum, of a message id the only machine running for its vehicle
-        takes as a raw payload (``Machine.frame_ids``), and the machine took it. Then its
-        answer has been sent and the frame accounted for like any other (statistics, route,
-        tlog, and a decoded copy for every stream that wants it); only ``Vehicle.latest`` does
-        not get it. False: nothing was done, the bytes take the normal path."""
-        ids = single_frame(data)
-        if ids is None:
-            return False
-        sysid, compid, msgid = ids
-        driver = self._fast.get(sysid << 24 | msgid)
-        if driver is None or (sysid == self.source_system and compid == self.source_component):
-            return False
-        if not datagram:
-            codec = self._parsers.get((id(transport), peer))
-            if codec is not None and codec.buf_len():
-                return False  # these bytes continue a partial frame
-        crc_extra, size, kind = driver.specs[msgid]
-        payload = checked_payload(data, crc_extra, size)
-        if payload is None:
-            return False
-        vehicle = driver.vehicle
-        route = vehicle.route
-        vehicle.route = (transport, peer)
-        if not driver.feed_payload(msgid, payload, self.clock()):
-            vehicle.route = route
-            return False
-        stats = self.stats
-        stats.packets_in += 1
-        stats.raw_fed += 1
-        writer = self._tlogs.get(sysid)
-        if writer is not None:
-            writer.write(data)
-        if self._subs:
-            wanting = [sub for sub in self._subs if sub.wants(kind, sysid)]
-            if wanting:
-                msg = decode_frame(bytearray(data))
-                if msg is not None:
-                    for sub in wanting:
-                        sub.stream.put(msg)
-        return True
+    def _to_streams(self, kind: str, sysid: int, frame: bytes) -> None:
+        """A decoded copy of ``frame`` (a message of type ``kind`` from ``sysid`` that took the
+        raw path) for every stream that wants it."""
+        wanting = [sub for sub in self._subs if sub.wants(kind, sysid)]
+        if wanting:
+            msg = decode_frame(bytearray(frame))
+            if msg is not None:
+                for sub in wanting:
+                    sub.stream.put(msg)
 
     def _dispatch(self, msg: Message, kind: str, transport: Transport, peer: PeerKey) -> None:
         sysid = msg.get_srcSystem()
@@ -607,25 +589,53 @@ class _MachineDriver(Generic[T]):
             self._error = exc
         self._woken()
 
-    def feed_payload(self, msgid: int, payload: bytes, now: float) -> bool:
-        """A message of ``msgid`` (one of ``machine.frame_ids``) from the vehicle as its raw
-        payload; False when the machine declined it (then it is to be decoded and fed)."""
+    def take_raw(
+        self, transport: Transport, peer: PeerKey, data: bytes, msgid: int, datagram: bool
+    ) -> bool:
+        """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` (in ``machine.frame_ids``)
+        from the vehicle, for the machine's :meth:`~Machine.handle_payload`, in the receive
+        callback. When the checksum is right and the machine takes it, its answer is sent back
+        where the frame came from and the frame is accounted for like any other (statistics,
+        route, tlog, a decoded copy for every stream that wants it; only ``Vehicle.latest``
+        does not get it). False: nothing was done, and the bytes take the normal path."""
+        conn = self.conn
+        if data[5] == conn.source_system and data[6] == conn.source_component:
+            return False  # our own echo
+        if not datagram:
+            codec = conn._parsers.get((id(transport), peer))
+            if codec is not None and codec.buf_len():
+                return False  # these bytes continue a partial frame
+        crc_extra, size, kind = self.specs[msgid]
+        payload = checked_payload(data, crc_extra, size)
         machine = self.machine
-        if machine.done or self._error is not None:
+        if payload is None or machine.done or self._error is not None:
             return False
+        now = conn.clock()
         try:
-            out: list[Message | Packed] | None = machine.handle_payload(
-                msgid, self.sysid, payload, now
-            )
+            out = machine.handle_payload(msgid, self.sysid, payload, now)
             if out is None:
                 return False
             if not machine.done and machine.deadline is not None and now >= machine.deadline:
                 out += machine.poll(now)
-            send, vehicle = self.conn.send, self.vehicle
-            for msg in out:
-                send(msg, vehicle)
         except Exception as exc:  # a broken machine must fail its run, not the receive path
             self._error = exc
+            out = []
+        self.vehicle.route = (transport, peer)
+        stats = conn.stats
+        stats.packets_in += 1
+        stats.raw_fed += 1
+        writer = conn._tlogs.get(self.sysid)
+        if writer is not None:
+            writer.write(data)
+        packer = conn._packer
+        for msg in out:  # conn.send, with the route known
+            frame = packer.frame(*msg) if type(msg) is Packed else packer.pack(msg)
+            stats.packets_out += 1
+            transport.send(frame, peer)
+            if writer is not None:
+                writer.write(frame)
+        if conn._subs:
+            conn._to_streams(kind, self.sysid, data)
         self._woken()
         return True
 

@@ -58,6 +58,7 @@ own Python one."""
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+_BYTE = [bytes((i,)) for i in range(256)]
 
 
 def frame_length(data: bytes | bytearray | memoryview, offset: int = 0) -> int:
@@ -295,4 +296,4 @@ class FramePacker:
             MARKER_V2, len(payload), 0, 0, seq,
             self.source_system, self.source_component, msgid & 0xFFFF, msgid >> 16,
         ) + payload  # fmt: skip
-        return frame + _CRC.pack(crc16(frame[1:] + bytes((crc_extra,))))
+        return frame + _CRC.pack(crc16(frame[1:] + _BYTE[crc_extra]))

@@ -175,8 +175,6 @@ _ITEM_INT_WIRE = struct.Struct("<ffffiifHHBBBBBB")
 """MISSION_ITEM_INT's payload: param1-4, x, y, z, seq, command, target_system,
 target_component, frame, current, autocontinue, mission_type (checked against pymavlink's
 class below and, byte for byte, in the tests)."""
-_new_packed = tuple.__new__
-"""Makes a :class:`Packed` from a tuple without the NamedTuple's Python-level ``__new__``."""
 _REQUEST_WIRE = struct.Struct("<HBBB")
 """MISSION_REQUEST_INT's and MISSION_REQUEST's payload: seq, target_system, target_component,
 mission_type."""
@@ -214,6 +212,9 @@ class MissionUpload(_MissionMachine):
         self.items = list(items)
         if len(self.items) > 65535:
             raise ValueError(f"at most 65535 mission items, got {len(self.items)}")
+        self._packed = [self._pack_item(seq) for seq in range(len(self.items))]
+        """Every item as the MISSION_ITEM_INT :meth:`handle_payload` answers with, encoded
+        once (the bytes of :meth:`_item`)."""
         self.requested: set[int] = set()
         """Sequence numbers the vehicle has asked for so far."""
         self._last_sent: int | None = None
@@ -251,6 +252,16 @@ class MissionUpload(_MissionMachine):
             current=seq == 0,
             mission_type=self.mission_type,
         )
+
+    def _pack_item(self, seq: int) -> Packed:
+        it, addr = self.items[seq], self.addr
+        payload = _ITEM_INT_WIRE.pack(
+            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
+            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
+            self.mission_type,
+        ).rstrip(b"\x00")  # fmt: skip
+        # never empty (MAVLink 2 keeps one byte): target_system is at least 1
+        return Packed(_ITEM_INT.id, _ITEM_INT.crc_extra, payload)
 
     def start(self, now: float) -> list[Message]:
         self.deadline = now + self.timeout_s
@@ -301,16 +312,8 @@ class MissionUpload(_MissionMachine):
             return None  # not ours: handle() ignores it
         if not self._requested(seq, now):
             return []
-        # _item(seq) as bytes, without the message object
         self._last_sent = seq
-        it = self.items[seq]
-        payload = _ITEM_INT_WIRE.pack(
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
-            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
-            self.mission_type,
-        ).rstrip(b"\x00")  # fmt: skip
-        # never empty (MAVLink 2 keeps one byte): target_system is at least 1
-        return [_new_packed(Packed, (_ITEM_INT.id, _ITEM_INT.crc_extra, payload))]
+        return [self._packed[seq]]
 
     def _requested(self, seq: int, now: float) -> bool:
         """The vehicle asked for item ``seq``: True when it is to be sent, False when the
