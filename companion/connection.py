@@ -46,7 +46,13 @@ from companion.framing import (
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
-from companion.transports import Backoff, PeerKey, Transport, make_transport
+from companion.transports import (
+    MAX_ANSWER_WAITS_S,
+    Backoff,
+    PeerKey,
+    Transport,
+    make_transport,
+)
 from companion.urls import Endpoint, parse_url
 from companion.vehicle import Vehicle
 
@@ -120,6 +126,11 @@ class MavlinkConnection:
     - ``backoff``: reconnect delays of TCP clients and serial ports; ``rng`` draws their jitter.
     - ``clock``: monotonic seconds (default ``time.monotonic``).
     - ``tlog_dir``: if set, every vehicle's traffic is logged to ``vehicle-<sysid>.tlog`` there.
+    - ``answer_wait_s``: while one protocol machine runs (a mission transfer), a UDP reader
+      that has just sent a reply waits this long (0.001 s; 0: not at all) for the vehicle's
+      next datagram before returning to the event loop, at most
+      :data:`~companion.transports.MAX_ANSWER_WAITS_S` (5 ms) per read: a transfer's round
+      trips then cost no turn of the event loop each, and the loop is held up 5 ms at worst.
     """
 
     def __init__(
@@ -135,6 +146,7 @@ class MavlinkConnection:
         rng: np.random.Generator | None = None,
         clock: Callable[[], float] = time.monotonic,
         tlog_dir: str | Path | None = None,
+        answer_wait_s: float = 0.001,
     ) -> None:
         url_list = [urls] if isinstance(urls, str) else list(urls)
         if not url_list:
@@ -150,6 +162,10 @@ class MavlinkConnection:
             raise ValueError(f"link_timeout_s must be positive, got {link_timeout_s}")
         if queue_size < 1:
             raise ValueError(f"queue_size must be at least 1, got {queue_size}")
+        if not 0 <= answer_wait_s <= MAX_ANSWER_WAITS_S:
+            raise ValueError(
+                f"answer_wait_s must be in [0, {MAX_ANSWER_WAITS_S:g}] s, got {answer_wait_s}"
+            )
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
@@ -166,6 +182,8 @@ class MavlinkConnection:
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
         self._drivers: list[_MachineDriver[Any]] = []
+        self.answer_wait_s = answer_wait_s
+        self._answer_wait_now = 0.0
         self._fast: dict[int, _MachineDriver[Any]] = {}
         """Drivers whose machine takes raw payloads, by ``sysid << 24 | msgid``: the only
         driver running for that vehicle, for each id in its machine's ``frame_ids``."""
@@ -271,6 +289,12 @@ class MavlinkConnection:
                 self.stats.unknown_messages += 1
             else:
                 self._dispatch(msg, kind, transport, peer)
+
+    def answer_wait_now(self) -> float:
+        """How long a UDP reader that just sent a reply waits for the next datagram before it
+        returns to the event loop (see :mod:`companion.transports`): ``answer_wait_s`` while
+        exactly one protocol machine runs on the connection, else 0."""
+        return self._answer_wait_now
 
     def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None:
         self._parsers.pop((id(transport), peer), None)
@@ -536,16 +560,19 @@ class MavlinkConnection:
         deadlines, when it is done, or when the connection closes."""
         driver = _MachineDriver(self, machine, vehicle)
         self._drivers.append(driver)
-        self._route_raw()
+        self._drivers_changed()
         try:
             return await driver.drive()
         finally:
             self._drivers.remove(driver)
-            self._route_raw()
+            self._drivers_changed()
 
-    def _route_raw(self) -> None:
-        """Rebuild :attr:`_fast`: a vehicle's frames go the fast path only while one machine
-        runs for it (with two, each message is offered to both, decoded)."""
+    def _drivers_changed(self) -> None:
+        """Rebuild :attr:`_fast`: a vehicle's frames go the raw path only while one machine
+        runs for it (with two, each message is offered to both, decoded). Readers wait for
+        answers only while one machine runs on the whole connection (with several vehicles
+        in transfers at once, a wait on one link would hold up the others)."""
+        self._answer_wait_now = self.answer_wait_s if len(self._drivers) == 1 else 0.0
         by_sysid: dict[int, list[_MachineDriver[Any]]] = {}
         for driver in self._drivers:
             by_sysid.setdefault(driver.sysid, []).append(driver)

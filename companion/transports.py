@@ -3,8 +3,10 @@
 Each transport moves raw bytes between asyncio and its :class:`Sink` (the connection), which
 owns framing and parsing. A transport knows its *peers* (UDP source addresses, TCP clients,
 the one serial device) so that replies go where a vehicle was heard from. No transport ever
-blocks the event loop: sends that cannot be queued (a TCP peer that stopped reading, a full
-serial buffer) are dropped and counted.
+blocks the event loop on a send: sends that cannot be queued (a TCP peer that stopped reading,
+a full serial buffer) are dropped and counted. The one wait is a UDP reader's for an answer
+while the sink asks for it (``Sink.answer_wait_now``: during a mission transfer, the vehicle's
+next request is about 0.1 ms away), at most :data:`MAX_ANSWER_WAITS_S` per read.
 
 TCP clients (``tcpout``) and serial ports reconnect after a failure with exponential backoff
 and jitter: the n-th consecutive failure waits ``min(backoff_max_s, backoff_min_s * 2**n)``
@@ -17,8 +19,10 @@ import asyncio
 import contextlib
 import errno
 import os
+import select
 import socket
 import termios
+import time
 import tty
 from collections.abc import Hashable
 from dataclasses import dataclass, field
@@ -35,6 +39,9 @@ UDP_RECV_BUFFER = 65535
 """Bytes read per datagram (the largest UDP payload)."""
 MAX_DATAGRAMS_PER_READ = 64
 """Datagrams read per wake-up of a UDP socket before other work gets its turn."""
+MAX_ANSWER_WAITS_S = 0.005
+"""Longest time (s) one read of a UDP socket spends waiting for answers (see
+``Sink.answer_wait_now``): the longest the event loop is held up by it."""
 TCP_RECV_BUFFER = 65536
 """Bytes read from a TCP connection at a time."""
 
@@ -54,6 +61,11 @@ class Sink(Protocol):
 
     def on_transport_state(self, transport: Transport, up: bool, detail: str) -> None: ...
 
+    def answer_wait_now(self) -> float:
+        """Seconds a UDP reader that just delivered a datagram whose handling sent a reply
+        waits for the next datagram before returning to the event loop (0: not at all)."""
+        ...
+
 
 @dataclass
 class TransportStats:
@@ -64,6 +76,10 @@ class TransportStats:
     packets_out: int = 0
     send_dropped: int = 0
     send_errors: int = 0
+    answer_waits: int = 0
+    """Times a UDP reader waited for an answer after a reply (``Sink.answer_wait_now``)."""
+    answers_in_wait: int = 0
+    """Waits that ended with a datagram to read (the others timed out)."""
     reconnects: int = 0
     last_error: str = ""
     extra: dict[str, int] = field(default_factory=dict)
@@ -139,8 +155,13 @@ class _UdpBase(Transport):
     which costs tens of microseconds per packet; a mission transfer is one round trip per
     item, so this reads into one preallocated buffer instead (the datagrams pending when the
     socket becomes readable, at most ``MAX_DATAGRAMS_PER_READ`` at a time so other work is not
-    starved, and none after one whose handling sent a reply) and sends with plain non-blocking
-    ``sendto``."""
+    starved) and sends with plain non-blocking ``sendto``.
+
+    After a datagram whose handling sent a reply, the reader either returns to the event loop
+    or, while ``sink.answer_wait_now()`` is positive, waits that long in ``poll`` for the
+    peer's answer and handles it at once, for at most :data:`MAX_ANSWER_WAITS_S` per read: a
+    round trip then costs no turn of the event loop (about a third of a Python client's CPU
+    per mission item)."""
 
     _sock: socket.socket | None = None
     _loop: asyncio.AbstractEventLoop | None = None
@@ -165,6 +186,8 @@ class _UdpBase(Transport):
             sock.close()
             raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
         self._sock, self._loop = sock, loop
+        self._poller = select.poll()
+        self._poller.register(sock.fileno(), select.POLLIN)
         self._buffer = bytearray(UDP_RECV_BUFFER)
         self._view = memoryview(self._buffer)
         loop.add_reader(sock.fileno(), self._read_ready)
@@ -174,6 +197,7 @@ class _UdpBase(Transport):
         if sock is None:
             return
         stats = self.stats
+        until = 0.0
         for _ in range(MAX_DATAGRAMS_PER_READ):
             sent = stats.packets_out
             try:
@@ -189,9 +213,20 @@ class _UdpBase(Transport):
             if stats.packets_out != sent:
                 # A reply went out: the peer's next datagram is most likely its answer, a
                 # round trip away, so reading again now would only fail (a system call and
-                # an exception per request of a transfer). The selector is level-triggered:
-                # datagrams already waiting call this again at once.
-                return
+                # an exception per request of a transfer). Either wait for it here, or return:
+                # the selector is level-triggered, datagrams already waiting call this again.
+                wait_s = self.sink.answer_wait_now()
+                if wait_s <= 0 or self._sock is None:
+                    return
+                now = time.monotonic()
+                if not until:
+                    until = now + MAX_ANSWER_WAITS_S
+                elif now >= until:
+                    return
+                stats.answer_waits += 1
+                if not self._poller.poll(min(wait_s, until - now) * 1e3):
+                    return
+                stats.answers_in_wait += 1
 
     def _received(self, data: bytes, addr: tuple) -> None:
         """One datagram from ``addr``, for the sink."""

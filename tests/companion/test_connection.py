@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.connection import MavlinkConnection, NoVehicleError
 from companion.items import MissionItem
+from companion.protocols.base import WaitFor
 from companion.protocols.command import Command, CommandSender
 from companion.protocols.mission import (
     MavMissionResult,
@@ -489,9 +490,45 @@ def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_p
     assert requests == [0, 0, 1, 2]  # what the vehicle sent that was well formed
 
 
+@pytest.mark.parametrize("wait_s", [0.001, 0.0])
+def test_udp_reader_waits_for_answers_only_while_one_machine_runs(wait_s):
+    """With ``answer_wait_s`` the UDP reader waits for the vehicle's next request after each
+    item (no event-loop turn per round trip), but only while the upload is the only machine
+    on the connection: with a second one running (or ``answer_wait_s=0``) it never waits, and
+    with two machines for the vehicle its requests are decoded (no raw path)."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [MissionItem(16, rel, 0, 0, 0, 0.0, 473977420, 85455940 + k, 9.0) for k in range(30)]
+
+    async def main():
+        async with MavlinkConnection(LOCAL, answer_wait_s=wait_s) as conn:
+            with VehiclePeer(conn.local_address()[1]):
+                v = await conn.wait_vehicle(timeout_s=5)
+                addr = conn.addressing(v)
+                stats = conn.transports[0].stats
+                assert await conn.run(MissionUpload(mission, addr), v) == 30
+                alone = (stats.answer_waits, stats.answers_in_wait, conn.stats.raw_fed)
+                never = WaitFor(["SYSTEM_TIME"], lambda m: False, timeout_s=30, what="nothing")
+                other = asyncio.ensure_future(conn.run(never, v))
+                await asyncio.sleep(0)
+                assert await conn.run(MissionUpload(mission, addr), v) == 30
+                other.cancel()
+                together = (stats.answer_waits, stats.answers_in_wait, conn.stats.raw_fed)
+                return alone, together
+
+    alone, together = run(main())
+    if wait_s:
+        assert alone[0] >= alone[1] > 0  # waited, and answers came within the wait
+    else:
+        assert alone[:2] == (0, 0)
+    assert alone[2] == 30  # every request took the raw path
+    assert together == alone  # no waits, no raw path while two machines ran
+
+
 def test_bad_urls_and_busy_ports_fail_clearly():
     with pytest.raises(LinkUrlError, match="unknown scheme 'ftp'"):
         MavlinkConnection("ftp://x:1")
+    with pytest.raises(ValueError, match="answer_wait_s must be in"):
+        MavlinkConnection(LOCAL, answer_wait_s=0.5)
     with pytest.raises(ValueError, match="link_timeout_s"):
         MavlinkConnection(LOCAL, link_timeout_s=0)
 
