@@ -22,9 +22,13 @@ protocol upload on both sides; "up+down" adds a full read-back (download) to bot
 Besides wall time it prints CPU time per transfer (medians): the bench process's (the client
 measured; the other one is not running) and the emulator's (Linux ``schedstat``). On a busy
 2-core machine the vehicle and the client mostly take turns on one core, so a transfer's wall
-time is close to the sum of the two.
+time is close to the sum of the two, and each evicts the other's data from the core's caches.
 
-    python -m bench.bench_upload [--items 100] [--repeats 31] [--autopilot px4|ardupilot]
+``--pin`` (Linux) models the vehicle as a processor of its own, as a real autopilot is: the
+emulator runs on one CPU and this process (both clients, MAVSDK's ``mavsdk_server`` included)
+on another, the same for both clients. Without it the scheduler places them.
+
+    python -m bench.bench_upload [--items 100] [--repeats 31] [--autopilot px4|ardupilot] [--pin]
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import socket
 import statistics
 import sys
@@ -133,7 +138,20 @@ class OursCounts:
     """Messages our machines resent after a timeout (uploads and downloads)."""
 
 
-async def bench(items_count: int, repeats: int, autopilot: str) -> tuple[Meter, OursCounts]:
+def pin_cpus() -> tuple[int, int]:
+    """Two CPUs this process may run on: (the emulator's, the clients'); this process moves to
+    the second. Exits with a message when fewer than two are available."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        raise SystemExit(f"--pin needs two CPUs, this process may use {len(cpus)}")
+    os.sched_setaffinity(0, {cpus[-1]})
+    return cpus[-2], cpus[-1]
+
+
+async def bench(
+    items_count: int, repeats: int, autopilot: str, cpus: tuple[int, int] | None = None
+) -> tuple[Meter, OursCounts]:
+    """Alternating sessions of both clients; ``cpus``: (the emulator's, this process's)."""
     if autopilot == "px4":
         ours_port, theirs_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
         endpoints = [f"udpout://127.0.0.1:{ours_port}", f"udpout://127.0.0.1:{theirs_port}"]
@@ -147,6 +165,8 @@ async def bench(items_count: int, repeats: int, autopilot: str) -> tuple[Meter, 
     counts = OursCounts()
     with SimlinkProcess(args, cwd=str(ROOT)) as sim:
         assert sim.proc is not None
+        if cpus is not None:
+            os.sched_setaffinity(sim.proc.pid, {cpus[0]})
         meter = Meter(sim.proc.pid)
         async with MavlinkConnection([ours_url]) as conn:
             vehicle = await conn.wait_vehicle(1, timeout_s=15.0)
@@ -231,18 +251,24 @@ def main() -> None:
     parser.add_argument("--items", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=31)
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    parser.add_argument(
+        "--pin", action="store_true", help="emulator on one CPU, both clients on another"
+    )
     args = parser.parse_args()
     if args.items < 3 or args.repeats < 1:
         parser.error("--items must be >= 3 and --repeats >= 1")
-    meter, counts = asyncio.run(bench(args.items, args.repeats, args.autopilot))
+    cpus = pin_cpus() if args.pin else None
+    meter, counts = asyncio.run(bench(args.items, args.repeats, args.autopilot, cpus))
     wall, ccpu, ecpu = meter.wall, meter.client_cpu, meter.emulator_cpu
     for who in ("ours", "mavsdk"):  # an upload and its read-back, per repetition
         for fig in (wall, ccpu, ecpu):
             fig[f"{who} up+down"] = [a + b for a, b in zip(fig[f"{who} up"], fig[f"{who} down"], strict=True)]  # fmt: skip
     print(
         f"mission transfer of {args.items} items over loopback to simlink ({args.autopilot}), "
-        f"{args.repeats} repetitions, each client alone while measured; "
-        f"python {sys.version.split()[0]}"
+        f"{args.repeats} repetitions, each client alone while measured"
+        f"{f' (emulator on CPU {cpus[0]}, clients on CPU {cpus[1]})' if cpus else ''}; "
+        f"python {sys.version.split()[0]}; load average after the run "
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}"
     )
     print(
         f"{'':15} {'median ms':>9} {'min ms':>8} {'items/s':>8} {'client CPU ms':>14} "
