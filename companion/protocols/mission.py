@@ -212,7 +212,7 @@ class MissionUpload(_MissionMachine):
         self.items = list(items)
         if len(self.items) > 65535:
             raise ValueError(f"at most 65535 mission items, got {len(self.items)}")
-        self._packed = [self._pack_item(seq) for seq in range(len(self.items))]
+        self._packed = self._pack_items()
         """Every item as the MISSION_ITEM_INT :meth:`handle_payload` answers with, encoded
         once (the bytes of :meth:`_item`)."""
         self.requested: set[int] = set()
@@ -253,15 +253,17 @@ class MissionUpload(_MissionMachine):
             mission_type=self.mission_type,
         )
 
-    def _pack_item(self, seq: int) -> Packed:
-        it, addr = self.items[seq], self.addr
-        payload = _ITEM_INT_WIRE.pack(
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
-            addr.target_system, addr.target_component, it.frame, seq == 0, it.autocontinue,
-            self.mission_type,
-        ).rstrip(b"\x00")  # fmt: skip
-        # never empty (MAVLink 2 keeps one byte): target_system is at least 1
-        return Packed(_ITEM_INT.id, _ITEM_INT.crc_extra, payload)
+    def _pack_items(self) -> list[Packed]:
+        pack, new, ids = _ITEM_INT_WIRE.pack, tuple.__new__, (_ITEM_INT.id, _ITEM_INT.crc_extra)
+        ts, tc, mt = self.addr.target_system, self.addr.target_component, self.mission_type
+        # the payload is never empty (MAVLink 2 keeps one byte): target_system is at least 1
+        return [
+            new(Packed, (*ids, pack(
+                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
+                ts, tc, it.frame, seq == 0, it.autocontinue, mt,
+            ).rstrip(b"\x00")))
+            for seq, it in enumerate(self.items)
+        ]  # fmt: skip
 
     def start(self, now: float) -> list[Message]:
         self.deadline = now + self.timeout_s
