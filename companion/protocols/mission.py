@@ -178,7 +178,8 @@ class below and, byte for byte, in the tests)."""
 _REQUEST_WIRE = struct.Struct("<HBBB")
 """MISSION_REQUEST_INT's and MISSION_REQUEST's payload: seq, target_system, target_component,
 mission_type."""
-_REQUESTS = (mavlink.MAVLink_mission_request_int_message, mavlink.MAVLink_mission_request_message)
+_REQUEST_INT = mavlink.MAVLink_mission_request_int_message
+_REQUESTS = (_REQUEST_INT, mavlink.MAVLink_mission_request_message)
 if _ITEM_INT.unpacker.format != _ITEM_INT_WIRE.format or _ITEM_INT.ordered_fieldnames != [
     "param1", "param2", "param3", "param4", "x", "y", "z", "seq", "command", "target_system",
     "target_component", "frame", "current", "autocontinue", "mission_type",
@@ -357,10 +358,15 @@ class MissionUpload(_MissionMachine):
 
 
 class MissionDownload(_MissionMachine):
-    """Downloads the vehicle's mission; the outcome is the list of :class:`MissionItem`."""
+    """Downloads the vehicle's mission; the outcome is the list of :class:`MissionItem`.
+
+    MISSION_ITEM_INT also takes the fast path of :meth:`handle_payload` (read without a
+    pymavlink message; the next request goes out as a :class:`~companion.framing.Packed`
+    MISSION_REQUEST_INT)."""
 
     operation = "download"
     message_types = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"})
+    frame_ids = frozenset({_ITEM_INT.id})
 
     def __init__(
         self,
@@ -394,13 +400,62 @@ class MissionDownload(_MissionMachine):
         self.deadline = now + self.timeout_s
         return [self._request_list()]
 
-    def _next(self, now: float) -> list[Message]:
+    def _next(self, now: float, packed: bool = False) -> list[Message | Packed]:
+        """The ack when every item is in, else the request for the next one (``packed``: as
+        bytes)."""
         assert self.count is not None
-        if len(self.items) == self.count:
+        seq = len(self.items)
+        if seq == self.count:
             self._finish(list(self.items))
             return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
         self.deadline = now + self.item_timeout_s
-        return [self._request(len(self.items))]
+        if not packed:
+            return [self._request(seq)]
+        addr = self.addr
+        payload = _REQUEST_WIRE.pack(seq, addr.target_system, addr.target_component,
+                                     self.mission_type).rstrip(b"\x00")  # fmt: skip
+        return [Packed(_REQUEST_INT.id, _REQUEST_INT.crc_extra, payload)]  # never empty
+
+    def _expected(self, seq: int) -> bool:
+        """An item numbered ``seq`` arrived: True when it is the one requested."""
+        if self.count is None:
+            return False
+        if seq != len(self.items):
+            self.dropped_items += 1  # the expected item is re-requested when its timeout expires
+            return False
+        return True
+
+    def _append(self, item: MissionItem, current: int) -> None:
+        if current:
+            self.current_seq = len(self.items)
+        self.items.append(item)
+        self.retries_done = 0
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        """A MISSION_ITEM_INT as its payload (see :meth:`handle`)."""
+        p1, p2, p3, p4, x, y, z, seq, command, ts, tc, frame, current, autocontinue, mtype = (
+            _ITEM_INT_WIRE.unpack(payload)
+        )
+        addr = self.addr
+        if (
+            self.done
+            or src_system != addr.target_system
+            or ts not in (0, addr.own_system)
+            or tc not in (0, addr.own_component)
+            or mtype != self.mission_type
+        ):
+            return None  # not ours: handle() ignores it
+        if not self._expected(seq):
+            return []
+        # as MissionItem.from_message builds it from a MISSION_ITEM_INT
+        item = MissionItem(
+            command=command, frame=LEGACY_TO_INT_FRAME.get(frame, frame), param1=p1,
+            param2=p2, param3=p3, param4=p4, x=x, y=y, z=z, autocontinue=bool(autocontinue),
+        )  # fmt: skip
+        self._append(item, current)
+        return self._next(now, packed=True)
 
     def handle(self, msg: Message, now: float) -> list[Message]:
         if self.done or not self._ours(msg):
@@ -416,15 +471,9 @@ class MissionDownload(_MissionMachine):
             self.count = msg.count
             self.retries_done = 0
             return self._next(now)
-        if self.count is None:
+        if not self._expected(msg.seq):
             return []
-        if msg.seq != len(self.items):
-            self.dropped_items += 1
-            return []  # the expected item is re-requested when its timeout expires
-        self.items.append(MissionItem.from_message(msg))
-        if msg.current:
-            self.current_seq = msg.seq
-        self.retries_done = 0
+        self._append(MissionItem.from_message(msg), msg.current)
         return self._next(now)
 
     def poll(self, now: float) -> list[Message]:
@@ -474,7 +523,7 @@ class VerifiedUpload(Machine[int]):
     """
 
     message_types = MissionUpload.message_types | MissionDownload.message_types
-    frame_ids = MissionUpload.frame_ids
+    frame_ids = MissionUpload.frame_ids | MissionDownload.frame_ids
 
     def __init__(
         self,
@@ -524,11 +573,12 @@ class VerifiedUpload(Machine[int]):
     def handle_payload(
         self, msgid: int, src_system: int, payload: bytes, now: float
     ) -> list[Message | Packed] | None:
-        if self.done or self.download is not None:
+        cur = self._current()
+        if self.done or msgid not in cur.frame_ids:
             return None
-        out = self.upload.handle_payload(msgid, src_system, payload, now)
-        if out is None or not self.upload.done:
-            self.deadline = self.upload.deadline
+        out = cur.handle_payload(msgid, src_system, payload, now)
+        if out is None or not cur.done:
+            self.deadline = cur.deadline
             return out
         return out + self._settle(now)  # type: ignore[operator]
 

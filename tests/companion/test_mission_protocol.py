@@ -218,8 +218,10 @@ def test_requests_as_raw_payloads_drive_the_upload_as_decoded_ones_do(verified):
     ]  # fmt: skip
     kind = VerifiedUpload if verified else MissionUpload
     by_msg, by_payload = kind(mission, ADDR), kind(mission, ADDR)
-    assert by_payload.frame_ids == {mav2.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
-                                    mav2.MAVLINK_MSG_ID_MISSION_REQUEST}  # fmt: skip
+    requests = {mav2.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mav2.MAVLINK_MSG_ID_MISSION_REQUEST}
+    assert by_payload.frame_ids == (
+        requests | {mav2.MAVLINK_MSG_ID_MISSION_ITEM_INT} if verified else requests
+    )
     assert _wire_bytes(by_msg.start(0.0)) == _wire_bytes(by_payload.start(0.0))
     declined = 0
     for step in range(200):
@@ -257,8 +259,9 @@ def test_requests_as_raw_payloads_drive_the_upload_as_decoded_ones_do(verified):
     assert by_payload.handle_payload(51, 1, late, 3.0) is None  # a finished machine declines
 
 
-def test_verified_upload_leaves_its_checking_download_to_decoded_messages():
-    up = VerifiedUpload(items(2), ADDR)
+def test_verified_upload_checks_by_download_on_the_raw_path_too():
+    mission = items(2)
+    up = VerifiedUpload(mission, ADDR)
     up.start(0.0)
     for seq in range(2):
         (item,) = up.handle_payload(51, 1, payload_of(request_int(seq)), 0.0)
@@ -266,7 +269,69 @@ def test_verified_upload_leaves_its_checking_download_to_decoded_messages():
     up.poll(1.6)  # the final ack is lost: the last item goes again
     (out,) = up.handle(mission_ack(mav2.MAV_MISSION_ERROR), 1.7)
     assert out.get_type() == "MISSION_REQUEST_LIST" and up.download is not None
-    assert up.handle_payload(51, 1, payload_of(request_int(0)), 1.8) is None
+    assert up.handle_payload(51, 1, payload_of(request_int(0)), 1.8) is None  # upload over
+    (req,) = up.handle(count_msg(2), 1.8)
+    assert req.seq == 0
+    (req,) = up.handle_payload(73, 1, payload_of(item_msg(mission[0], 0, current=True)), 1.9)
+    assert req.message().get_type() == "MISSION_REQUEST_INT" and req.message().seq == 1
+    (ack,) = up.handle_payload(73, 1, payload_of(item_msg(mission[1], 1)), 2.0)
+    assert ack.get_type() == "MISSION_ACK"
+    assert up.outcome() == 2 and up.verified_by_download
+
+
+def test_items_as_raw_payloads_drive_the_download_as_decoded_ones_do():
+    """``MissionDownload.handle_payload`` (MISSION_ITEM_INT) against ``handle``: same bytes
+    out, same items, same state, for items before the count, duplicates, out of order, from
+    another system, for another mission type or addressed elsewhere, legacy MISSION_ITEMs
+    (decoded on both sides), and item fields of every kind."""
+    rng = np.random.default_rng(8)
+    mission = [
+        *items(5),
+        MissionItem(mav2.MAV_CMD_DO_CHANGE_SPEED, mav2.MAV_FRAME_MISSION, 1, 2.5, -1, 0,
+                    0, 0, 0, autocontinue=False),
+        MissionItem(mav2.MAV_CMD_NAV_LAND, mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT, math.inf, -0.0,
+                    3.4e38, math.nan, -900_000_000, 1_800_000_000, -12.5),
+    ]  # fmt: skip
+    by_msg, by_payload = MissionDownload(ADDR), MissionDownload(ADDR)
+    assert _wire_bytes(by_msg.start(0.0)) == _wire_bytes(by_payload.start(0.0))
+    declined = 0
+    for step in range(300):
+        now = 0.01 * step
+        if step == 5:
+            msg = count_msg(len(mission))
+        else:
+            seq = min(len(by_msg.items) + int(rng.integers(-1, 2)), len(mission) - 1)
+            seq = max(seq, 0)
+            target = OWN if rng.random() < 0.8 else (int(rng.choice([0, 77])), 0)
+            wire = mission[seq].to_message(seq, target_system=target[0],
+                                           target_component=target[1], current=seq == 2,
+                                           mission_type=0 if rng.random() < 0.8 else 1)  # fmt: skip
+            if rng.random() < 0.15:  # legacy float item: always decoded
+                wire = mav2.MAVLink_mission_item_message(
+                    *target, seq, mission[seq].frame, mission[seq].command, 0, 1,
+                    *mission[seq].params, mission[seq].lat_deg, mission[seq].lon_deg,
+                    mission[seq].z, 0,
+                )  # fmt: skip
+            msg = from_vehicle(wire, 1 if rng.random() < 0.85 else 9)
+        out_msg = by_msg.handle(msg, now) if by_msg.wants(msg) else []
+        out = None
+        if msg.get_msgId() in by_payload.frame_ids:
+            out = by_payload.handle_payload(msg.get_msgId(), msg.get_srcSystem(),
+                                            payload_of(msg), now)  # fmt: skip
+        if out is None:
+            declined += 1
+            out = by_payload.handle(msg, now) if by_payload.wants(msg) else []
+        assert _wire_bytes(out) == _wire_bytes(out_msg), step
+        assert by_payload.items == by_msg.items
+        assert (by_payload.deadline, by_payload.done, by_payload.dropped_items) == (
+            by_msg.deadline, by_msg.done, by_msg.dropped_items
+        )  # fmt: skip
+        assert by_payload.current_seq == by_msg.current_seq
+        if by_msg.done:
+            break
+    assert by_msg.done and by_payload.outcome() == by_msg.outcome()
+    assert len(by_payload.outcome()) == len(mission) and declined > 5
+    assert by_payload.dropped_items > 0
 
 
 def test_empty_upload_completes_on_ack():
