@@ -146,6 +146,18 @@ class _MissionMachine(Machine[object]):
             self.addr.addressed_to_us(msg) and getattr(msg, "mission_type", 0) == self.mission_type
         )
 
+    def _ours_raw(
+        self, src_system: int, target_system: int, target_component: int, mission_type: int
+    ) -> bool:
+        """:meth:`_ours` for a message read from its payload."""
+        addr = self.addr
+        return (
+            src_system == addr.target_system
+            and target_system in (0, addr.own_system)
+            and target_component in (0, addr.own_component)
+            and mission_type == self.mission_type
+        )
+
     def _ack(self, result: int) -> Message:
         return mavlink.MAVLink_mission_ack_message(
             self.addr.target_system, self.addr.target_component, result, self.mission_type
@@ -304,15 +316,9 @@ class MissionUpload(_MissionMachine):
     ) -> list[Message | Packed] | None:
         """A MISSION_REQUEST_INT or MISSION_REQUEST as its payload (see :meth:`handle`)."""
         seq, target_system, target_component, mission_type = _REQUEST_WIRE.unpack(payload)
-        addr = self.addr
-        if (
-            self.done
-            or src_system != addr.target_system
-            or target_system not in (0, addr.own_system)
-            or target_component not in (0, addr.own_component)
-            or mission_type != self.mission_type
-        ):
-            return None  # not ours: handle() ignores it
+        if self.done or not self._ours_raw(src_system, target_system, target_component,
+                                           mission_type):  # fmt: skip
+            return None  # handle() ignores it
         if not self._requested(seq, now):
             return []
         self._last_sent = seq
@@ -438,15 +444,8 @@ class MissionDownload(_MissionMachine):
         p1, p2, p3, p4, x, y, z, seq, command, ts, tc, frame, current, autocontinue, mtype = (
             _ITEM_INT_WIRE.unpack(payload)
         )
-        addr = self.addr
-        if (
-            self.done
-            or src_system != addr.target_system
-            or ts not in (0, addr.own_system)
-            or tc not in (0, addr.own_component)
-            or mtype != self.mission_type
-        ):
-            return None  # not ours: handle() ignores it
+        if self.done or not self._ours_raw(src_system, ts, tc, mtype):
+            return None  # handle() ignores it
         if not self._expected(seq):
             return []
         # as MissionItem.from_message builds it from a MISSION_ITEM_INT
