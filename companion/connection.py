@@ -34,11 +34,25 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
-from companion.framing import FramePacker, parse_frames
+from companion.framing import (
+    MARKER_V2,
+    OVERHEAD_V2,
+    FramePacker,
+    Packed,
+    checked_payload,
+    decode_frame,
+    parse_frames,
+)
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
 from companion.tlog import TlogWriter
-from companion.transports import Backoff, PeerKey, Transport, make_transport
+from companion.transports import (
+    MAX_ANSWER_WAITS_S,
+    Backoff,
+    PeerKey,
+    Transport,
+    make_transport,
+)
 from companion.urls import Endpoint, parse_url
 from companion.vehicle import Vehicle
 
@@ -65,6 +79,9 @@ class LinkStats:
     """Partial frames left at the end of a UDP datagram (dropped)."""
     parse_errors: int = 0
     """Exceptions from the codec (the peer's parser state is reset)."""
+    raw_fed: int = 0
+    """Frames a protocol machine took as raw payloads, undecoded (``Machine.frame_ids``: the
+    fast path of a transfer's round trips); counted in ``packets_in`` too."""
     packets_out: int = 0
     own_echoes: int = 0
     """Our own packets received back (e.g. through a broadcast loop), ignored."""
@@ -92,7 +109,10 @@ class _Subscription:
     sysid: int | None
 
     def matches(self, msg: Message, kind: str) -> bool:
-        if self.sysid is not None and msg.get_srcSystem() != self.sysid:
+        return self.wants(kind, msg.get_srcSystem())
+
+    def wants(self, kind: str, sysid: int) -> bool:
+        if self.sysid is not None and sysid != self.sysid:
             return False
         return self.types is None or kind in self.types
 
@@ -106,6 +126,11 @@ class MavlinkConnection:
     - ``backoff``: reconnect delays of TCP clients and serial ports; ``rng`` draws their jitter.
     - ``clock``: monotonic seconds (default ``time.monotonic``).
     - ``tlog_dir``: if set, every vehicle's traffic is logged to ``vehicle-<sysid>.tlog`` there.
+    - ``answer_wait_s``: while one protocol machine runs (a mission transfer), a UDP reader
+      that has just sent a reply waits this long (0.001 s; 0: not at all) for the vehicle's
+      next datagram before returning to the event loop, at most
+      :data:`~companion.transports.MAX_ANSWER_WAITS_S` (5 ms) per read: a transfer's round
+      trips then cost no turn of the event loop each, and the loop is held up 5 ms at worst.
     """
 
     def __init__(
@@ -121,6 +146,7 @@ class MavlinkConnection:
         rng: np.random.Generator | None = None,
         clock: Callable[[], float] = time.monotonic,
         tlog_dir: str | Path | None = None,
+        answer_wait_s: float = 0.001,
     ) -> None:
         url_list = [urls] if isinstance(urls, str) else list(urls)
         if not url_list:
@@ -136,6 +162,10 @@ class MavlinkConnection:
             raise ValueError(f"link_timeout_s must be positive, got {link_timeout_s}")
         if queue_size < 1:
             raise ValueError(f"queue_size must be at least 1, got {queue_size}")
+        if not 0 <= answer_wait_s <= MAX_ANSWER_WAITS_S:
+            raise ValueError(
+                f"answer_wait_s must be in [0, {MAX_ANSWER_WAITS_S:g}] s, got {answer_wait_s}"
+            )
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
@@ -152,6 +182,11 @@ class MavlinkConnection:
         self._parsers: dict[tuple[int, PeerKey], Any] = {}
         self._subs: list[_Subscription] = []
         self._drivers: list[_MachineDriver[Any]] = []
+        self.answer_wait_s = answer_wait_s
+        self._answer_wait_now = 0.0
+        self._fast: dict[int, _MachineDriver[Any]] = {}
+        """Drivers whose machine takes raw payloads, by ``sysid << 24 | msgid``: the only
+        driver running for that vehicle, for each id in its machine's ``frame_ids``."""
         self._event_streams: list[MessageStream[LinkEvent]] = []
         self._tlogs: dict[int, TlogWriter] = {}
         self._tasks: list[asyncio.Task] = []
@@ -217,6 +252,22 @@ class MavlinkConnection:
     # -- Sink interface (called by transports) -------------------------------------------------
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
+        fast = self._fast
+        if fast:
+            # The raw path of a transfer's round trips: ``data`` is exactly one unsigned
+            # MAVLink 2 frame (framing.single_frame, inlined) of a message id that the only
+            # machine running for its vehicle takes undecoded (Machine.frame_ids).
+            n = len(data)
+            if (
+                n >= OVERHEAD_V2
+                and data[0] == MARKER_V2
+                and not data[2]
+                and data[1] + OVERHEAD_V2 == n
+            ):
+                msgid = data[7] | data[8] << 8 | data[9] << 16
+                driver = fast.get(data[5] << 24 | msgid)
+                if driver is not None and driver.take_raw(transport, peer, data, msgid, datagram):
+                    return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -239,6 +290,12 @@ class MavlinkConnection:
             else:
                 self._dispatch(msg, kind, transport, peer)
 
+    def answer_wait_now(self) -> float:
+        """How long a UDP reader that just sent a reply waits for the next datagram before it
+        returns to the event loop (see :mod:`companion.transports`): ``answer_wait_s`` while
+        exactly one protocol machine runs on the connection, else 0."""
+        return self._answer_wait_now
+
     def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None:
         self._parsers.pop((id(transport), peer), None)
 
@@ -250,6 +307,16 @@ class MavlinkConnection:
         )
 
     # -- receive path --------------------------------------------------------------------------
+
+    def _to_streams(self, kind: str, sysid: int, frame: bytes) -> None:
+        """A decoded copy of ``frame`` (a message of type ``kind`` from ``sysid`` that took the
+        raw path) for every stream that wants it."""
+        wanting = [sub for sub in self._subs if sub.wants(kind, sysid)]
+        if wanting:
+            msg = decode_frame(bytearray(frame))
+            if msg is not None:
+                for sub in wanting:
+                    sub.stream.put(msg)
 
     def _dispatch(self, msg: Message, kind: str, transport: Transport, peer: PeerKey) -> None:
         sysid = msg.get_srcSystem()
@@ -336,14 +403,14 @@ class MavlinkConnection:
 
     # -- send path -----------------------------------------------------------------------------
 
-    def pack(self, msg: Message) -> bytes:
+    def pack(self, msg: Message | Packed) -> bytes:
         """``msg`` as a MAVLink 2 packet from our ids (advances our sequence number)."""
         return self._packer.pack(msg)
 
-    def send(self, msg: Message, vehicle: Vehicle | int | None = None) -> None:
+    def send(self, msg: Message | Packed, vehicle: Vehicle | int | None = None) -> None:
         """Send ``msg`` to ``vehicle`` (a :class:`Vehicle` or sysid) over the link it was heard
         on, or to every peer of every link when ``vehicle`` is None or not routable yet."""
-        data = self.pack(msg)
+        data = self._packer.pack(msg)
         self.stats.packets_out += 1
         target = self.vehicles.get(vehicle) if isinstance(vehicle, int) else vehicle
         if target is not None and target.route is not None:
@@ -358,7 +425,9 @@ class MavlinkConnection:
         for writer in self._tlogs.values():
             writer.write(data)
 
-    def send_all(self, msgs: Iterable[Message], vehicle: Vehicle | int | None = None) -> None:
+    def send_all(
+        self, msgs: Iterable[Message | Packed], vehicle: Vehicle | int | None = None
+    ) -> None:
         for msg in msgs:
             self.send(msg, vehicle)
 
@@ -491,10 +560,28 @@ class MavlinkConnection:
         deadlines, when it is done, or when the connection closes."""
         driver = _MachineDriver(self, machine, vehicle)
         self._drivers.append(driver)
+        self._drivers_changed()
         try:
             return await driver.drive()
         finally:
             self._drivers.remove(driver)
+            self._drivers_changed()
+
+    def _drivers_changed(self) -> None:
+        """Rebuild :attr:`_fast`: a vehicle's frames go the raw path only while one machine
+        runs for it (with two, each message is offered to both, decoded). Readers wait for
+        answers only while one machine runs on the whole connection (with several vehicles
+        in transfers at once, a wait on one link would hold up the others)."""
+        self._answer_wait_now = self.answer_wait_s if len(self._drivers) == 1 else 0.0
+        by_sysid: dict[int, list[_MachineDriver[Any]]] = {}
+        for driver in self._drivers:
+            by_sysid.setdefault(driver.sysid, []).append(driver)
+        self._fast = {
+            sysid << 24 | msgid: drivers[0]
+            for sysid, drivers in by_sysid.items()
+            if len(drivers) == 1
+            for msgid in drivers[0].machine.frame_ids
+        }
 
 
 class _MachineDriver(Generic[T]):
@@ -508,6 +595,11 @@ class _MachineDriver(Generic[T]):
         self._wake = asyncio.Event()
         self._sleeping_until = math.inf
         self._error: BaseException | None = None
+        self.specs: dict[int, tuple[bytes, int, str]] = {}
+        """Per id of ``machine.frame_ids``: its ``crc_extra`` byte, payload size, type name."""
+        for msgid in machine.frame_ids:
+            cls = mavlink.mavlink_map[msgid]
+            self.specs[msgid] = (bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
 
     def feed(self, msg: Message, now: float) -> None:
         """A message from the vehicle received at ``now`` (connection clock), in the receive
@@ -522,6 +614,61 @@ class _MachineDriver(Generic[T]):
             self.conn.send_all(out, self.vehicle)
         except Exception as exc:  # a broken machine must fail its run, not the receive path
             self._error = exc
+        self._woken()
+
+    def take_raw(
+        self, transport: Transport, peer: PeerKey, data: bytes, msgid: int, datagram: bool
+    ) -> bool:
+        """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` (in ``machine.frame_ids``)
+        from the vehicle, for the machine's :meth:`~Machine.handle_payload`, in the receive
+        callback. When the checksum is right and the machine takes it, its answer is sent back
+        where the frame came from and the frame is accounted for like any other (statistics,
+        route, tlog, a decoded copy for every stream that wants it; only ``Vehicle.latest``
+        does not get it). False: nothing was done, and the bytes take the normal path."""
+        conn = self.conn
+        if data[5] == conn.source_system and data[6] == conn.source_component:
+            return False  # our own echo
+        if not datagram:
+            codec = conn._parsers.get((id(transport), peer))
+            if codec is not None and codec.buf_len():
+                return False  # these bytes continue a partial frame
+        crc_extra, size, kind = self.specs[msgid]
+        payload = checked_payload(data, crc_extra, size)
+        machine = self.machine
+        if payload is None or machine.done or self._error is not None:
+            return False
+        now = conn.clock()
+        try:
+            out = machine.handle_payload(msgid, self.sysid, payload, now)
+            if out is None:
+                return False
+            if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                out += machine.poll(now)
+        except Exception as exc:  # a broken machine must fail its run, not the receive path
+            self._error = exc
+            out = []
+        self.vehicle.route = (transport, peer)
+        stats = conn.stats
+        stats.packets_in += 1
+        stats.raw_fed += 1
+        writer = conn._tlogs.get(self.sysid)
+        if writer is not None:
+            writer.write(data)
+        packer = conn._packer
+        for msg in out:  # conn.send, with the route known
+            frame = packer.frame(*msg) if type(msg) is Packed else packer.pack(msg)
+            stats.packets_out += 1
+            transport.send(frame, peer)
+            if writer is not None:
+                writer.write(frame)
+        if conn._subs:
+            conn._to_streams(kind, self.sysid, data)
+        self._woken()
+        return True
+
+    def _woken(self) -> None:
+        """Wake :meth:`drive` when the machine finished, failed or moved its deadline earlier."""
+        machine = self.machine
         deadline = machine.deadline
         if (
             machine.done

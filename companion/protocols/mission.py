@@ -36,10 +36,12 @@ Clear: ``MISSION_CLEAR_ALL`` resent every ``timeout_s`` until a ``MISSION_ACK``.
 from __future__ import annotations
 
 import enum
+import struct
 from collections.abc import Sequence
 from typing import Any
 
 from companion.dialect import Message, mavlink
+from companion.framing import Packed
 from companion.items import LEGACY_TO_INT_FRAME, MissionItem
 from companion.protocols.base import Addressing, Machine, ProtocolError
 
@@ -144,6 +146,18 @@ class _MissionMachine(Machine[object]):
             self.addr.addressed_to_us(msg) and getattr(msg, "mission_type", 0) == self.mission_type
         )
 
+    def _ours_raw(
+        self, src_system: int, target_system: int, target_component: int, mission_type: int
+    ) -> bool:
+        """:meth:`_ours` for a message read from its payload."""
+        addr = self.addr
+        return (
+            src_system == addr.target_system
+            and target_system in (0, addr.own_system)
+            and target_component in (0, addr.own_component)
+            and mission_type == self.mission_type
+        )
+
     def _ack(self, result: int) -> Message:
         return mavlink.MAVLink_mission_ack_message(
             self.addr.target_system, self.addr.target_component, result, self.mission_type
@@ -168,11 +182,33 @@ class _MissionMachine(Machine[object]):
         return True
 
 
+_ITEM_INT = mavlink.MAVLink_mission_item_int_message
+_ITEM_INT_WIRE = struct.Struct("<ffffiifHHBBBBBB")
+"""MISSION_ITEM_INT's payload: param1-4, x, y, z, seq, command, target_system,
+target_component, frame, current, autocontinue, mission_type (checked against pymavlink's
+class below and, byte for byte, in the tests)."""
+_REQUEST_WIRE = struct.Struct("<HBBB")
+"""MISSION_REQUEST_INT's and MISSION_REQUEST's payload: seq, target_system, target_component,
+mission_type."""
+_REQUEST_INT = mavlink.MAVLink_mission_request_int_message
+_REQUESTS = (_REQUEST_INT, mavlink.MAVLink_mission_request_message)
+if _ITEM_INT.unpacker.format != _ITEM_INT_WIRE.format or _ITEM_INT.ordered_fieldnames != [
+    "param1", "param2", "param3", "param4", "x", "y", "z", "seq", "command", "target_system",
+    "target_component", "frame", "current", "autocontinue", "mission_type",
+] or any(c.unpacker.format != _REQUEST_WIRE.format for c in _REQUESTS):  # fmt: skip
+    raise ImportError("pymavlink's mission message layout is not the one this module packs")
+
+
 class MissionUpload(_MissionMachine):
-    """Uploads ``items`` (item i gets ``seq`` i; the first is marked current)."""
+    """Uploads ``items`` (item i gets ``seq`` i; the first is marked current).
+
+    Requests also take the fast path of :meth:`handle_payload`: their payload is read without
+    a pymavlink message, and the item goes out as a :class:`~companion.framing.Packed`
+    MISSION_ITEM_INT (what :meth:`handle` answers, as bytes)."""
 
     operation = "upload"
     message_types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
+    frame_ids = frozenset(c.id for c in _REQUESTS)
 
     def __init__(
         self,
@@ -189,6 +225,9 @@ class MissionUpload(_MissionMachine):
         self.items = list(items)
         if len(self.items) > 65535:
             raise ValueError(f"at most 65535 mission items, got {len(self.items)}")
+        self._packed = self._pack_items()
+        """Every item as the MISSION_ITEM_INT :meth:`handle_payload` answers with, encoded
+        once (the bytes of :meth:`_item`)."""
         self.requested: set[int] = set()
         """Sequence numbers the vehicle has asked for so far."""
         self._last_sent: int | None = None
@@ -227,6 +266,18 @@ class MissionUpload(_MissionMachine):
             mission_type=self.mission_type,
         )
 
+    def _pack_items(self) -> list[Packed]:
+        pack, new, ids = _ITEM_INT_WIRE.pack, tuple.__new__, (_ITEM_INT.id, _ITEM_INT.crc_extra)
+        ts, tc, mt = self.addr.target_system, self.addr.target_component, self.mission_type
+        # the payload is never empty (MAVLink 2 keeps one byte): target_system is at least 1
+        return [
+            new(Packed, (*ids, pack(
+                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, seq, it.command,
+                ts, tc, it.frame, seq == 0, it.autocontinue, mt,
+            ).rstrip(b"\x00")))
+            for seq, it in enumerate(self.items)
+        ]  # fmt: skip
+
     def start(self, now: float) -> list[Message]:
         self.deadline = now + self.timeout_s
         self._stall_deadline = now + self.stall_timeout_s
@@ -258,19 +309,37 @@ class MissionUpload(_MissionMachine):
             # An ACCEPTED ack before all items were requested is a stale ack of an earlier
             # transaction (or a confused peer): ignore it; timeouts bound the wait.
             return []
-        seq = msg.seq
+        return [self._item(msg.seq)] if self._requested(msg.seq, now) else []
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        """A MISSION_REQUEST_INT or MISSION_REQUEST as its payload (see :meth:`handle`)."""
+        seq, target_system, target_component, mission_type = _REQUEST_WIRE.unpack(payload)
+        if self.done or not self._ours_raw(src_system, target_system, target_component,
+                                           mission_type):  # fmt: skip
+            return None  # handle() ignores it
+        if not self._requested(seq, now):
+            return []
+        self._last_sent = seq
+        return [self._packed[seq]]
+
+    def _requested(self, seq: int, now: float) -> bool:
+        """The vehicle asked for item ``seq``: True when it is to be sent, False when the
+        request failed the upload (an item beyond the mission)."""
         if not 0 <= seq < len(self.items):
-            return self._fail(
+            self._fail(
                 MissionTransferError(
                     "upload", f"vehicle requested item {seq} of a {len(self.items)}-item mission"
                 )
             )
+            return False
         if seq not in self.requested:
             self.requested.add(seq)
             self.retries_done = 0
             self._stall_deadline = now + self.stall_timeout_s
         self.deadline = min(now + self.timeout_s, self._stall_deadline)
-        return [self._item(seq)]
+        return True
 
     def poll(self, now: float) -> list[Message]:
         if self.done or self.deadline is None or now < self.deadline:
@@ -295,10 +364,15 @@ class MissionUpload(_MissionMachine):
 
 
 class MissionDownload(_MissionMachine):
-    """Downloads the vehicle's mission; the outcome is the list of :class:`MissionItem`."""
+    """Downloads the vehicle's mission; the outcome is the list of :class:`MissionItem`.
+
+    MISSION_ITEM_INT also takes the fast path of :meth:`handle_payload` (read without a
+    pymavlink message; the next request goes out as a :class:`~companion.framing.Packed`
+    MISSION_REQUEST_INT)."""
 
     operation = "download"
     message_types = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"})
+    frame_ids = frozenset({_ITEM_INT.id})
 
     def __init__(
         self,
@@ -332,13 +406,55 @@ class MissionDownload(_MissionMachine):
         self.deadline = now + self.timeout_s
         return [self._request_list()]
 
-    def _next(self, now: float) -> list[Message]:
+    def _next(self, now: float, packed: bool = False) -> list[Message | Packed]:
+        """The ack when every item is in, else the request for the next one (``packed``: as
+        bytes)."""
         assert self.count is not None
-        if len(self.items) == self.count:
+        seq = len(self.items)
+        if seq == self.count:
             self._finish(list(self.items))
             return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
         self.deadline = now + self.item_timeout_s
-        return [self._request(len(self.items))]
+        if not packed:
+            return [self._request(seq)]
+        addr = self.addr
+        payload = _REQUEST_WIRE.pack(seq, addr.target_system, addr.target_component,
+                                     self.mission_type).rstrip(b"\x00")  # fmt: skip
+        return [Packed(_REQUEST_INT.id, _REQUEST_INT.crc_extra, payload)]  # never empty
+
+    def _expected(self, seq: int) -> bool:
+        """An item numbered ``seq`` arrived: True when it is the one requested."""
+        if self.count is None:
+            return False
+        if seq != len(self.items):
+            self.dropped_items += 1  # the expected item is re-requested when its timeout expires
+            return False
+        return True
+
+    def _append(self, item: MissionItem, current: int) -> None:
+        if current:
+            self.current_seq = len(self.items)
+        self.items.append(item)
+        self.retries_done = 0
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        """A MISSION_ITEM_INT as its payload (see :meth:`handle`)."""
+        p1, p2, p3, p4, x, y, z, seq, command, ts, tc, frame, current, autocontinue, mtype = (
+            _ITEM_INT_WIRE.unpack(payload)
+        )
+        if self.done or not self._ours_raw(src_system, ts, tc, mtype):
+            return None  # handle() ignores it
+        if not self._expected(seq):
+            return []
+        # as MissionItem.from_message builds it from a MISSION_ITEM_INT
+        item = MissionItem(
+            command=command, frame=LEGACY_TO_INT_FRAME.get(frame, frame), param1=p1,
+            param2=p2, param3=p3, param4=p4, x=x, y=y, z=z, autocontinue=bool(autocontinue),
+        )  # fmt: skip
+        self._append(item, current)
+        return self._next(now, packed=True)
 
     def handle(self, msg: Message, now: float) -> list[Message]:
         if self.done or not self._ours(msg):
@@ -354,15 +470,9 @@ class MissionDownload(_MissionMachine):
             self.count = msg.count
             self.retries_done = 0
             return self._next(now)
-        if self.count is None:
+        if not self._expected(msg.seq):
             return []
-        if msg.seq != len(self.items):
-            self.dropped_items += 1
-            return []  # the expected item is re-requested when its timeout expires
-        self.items.append(MissionItem.from_message(msg))
-        if msg.current:
-            self.current_seq = msg.seq
-        self.retries_done = 0
+        self._append(MissionItem.from_message(msg), msg.current)
         return self._next(now)
 
     def poll(self, now: float) -> list[Message]:
@@ -412,6 +522,7 @@ class VerifiedUpload(Machine[int]):
     """
 
     message_types = MissionUpload.message_types | MissionDownload.message_types
+    frame_ids = MissionUpload.frame_ids | MissionDownload.frame_ids
 
     def __init__(
         self,
@@ -457,6 +568,18 @@ class VerifiedUpload(Machine[int]):
         if self.done or not cur.wants(msg):
             return []
         return cur.handle(msg, now) + self._settle(now)
+
+    def handle_payload(
+        self, msgid: int, src_system: int, payload: bytes, now: float
+    ) -> list[Message | Packed] | None:
+        cur = self._current()
+        if self.done or msgid not in cur.frame_ids:
+            return None
+        out = cur.handle_payload(msgid, src_system, payload, now)
+        if out is None or not cur.done:
+            self.deadline = cur.deadline
+            return out
+        return out + self._settle(now)  # type: ignore[operator]
 
     def poll(self, now: float) -> list[Message]:
         if self.done:

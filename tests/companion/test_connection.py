@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.connection import MavlinkConnection, NoVehicleError
 from companion.items import MissionItem
+from companion.protocols.base import WaitFor
 from companion.protocols.command import Command, CommandSender
 from companion.protocols.mission import (
     MavMissionResult,
@@ -394,9 +395,140 @@ def test_datagrams_queued_behind_an_answered_request_are_all_delivered():
     run(main())
 
 
+def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_path):
+    """A mission upload's requests reach the machine undecoded (``LinkStats.raw_fed``) when
+    a datagram is exactly one well-formed request; a corrupt one is a bad packet and not
+    answered, one for another mission type is ignored, one sharing its datagram with another
+    frame is answered through the normal path; streams and the tlog still see every valid
+    request, and the items sent are the bytes pymavlink would pack."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [
+        MissionItem(16, rel, 0, 0, 0, float("nan"), 473977420, 85455940 + k, 10.0 + k)
+        for k in range(3)
+    ]
+    codec = mav2.MAVLink(None, 1, 1)
+
+    def frame(msg) -> bytes:
+        data = bytes(msg.pack(codec))
+        codec.seq = (codec.seq + 1) % 256
+        return data
+
+    def request(seq: int, mission_type: int = 0, cls=mav2.MAVLink_mission_request_int_message):
+        return frame(cls(245, 191, seq, mission_type))
+
+    async def main(tlog_dir: Path):
+        async with MavlinkConnection(LOCAL, tlog_dir=tlog_dir) as conn:
+            loop = asyncio.get_running_loop()
+            port = conn.local_address()[1]
+            vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            vehicle.bind(("127.0.0.1", 0))
+            vehicle.setblocking(False)
+            parser = mav2.MAVLink(None)
+
+            async def answer(*datagrams: bytes, expect: bool = True):
+                for data in datagrams:
+                    vehicle.sendto(data, ("127.0.0.1", port))
+                try:
+                    async with asyncio.timeout(1.0 if expect else 0.2):
+                        while True:
+                            for m in parser.parse_buffer(await loop.sock_recv(vehicle, 2048)) or []:
+                                if m.get_type() in ("MISSION_COUNT", "MISSION_ITEM_INT"):
+                                    return m
+                except TimeoutError:
+                    return None
+
+            with vehicle:
+                vehicle.sendto(
+                    frame(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)), ("127.0.0.1", port)
+                )
+                v = await conn.wait_vehicle(1, timeout_s=5)
+                stream = conn.messages(["MISSION_REQUEST_INT", "MISSION_REQUEST"], sysid=1)
+                upload = asyncio.ensure_future(
+                    conn.run(MissionUpload(mission, conn.addressing(v)), v)
+                )
+                assert (await answer()).get_type() == "MISSION_COUNT"
+                corrupt = bytearray(request(0))
+                corrupt[-1] ^= 0x5A
+                assert await answer(bytes(corrupt), expect=False) is None
+                assert conn.stats.bad_packets == 1
+                assert await answer(request(0, mission_type=2), expect=False) is None
+                items = [await answer(request(0))]
+                legacy = mav2.MAVLink_mission_request_message
+                items.append(await answer(request(1, cls=legacy)))
+                both = request(2) + frame(mav2.MAVLink_system_time_message(0, 5))
+                items.append(await answer(both))
+                assert [m.seq for m in items] == [0, 1, 2]
+                assert [MissionItem.from_message(m) for m in items] == mission
+                assert [m.current for m in items] == [1, 0, 0]
+                reference = mav2.MAVLink(None, 245, 191)
+                for m in items:  # byte for byte what pymavlink packs (but for the sequence)
+                    reference.seq = m.get_seq()
+                    ref = mission[m.seq].to_message(m.seq, target_system=1, target_component=1,
+                                                    current=m.seq == 0)  # fmt: skip
+                    assert bytes(m.get_msgbuf()) == bytes(ref.pack(reference))
+                vehicle.sendto(
+                    frame(mav2.MAVLink_mission_ack_message(245, 191, 0, 0)), ("127.0.0.1", port)
+                )
+                assert await asyncio.wait_for(upload, 2.0) == 3
+                assert conn.stats.raw_fed == 2  # items 0 and 1
+                got = []
+                while (m := stream.get_nowait()) is not None:
+                    got.append((m.get_type(), m.seq, m.mission_type))
+                assert got == [
+                    ("MISSION_REQUEST_INT", 0, 2),
+                    ("MISSION_REQUEST_INT", 0, 0),
+                    ("MISSION_REQUEST", 1, 0),
+                    ("MISSION_REQUEST_INT", 2, 0),
+                ]
+                assert v.latest["SYSTEM_TIME"].time_boot_ms == 5
+
+    run(main(tmp_path))
+    reader = mav2.MAVLink(None)
+    reader.robust_parsing = True  # the tlog's timestamps between the frames are skipped
+    logged = reader.parse_buffer((tmp_path / "vehicle-1.tlog").read_bytes()) or []
+    requests = [m.seq for m in logged if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST")]
+    assert requests == [0, 0, 1, 2]  # what the vehicle sent that was well formed
+
+
+@pytest.mark.parametrize("wait_s", [0.001, 0.0])
+def test_udp_reader_waits_for_answers_only_while_one_machine_runs(wait_s):
+    """With ``answer_wait_s`` the UDP reader waits for the vehicle's next request after each
+    item (no event-loop turn per round trip), but only while the upload is the only machine
+    on the connection: with a second one running (or ``answer_wait_s=0``) it never waits, and
+    with two machines for the vehicle its requests are decoded (no raw path)."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [MissionItem(16, rel, 0, 0, 0, 0.0, 473977420, 85455940 + k, 9.0) for k in range(30)]
+
+    async def main():
+        async with MavlinkConnection(LOCAL, answer_wait_s=wait_s) as conn:
+            with VehiclePeer(conn.local_address()[1]):
+                v = await conn.wait_vehicle(timeout_s=5)
+                addr = conn.addressing(v)
+                stats = conn.transports[0].stats
+                assert await conn.run(MissionUpload(mission, addr), v) == 30
+                alone = (stats.answer_waits, stats.answers_in_wait, conn.stats.raw_fed)
+                never = WaitFor(["SYSTEM_TIME"], lambda m: False, timeout_s=30, what="nothing")
+                other = asyncio.ensure_future(conn.run(never, v))
+                await asyncio.sleep(0)
+                assert await conn.run(MissionUpload(mission, addr), v) == 30
+                other.cancel()
+                together = (stats.answer_waits, stats.answers_in_wait, conn.stats.raw_fed)
+                return alone, together
+
+    alone, together = run(main())
+    if wait_s:
+        assert alone[0] >= alone[1] > 0  # waited, and answers came within the wait
+    else:
+        assert alone[:2] == (0, 0)
+    assert alone[2] == 30  # every request took the raw path
+    assert together == alone  # no waits, no raw path while two machines ran
+
+
 def test_bad_urls_and_busy_ports_fail_clearly():
     with pytest.raises(LinkUrlError, match="unknown scheme 'ftp'"):
         MavlinkConnection("ftp://x:1")
+    with pytest.raises(ValueError, match="answer_wait_s must be in"):
+        MavlinkConnection(LOCAL, answer_wait_s=0.5)
     with pytest.raises(ValueError, match="link_timeout_s"):
         MavlinkConnection(LOCAL, link_timeout_s=0)
 
