@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.connection import MavlinkConnection, NoVehicleError
@@ -483,10 +484,14 @@ def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_p
                 assert v.latest["SYSTEM_TIME"].time_boot_ms == 5
 
     run(main(tmp_path))
-    reader = mav2.MAVLink(None)
-    reader.robust_parsing = True  # the tlog's timestamps between the frames are skipped
-    logged = reader.parse_buffer((tmp_path / "vehicle-1.tlog").read_bytes()) or []
-    requests = [m.seq for m in logged if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST")]
+    # pymavlink's tlog reader takes the 8-byte timestamp before each frame as such (a
+    # robust parse of the raw bytes can lose a frame to a timestamp byte that looks like a
+    # frame start).
+    log = mavutil.mavlink_connection(str(tmp_path / "vehicle-1.tlog"))
+    requests = []
+    while (m := log.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST"])) is not None:
+        requests.append(m.seq)
+    log.close()
     assert requests == [0, 0, 1, 2]  # what the vehicle sent that was well formed
 
 
