@@ -444,9 +444,15 @@ def _world_arrays(
 
 
 def _obstacle_conflicts(
-    p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
+    p: np.ndarray,
+    velocities: np.ndarray,
+    positions: np.ndarray,
+    obstacle_velocities: np.ndarray,
+    radii: np.ndarray,
+    params: BinnParams,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step gaps and reference severities of the straight flights ``p + velocities[n] t``.
+    """Step gaps and reference severities of the straight flights ``p + velocities[n] t``
+    against the obstacles (``positions``, ``obstacle_velocities``, ``radii``, K of each).
 
     ``gap`` (n,): the smallest distance from the step (window [0, T]) to any obstacle's reach
     (radius + margin), negative when the step is occupied. ``severity`` (n,) in [0, 1]: how badly
@@ -458,9 +464,9 @@ def _obstacle_conflicts(
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
-    reach = obstacles.radii + params.safety_margin
-    rel0 = p - obstacles.positions  # (K, 3)
-    ov = obstacles.velocities
+    reach = radii + params.safety_margin
+    rel0 = p - positions  # (K, 3)
+    ov = obstacle_velocities
     # rel_v = v_n - v_k, so |rel_v|^2 and rel_v . rel0 come from two small matrix products.
     vv = (velocities * velocities).sum(-1)[:, None]  # (N, 1)
     a = np.maximum(vv - 2.0 * (velocities @ ov.T) + (ov * ov).sum(-1), 1e-12)  # (N, K)
@@ -478,7 +484,7 @@ def _obstacle_conflicts(
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
     severity = (depth * _time_factor(t_in, params)).max(axis=1)
     t_esc = np.minimum(np.maximum(t_cpa, 0.0), 2.0 * period)
-    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - obstacles.radii
+    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - radii
     return gap, severity, escape.min(axis=1)
 
 
@@ -531,13 +537,60 @@ def binn_step(
     step (its end point) and for the reference neuron (its continuation, checked every period).
     Obstacles are all treated as seen (filter by range with :func:`visible` first).
     """
+    static = _world_arrays(world, terrain, min_clearance, threats, space)
+    chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap = _step(
+        state, obstacles, params, np.asarray(target, dtype=float), path_points, static
+    )
+    return BinnStep(
+        next_position=cand[chosen],
+        velocity=dirs[chosen] * state.speed,
+        chosen=chosen,
+        candidates=cand,
+        directions=dirs,
+        activities=activities,
+        inputs=inputs,
+        reference_inputs=reference,
+        occupied=occupied,
+        blocked=blocked,
+        gaps=gap,
+    )
+
+
+def binn_next_position(
+    state: UavState,
+    obstacles: Obstacles,
+    params: BinnParams,
+    *,
+    target: np.ndarray,
+    path_points: np.ndarray | None,
+    world: StaticWorld | None,
+) -> np.ndarray:
+    """``binn_step(...).next_position`` without the diagnostics, for callers that only need
+    the step (the flight simulation). Duck-typed and not validated: ``state`` needs
+    ``position`` and ``velocity`` (3,) float arrays and ``speed``, ``obstacles`` the
+    ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
+    a (3,) float array. Same result as :func:`binn_step`, bit for bit."""
+    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world)
+    return cand[chosen]
+
+
+def _step(
+    state: UavState,
+    obstacles: Obstacles,
+    params: BinnParams,
+    tgt: np.ndarray,
+    path_points: np.ndarray | None,
+    static: StaticWorld | None,
+) -> tuple[
+    int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray
+]:
+    """The update of :func:`binn_step`: ``(chosen, candidates, directions, activities, inputs,
+    reference_inputs, occupied, blocked, gaps)``."""
     p = state.position
     speed = state.speed
     step = speed * params.period_s
-    tgt = np.asarray(target, dtype=float)
     frame = grid_frame(state.velocity, tgt - p)
     dirs = _UNIT_DIRECTIONS @ frame
-    static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
         # Row 0: the candidates (one step, at T); then the straight continuation from 2T on.
         times = _static_times(params.period_s, params.static_horizon_s)
@@ -550,8 +603,10 @@ def binn_step(
     gap = np.full(CANDIDATE_COUNT, np.inf)
     severity = np.zeros(CANDIDATE_COUNT)
     escape = gap
-    if len(obstacles):
-        gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
+    if len(obstacles.radii):
+        gap, severity, escape = _obstacle_conflicts(
+            p, dirs * speed, obstacles.positions, obstacles.velocities, obstacles.radii, params
+        )
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if static is not None:
@@ -602,19 +657,7 @@ def binn_step(
         chosen = int(np.argmax(hard))
     else:
         chosen = int(np.argmax(activities))
-    return BinnStep(
-        next_position=cand[chosen],
-        velocity=dirs[chosen] * speed,
-        chosen=chosen,
-        candidates=cand,
-        directions=dirs,
-        activities=activities,
-        inputs=inputs,
-        reference_inputs=reference,
-        occupied=occupied,
-        blocked=blocked,
-        gaps=gap,
-    )
+    return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
 
 
 # ---------------------------------------------------------------------------------------------

@@ -19,7 +19,8 @@ inputs. Units: scenario units, seconds from t = 0 (the scenario clock the obstac
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from bisect import bisect_left, bisect_right
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from typing import Any
@@ -28,15 +29,12 @@ import numpy as np
 
 from mission.binn import (
     BinnParams,
-    Obstacles,
     StaticWorld,
-    UavState,
-    binn_step,
-    threat_mask,
-    visible,
+    binn_next_position,
+    closest_approach,
 )
 from mission.obstacles import obstacle_states
-from mission.polyline import Polyline
+from mission.polyline import Polyline, closest_on_stretch
 from mission.potential import PotentialParams, potential_step
 from mission.scenario import ObstacleSpec, Scenario, Space
 
@@ -154,9 +152,9 @@ LocalPlanner = Callable[..., np.ndarray]
 
 def _binn_planner(params: BinnParams) -> LocalPlanner:
     def plan(state, obstacles, *, target, path_points, world):
-        return binn_step(
+        return binn_next_position(
             state, obstacles, params, target=target, path_points=path_points, world=world
-        ).next_position
+        )
 
     return plan
 
@@ -181,6 +179,54 @@ class _Mode(Enum):
     DONE = 3
 
 
+Point = tuple[float, float, float]
+
+
+class _Route:
+    """A global path's arc-length queries for single arc lengths, in plain floats.
+
+    The same values as :meth:`Polyline.at` and :meth:`Polyline.between`, bit for bit: the
+    segment is found by bisection and interpolated with ``numpy.interp``'s formula
+    (``slope * (s - s_j) + p_j``, exact at the vertices), without a numpy call per query."""
+
+    def __init__(self, line: Polyline) -> None:
+        self.points = line.points
+        self.length = line.length
+        self._arc: list[float] = line.arc.tolist()
+        self._pts: list[Point] = [tuple(p) for p in line.points.tolist()]
+
+    def at(self, s: float) -> Point:
+        """Position at arc length ``s`` (clipped to the path)."""
+        s = min(max(s, 0.0), self.length)
+        arc = self._arc
+        j = bisect_right(arc, s) - 1
+        if j >= len(arc) - 1:
+            return self._pts[-1]
+        s0 = arc[j]
+        if s0 == s:
+            return self._pts[j]
+        ds = arc[j + 1] - s0
+        off = s - s0
+        (ax, ay, az), (bx, by, bz) = self._pts[j], self._pts[j + 1]
+        return (bx - ax) / ds * off + ax, (by - ay) / ds * off + ay, (bz - az) / ds * off + az
+
+    def between(self, s0: float, s1: float) -> tuple[list[float], list[Point]]:
+        """Arc lengths and points of the stretch [s0, s1]: its ends plus the vertices inside."""
+        s0 = min(max(s0, 0.0), self.length)
+        s1 = min(max(s1, s0), self.length)
+        i0 = bisect_right(self._arc, s0)
+        i1 = bisect_left(self._arc, s1)
+        return (
+            [s0, *self._arc[i0:i1], s1],
+            [self.at(s0), *self._pts[i0:i1], self.at(s1)],
+        )
+
+    def project(self, point: np.ndarray, s_from: float, s_to: float) -> tuple[float, float]:
+        """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``."""
+        arcs, pts = self.between(s_from, s_to)
+        return closest_on_stretch(np.array(arcs), np.array(pts), point)
+
+
 class _Uav:
     """Mutable flight state of one UAV inside :func:`simulate`."""
 
@@ -188,13 +234,13 @@ class _Uav:
         self.id = path.uav_id
         self.period = period
         self.off_path = False
-        self.line = Polyline.through(path.points)
+        self.route = _Route(Polyline.through(path.points))
         self.departure = float(path.departure_s)
         self.mode = _Mode.WAITING
         self.s = 0.0
-        self.position = self.line.start.copy()
+        self.position = self.route.points[0].copy()
         self.velocity = np.zeros(3)
-        self.track: list[np.ndarray] = []
+        self.track: list[list[float]] = []
         self.episodes: list[Episode] = []
         self.episode_start = 0.0
         self.episode_steps = 0
@@ -203,40 +249,43 @@ class _Uav:
         self.reached = False
 
     def airborne(self) -> bool:
-        return self.mode in (_Mode.FOLLOW, _Mode.LOCAL)
+        return self.mode is _Mode.FOLLOW or self.mode is _Mode.LOCAL
 
-    def future(self, speed: float, horizon_s: float) -> np.ndarray:
+    def future(self, speed: float, horizon_s: float) -> list[list[float]]:
         """Planned track ahead from the current position: rows [t, x, y, z], t from now.
 
         Mirrors :meth:`follow`: back from an episode, the first period flies straight onto the
         path one step ahead, then the path's vertices."""
-        s0 = self.s + (speed * self.period if self.off_path else 0.0)
-        arcs, pts = self.line.between(s0, self.s + speed * horizon_s)
-        times = (arcs - self.s) / speed
-        rows = np.column_stack([times, pts])
+        s = self.s
+        s0 = s + (speed * self.period if self.off_path else 0.0)
+        arcs, pts = self.route.between(s0, s + speed * horizon_s)
+        rows = [[(a - s) / speed, *p] for a, p in zip(arcs, pts, strict=True)]
         if self.off_path:
-            rows = np.vstack([[0.0, *self.position], rows])
+            rows.insert(0, [0.0, *self.position.tolist()])
         else:
-            rows[0, 1:] = self.position
+            rows[0][1:] = self.position.tolist()
         return rows
 
     def follow(self, t0: float, t1: float, speed: float) -> None:
         """Fly the global path from time ``t0`` to ``t1`` (or until the goal)."""
-        s_new = self.s + speed * (t1 - t0)
+        s = self.s
+        s_new = s + speed * (t1 - t0)
         if self.off_path:
-            arcs = np.array([self.s, min(s_new, self.line.length)])
-            pts = np.vstack([self.position, self.line.at(arcs[1])])
+            end_s = min(s_new, self.route.length)
+            arcs = [s, end_s]
+            pts = [tuple(self.position.tolist()), self.route.at(end_s)]
             self.off_path = False
         else:
-            arcs, pts = self.line.between(self.s, s_new)
-        times = t0 + (arcs - self.s) / speed
+            arcs, pts = self.route.between(s, s_new)
+        times = [t0 + (a - s) / speed for a in arcs]
         for t, p in zip(times[1:], pts[1:], strict=True):
-            self.track.append(np.array([t, *p]))
-        end_t = float(times[-1])
-        self.velocity = (pts[-1] - self.position) / max(end_t - t0, 1e-12)
-        self.position = pts[-1].copy()
+            self.track.append([t, *p])
+        span = max(times[-1] - t0, 1e-12)
+        end = np.array(pts[-1])
+        self.velocity = (end - self.position) / span
+        self.position = end
         self.s = float(arcs[-1])
-        if self.s >= self.line.length - 1e-9:
+        if self.s >= self.route.length - 1e-9:
             self.mode = _Mode.DONE
             self.reached = True
 
@@ -246,6 +295,32 @@ class _Uav:
         )
         self.mode = _Mode.FOLLOW
         self.off_path = True
+
+
+@dataclass
+class _Tick:
+    """What the UAVs see during one tick: the moving obstacles, then every UAV airborne at its
+    start, as rows of ``positions`` (start of the tick), ``velocities`` (updated as the UAVs
+    decide) and ``radii``; ``rows`` maps a UAV id to its row, ``labels`` names every row."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    radii: np.ndarray
+    rows: dict[int, int]
+    labels: list[str]
+
+
+def _obstacle_ticks(
+    obstacles: Sequence[ObstacleSpec], space: Space, period: float, chunk: int = 256
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Positions and velocities (K, 3) of the obstacles at the ticks ``k * period``, k = 0, 1,
+    ..., computed ``chunk`` ticks at a time (the same values as one call per tick)."""
+    k = 0
+    while True:
+        pos, vel = obstacle_states(obstacles, space, np.arange(k, k + chunk) * period)
+        for i in range(chunk):
+            yield pos[i], vel[i]
+        k += chunk
 
 
 def simulate(
@@ -279,7 +354,7 @@ def simulate(
     uavs = [_Uav(p, period) for p in paths]
     limit = config.time_limit_s
     if limit is None:
-        limit = 2.0 * max(u.departure + u.line.length / speed for u in uavs) + 120.0
+        limit = 2.0 * max(u.departure + u.route.length / speed for u in uavs) + 120.0
     radii = np.array([o.radius for o in obstacles], dtype=float)
     # Other UAVs are spheres whose reach (radius + the step's safety margin) is
     # separation + uav_margin.
@@ -290,39 +365,38 @@ def simulate(
     # setpoint they broadcast), else the one they flew in the last tick.
     uavs.sort(key=lambda u: u.id)
     names = [f"obstacle {i + 1}" for i in range(len(obstacles))]
+    moving = _obstacle_ticks(obstacles, space, period)
+    active = (_Mode.WAITING, _Mode.FOLLOW, _Mode.LOCAL)
     k = 0
     t = 0.0
-    while t < limit and any(u.mode in (_Mode.WAITING, _Mode.FOLLOW, _Mode.LOCAL) for u in uavs):
+    while t < limit and any(u.mode in active for u in uavs):
         t_next = (k + 1) * period
-        obs_pos, obs_vel = obstacle_states(obstacles, space, t)
-        moving = Obstacles(obs_pos, obs_vel, radii)
-        seen_now = {u.id: (u.position.copy(), u.velocity.copy()) for u in uavs if u.airborne()}
+        obs_pos, obs_vel = next(moving)
+        air = [u for u in uavs if u.airborne()]
+        tick = _Tick(
+            np.concatenate([obs_pos, *(u.position[None] for u in air)]),
+            np.concatenate([obs_vel, *(u.velocity[None] for u in air)]),
+            np.concatenate([radii, np.full(len(air), uav_radius)]),
+            {u.id: len(names) + i for i, u in enumerate(air)},
+            names + [f"uav {u.id}" for u in air],
+        )
         for u in uavs:
-            if u.mode == _Mode.WAITING:
+            if u.mode is _Mode.WAITING:
                 if u.departure >= t_next - 1e-9:
                     continue
                 u.mode = _Mode.FOLLOW
-                u.track.append(np.array([u.departure, *u.position]))
+                u.track.append([u.departure, *u.position.tolist()])
                 u.follow(u.departure, t_next, speed)
                 continue
             if not u.airborne():
                 continue
-            others = [(i, pv) for i, pv in seen_now.items() if i != u.id]
-            seen = moving.concat(
-                Obstacles(
-                    np.array([p for _, (p, _) in others]).reshape(-1, 3),
-                    np.array([v for _, (_, v) in others]).reshape(-1, 3),
-                    np.full(len(others), uav_radius),
-                )
-            )
-            labels = names + [f"uav {i}" for i, _ in others]
-            decision = _decide(u, t, seen, labels, local, world, config, lookahead, step)
+            decision = _decide(u, t, tick, local, config, lookahead, step)
             if decision is None:
                 u.follow(t, t_next, speed)
             else:
                 started = time.perf_counter()
                 nxt = local(
-                    UavState(u.position, u.velocity, speed),
+                    _State(u.position, u.velocity, speed),
                     decision[0],
                     target=decision[1],
                     path_points=decision[2],
@@ -331,10 +405,9 @@ def simulate(
                 u.compute_s.append(time.perf_counter() - started)
                 u.velocity = (nxt - u.position) / period
                 u.position = np.asarray(nxt, dtype=float)
-                u.track.append(np.array([t_next, *u.position]))
+                u.track.append([t_next, *u.position.tolist()])
                 u.episode_steps += 1
-            if u.id in seen_now:
-                seen_now[u.id] = (seen_now[u.id][0], u.velocity.copy())
+            tick.velocities[tick.rows[u.id]] = u.velocity
         k += 1
         t = t_next
 
@@ -344,56 +417,110 @@ def simulate(
             u.finish_episode(t, rejoined=False)
         track = np.array(u.track) if u.track else np.array([[u.departure, *u.position]])
         flights.append(
-            UavFlight(u.id, track, u.line.points, u.reached, tuple(u.episodes), tuple(u.compute_s))
+            UavFlight(u.id, track, u.route.points, u.reached, tuple(u.episodes), tuple(u.compute_s))
         )
     end_t = max(float(f.track[-1, 0]) for f in flights)
     return Flight(tuple(flights), tuple(obstacle_tracks(obstacles, space, end_t, period)), end_t)
 
 
+@dataclass(frozen=True)
+class _State:
+    """:class:`UavState` without the validation: the simulation's own, already valid, state."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    speed: float
+
+
+@dataclass(frozen=True)
+class _Seen:
+    """:class:`Obstacles` without the validation: rows the simulation picked from its tick."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    radii: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+
+def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
+    """:func:`mission.binn.visible` for every row of the tick but the UAV's own."""
+    d = np.linalg.norm(tick.positions - u.position, axis=1)
+    seen = d - tick.radii <= params.sensor_range
+    own = tick.rows.get(u.id)
+    if own is not None:
+        seen[own] = False
+    return seen
+
+
+def _threats(u: _Uav, tick: _Tick, params: BinnParams, speed: float) -> np.ndarray:
+    """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
+    tick but its own (False there); the same arithmetic, row by row."""
+    seen = _visible(u, tick, params)
+    if not seen.any():
+        return seen
+    horizon = params.threat_horizon_s
+    rows = u.future(speed, horizon)
+    if len(rows) > 1:
+        rows = [r for r in rows if r[0] <= horizon + 1e-9]
+    reach = tick.radii + params.safety_margin
+    fut = np.array(rows)
+    if len(fut) < 2:
+        moving = _Seen(tick.positions, tick.velocities, tick.radii)
+        d, _ = closest_approach(fut[:, 1:4], np.zeros((1, 3)), 0.0, horizon, moving)
+        return seen & (d[0] < reach)
+    t0 = fut[:-1, 0]
+    dt = np.maximum(np.diff(fut[:, 0]), 1e-12)
+    seg_v = np.diff(fut[:, 1:4], axis=0) / dt[:, None]
+    pos, vel = tick.positions, tick.velocities
+    rel0 = fut[:-1, None, 1:4] - (pos[None] + vel[None] * t0[:, None, None])
+    rel_v = seg_v[:, None, :] - vel[None]
+    vv = np.einsum("nkc,nkc->nk", rel_v, rel_v)
+    rv = np.einsum("nkc,nkc->nk", rel0, rel_v)
+    tau = np.clip(-rv / np.maximum(vv, 1e-12), 0.0, dt[:, None])
+    closest = rel0 + rel_v * tau[..., None]
+    d = np.sqrt(np.einsum("nkc,nkc->nk", closest, closest))
+    return seen & (np.min(d, axis=0) < reach)
+
+
 def _decide(
     u: _Uav,
     t: float,
-    seen: Obstacles,
-    names: list[str],
+    tick: _Tick,
     local: LocalPlanner | None,
-    world: StaticWorld | None,
     config: FlightConfig,
     lookahead: float,
     step: float,
-) -> tuple[Obstacles, np.ndarray, np.ndarray] | None:
+) -> tuple[_Seen, np.ndarray, np.ndarray] | None:
     """Mode switching at tick ``t``: None to follow the path, else the local planner's inputs
     ``(visible obstacles, target, path points)``."""
     if local is None:
         return None
     params = config.binn
-    horizon = params.threat_horizon_s
-    if u.mode == _Mode.FOLLOW:
-        threat = threat_mask(
-            u.position, u.velocity, seen, params, future=u.future(config.speed, horizon)
-        )
+    if u.mode is _Mode.FOLLOW:
+        threat = _threats(u, tick, params, config.speed)
         if not threat.any():
             return None
         u.mode = _Mode.LOCAL
         u.off_path = True
         u.episode_start = t
         u.episode_steps = 0
-        u.episode_reason = names[int(np.flatnonzero(threat)[0])]
+        u.episode_reason = tick.labels[int(np.flatnonzero(threat)[0])]
     else:
-        s_proj, off = u.line.project(u.position, u.s, u.s + 2.0 * lookahead + step)
+        s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
         u.s = max(u.s, s_proj)
-        if off <= step:
-            ahead = u.future(config.speed, horizon)
-            if not threat_mask(u.position, u.velocity, seen, params, future=ahead).any():
-                u.finish_episode(t, rejoined=True)
-                return None
+        if off <= step and not _threats(u, tick, params, config.speed).any():
+            u.finish_episode(t, rejoined=True)
+            return None
         if t - u.episode_start >= config.max_episode_s:
             u.finish_episode(t, rejoined=False)
             return None
-    s_target = min(u.s + lookahead, u.line.length)
-    _, path_points = u.line.between(u.s, s_target)
-    mask = visible(u.position, seen, params)
-    nearby = Obstacles(seen.positions[mask], seen.velocities[mask], seen.radii[mask])
-    return nearby, u.line.at(s_target), path_points
+    s_target = min(u.s + lookahead, u.route.length)
+    _, path_points = u.route.between(u.s, s_target)
+    mask = _visible(u, tick, params)
+    nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
+    return nearby, np.array(u.route.at(s_target)), np.array(path_points)
 
 
 def obstacle_tracks(

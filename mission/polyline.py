@@ -61,13 +61,19 @@ class Polyline:
     def project(self, point: np.ndarray, s_from: float, s_to: float) -> tuple[float, float]:
         """Closest point of the stretch [s_from, s_to] to ``point``: ``(arc, distance)``."""
         arcs, pts = self.between(s_from, s_to)
-        if len(arcs) < 2 or arcs[-1] - arcs[0] < 1e-12:
-            return float(arcs[0]), float(np.linalg.norm(pts[0] - point))
-        a, b = pts[:-1], pts[1:]
-        ab = b - a
-        ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-        u = np.clip(np.einsum("ij,ij->i", point - a, ab) / ab2, 0.0, 1.0)
-        closest = a + ab * u[:, None]
-        d = np.linalg.norm(closest - point, axis=1)
-        i = int(np.argmin(d))
-        return float(arcs[i] + u[i] * (arcs[i + 1] - arcs[i])), float(d[i])
+        return closest_on_stretch(arcs, pts, point)
+
+
+def closest_on_stretch(arcs: np.ndarray, pts: np.ndarray, point: np.ndarray) -> tuple[float, float]:
+    """Closest point to ``point`` of the stretch through ``pts`` (S, 3) at arc lengths ``arcs``
+    (S,), as returned by :meth:`Polyline.between`: ``(arc, distance)``."""
+    if len(arcs) < 2 or arcs[-1] - arcs[0] < 1e-12:
+        return float(arcs[0]), float(np.linalg.norm(pts[0] - point))
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    u = np.clip(np.einsum("ij,ij->i", point - a, ab) / ab2, 0.0, 1.0)
+    closest = a + ab * u[:, None]
+    d = np.linalg.norm(closest - point, axis=1)
+    i = int(np.argmin(d))
+    return float(arcs[i] + u[i] * (arcs[i + 1] - arcs[i])), float(d[i])
