@@ -233,6 +233,8 @@ class StaticWorld:
         radii = np.array([t.radius for t in self.threats], dtype=float)
         object.__setattr__(self, "_threat_centres", centres)
         object.__setattr__(self, "_threat_radii", radii)
+        size = None if self.space is None else np.asarray(self.space.size, dtype=float)
+        object.__setattr__(self, "_size", size)
 
     @property
     def threat_centres(self) -> np.ndarray:
@@ -252,19 +254,21 @@ class StaticWorld:
         ``min_clearance``), the distance outside each threat radius plus ``threat_margin``, and
         the distance inside the space's walls."""
         pts = np.asarray(points, dtype=float)
-        margin = np.full(len(pts), np.inf)
+        # Each part is taken as it is where it comes first: min(inf, x) is x, bit for bit.
+        margin = None
         if self.terrain is not None:
             floor = self.min_clearance if clearance is None else clearance
             ground = self.terrain.height(pts[:, 0], pts[:, 1])
-            margin = np.minimum(margin, pts[:, 2] - ground - floor)
+            margin = pts[:, 2] - ground - floor
         if len(self._threat_radii):
             off = pts[:, None, :] - self._threat_centres
             d = np.sqrt((off * off).sum(-1)) - self._threat_radii - threat_margin
-            margin = np.minimum(margin, d.min(axis=1))
-        if self.space is not None:
-            inside = np.minimum(pts, np.asarray(self.space.size) - pts).min(axis=1)
-            margin = np.minimum(margin, inside)
-        return margin
+            nearest = np.minimum.reduce(d, axis=1)
+            margin = nearest if margin is None else np.minimum(margin, nearest)
+        if self._size is not None:
+            inside = np.minimum.reduce(np.minimum(pts, self._size - pts), axis=1)
+            margin = inside if margin is None else np.minimum(margin, inside)
+        return np.full(len(pts), np.inf) if margin is None else margin
 
     def violations(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
         """Boolean mask of the ``(N, 3)`` points whose :meth:`margins` are negative."""
@@ -332,7 +336,7 @@ def grid_frame(heading: np.ndarray, fallback: np.ndarray | None = None) -> np.nd
 def _unit(v: np.ndarray | None) -> tuple[float, float, float] | None:
     if v is None:
         return None
-    x, y, z = (float(c) for c in v)
+    x, y, z = np.asarray(v, dtype=float).tolist()
     n = math.sqrt(x * x + y * y + z * z)
     return (x / n, y / n, z / n) if n > 1e-12 else None
 
@@ -425,6 +429,27 @@ def integrate_activities(
     return x
 
 
+def _settle(inputs: np.ndarray, reference_inputs: np.ndarray, params: BinnParams) -> np.ndarray:
+    """:func:`integrate_activities` from rest over ``settle_s`` with the candidates' weights,
+    bit for bit: the first sub-step starts at x = 0, where the lateral input is 0 and
+    ``x* + (0 - x*) exp(-h rate)`` is ``x* - x* exp(-h rate)``."""
+    w = lateral_weights(params)
+    h = params.settle_s / params.substeps
+    inh = np.maximum(-inputs, 0.0) + np.maximum(-reference_inputs, 0.0)
+    exc_ext = np.maximum(inputs, 0.0) + np.maximum(reference_inputs, 0.0)
+    base_rate = params.A + exc_ext + inh
+    base_drive = params.B * exc_ext - params.D * inh
+    b = params.B
+    target = base_drive / base_rate
+    x = target - target * np.exp(-h * base_rate)
+    for _ in range(params.substeps - 1):
+        lateral = w @ np.maximum(x, 0.0)
+        rate = base_rate + lateral
+        target = (base_drive + b * lateral) / rate
+        x = target + (x - target) * np.exp(-h * rate)
+    return x
+
+
 # ---------------------------------------------------------------------------------------------
 # The step
 
@@ -472,20 +497,31 @@ def _obstacle_conflicts(
     a = np.maximum(vv - 2.0 * (velocities @ ov.T) + (ov * ov).sum(-1), 1e-12)  # (N, K)
     b = velocities @ rel0.T - (ov * rel0).sum(-1)  # (N, K)
     d0 = (rel0 * rel0).sum(-1)  # (K,)
-    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
+    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a: within the step [0, T],
+    # the reference window [T, 2T + H] and the escape window [0, 2T], all three at once.
     t_cpa = -b / a
-    t_step = np.minimum(np.maximum(t_cpa, 0.0), period)
-    gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
-    t_ref = np.minimum(np.maximum(t_cpa, period), end)
-    closest = np.sqrt(np.maximum(d0 + t_ref * (2.0 * b + a * t_ref), 0.0))
+    lo, hi = _windows(period, end)
+    t_win = np.minimum(np.maximum(t_cpa, lo), hi)  # (3, N, K)
+    dist = np.sqrt(np.maximum(d0 + t_win * (2.0 * b + a * t_win), 0.0))
+    gap = np.minimum.reduce(dist[0] - reach, axis=1)
+    closest = dist[1]
     depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
     # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
-    severity = (depth * _time_factor(t_in, params)).max(axis=1)
-    t_esc = np.minimum(np.maximum(t_cpa, 0.0), 2.0 * period)
-    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - radii
-    return gap, severity, escape.min(axis=1)
+    severity = np.maximum.reduce(depth * _time_factor(t_in, params), axis=1)
+    escape = np.minimum.reduce(dist[2] - radii, axis=1)
+    return gap, severity, escape
+
+
+@lru_cache(maxsize=8)
+def _windows(period: float, end: float) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and ends (3, 1, 1) of the step, reference and escape windows (s)."""
+    lo = np.array([0.0, period, 0.0]).reshape(3, 1, 1)
+    hi = np.array([period, end, 2.0 * period]).reshape(3, 1, 1)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
 
 
 def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
@@ -600,13 +636,14 @@ def _step(
         cand = p + step * dirs
     e = params.E
 
-    gap = np.full(CANDIDATE_COUNT, np.inf)
-    severity = np.zeros(CANDIDATE_COUNT)
-    escape = gap
     if len(obstacles.radii):
         gap, severity, escape = _obstacle_conflicts(
             p, dirs * speed, obstacles.positions, obstacles.velocities, obstacles.radii, params
         )
+    else:
+        gap = np.full(CANDIDATE_COUNT, np.inf)
+        severity = np.zeros(CANDIDATE_COUNT)
+        escape = gap
     to_target = tgt - p
     target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
     if static is not None:
@@ -618,16 +655,17 @@ def _step(
         margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(along.shape[:2])
         gap = np.minimum(gap, margin[0])
         broken = margin[1:] < 0
-        first = times[1:][np.argmax(broken, axis=0)]
-        hit = broken.any(axis=0)
-        back_broken = broken[:k, target_index]
-        hit[target_index] = back_broken.any()
-        if hit[target_index]:
-            back_len = math.sqrt(float(back @ back))
-            first[target_index] = params.period_s + (
-                _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
-            )
-        severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
+        if broken.any():  # else no continuation is hit and the severities stay
+            first = times[1:][np.argmax(broken, axis=0)]
+            hit = broken.any(axis=0)
+            back_broken = broken[:k, target_index]
+            hit[target_index] = back_broken.any()
+            if hit[target_index]:
+                back_len = math.sqrt(float(back @ back))
+                first[target_index] = params.period_s + (
+                    _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
+                )
+            severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
     occupied = gap < 0
 
     if path_points is not None and len(path_points):
@@ -643,7 +681,7 @@ def _step(
     if severity[target_index] == 0:
         reference[target_index] = 2.0 * e
 
-    activities = integrate_activities(inputs, reference, params)
+    activities = _settle(inputs, reference, params)
     blocked = bool(occupied.all())
     if blocked:
         # Eq. 27 has no answer: take the direction that keeps farthest from a real contact over

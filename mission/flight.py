@@ -191,8 +191,10 @@ class _Route:
 
     def __init__(self, line: Polyline) -> None:
         self.points = line.points
+        self.arc = line.arc
         self.length = line.length
-        self._arc: list[float] = line.arc.tolist()
+        self.arcs: list[float] = line.arc.tolist()
+        self._arc = self.arcs
         self._pts: list[Point] = [tuple(p) for p in line.points.tolist()]
 
     def at(self, s: float) -> Point:
@@ -251,20 +253,35 @@ class _Uav:
     def airborne(self) -> bool:
         return self.mode is _Mode.FOLLOW or self.mode is _Mode.LOCAL
 
-    def future(self, speed: float, horizon_s: float) -> list[list[float]]:
-        """Planned track ahead from the current position: rows [t, x, y, z], t from now.
+    def future(self, speed: float, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Planned track ahead from the current position: times (M,) from now and positions
+        (M, 3).
 
         Mirrors :meth:`follow`: back from an episode, the first period flies straight onto the
         path one step ahead, then the path's vertices."""
         s = self.s
+        route = self.route
         s0 = s + (speed * self.period if self.off_path else 0.0)
-        arcs, pts = self.route.between(s0, s + speed * horizon_s)
-        rows = [[(a - s) / speed, *p] for a, p in zip(arcs, pts, strict=True)]
+        s0 = min(max(s0, 0.0), route.length)
+        s1 = min(max(s + speed * horizon_s, s0), route.length)
+        i0 = bisect_right(route.arcs, s0)
+        i1 = max(bisect_left(route.arcs, s1), i0)
+        lead = 1 if self.off_path else 0
+        n = lead + i1 - i0 + 2
+        times = np.empty(n)
+        pts = np.empty((n, 3))
+        times[lead + 1 : n - 1] = (route.arc[i0:i1] - s) / speed
+        pts[lead + 1 : n - 1] = route.points[i0:i1]
+        times[lead] = (s0 - s) / speed
+        times[n - 1] = (s1 - s) / speed
+        pts[n - 1] = route.at(s1)
         if self.off_path:
-            rows.insert(0, [0.0, *self.position.tolist()])
+            times[0] = 0.0
+            pts[0] = self.position
+            pts[1] = route.at(s0)
         else:
-            rows[0][1:] = self.position.tolist()
-        return rows
+            pts[0] = self.position
+        return times, pts
 
     def follow(self, t0: float, t1: float, speed: float) -> None:
         """Fly the global path from time ``t0`` to ``t1`` (or until the goal)."""
@@ -308,6 +325,8 @@ class _Tick:
     radii: np.ndarray
     rows: dict[int, int]
     labels: list[str]
+    reach: np.ndarray
+    """``radii + safety_margin``."""
 
 
 def _obstacle_ticks(
@@ -373,12 +392,14 @@ def simulate(
         t_next = (k + 1) * period
         obs_pos, obs_vel = next(moving)
         air = [u for u in uavs if u.airborne()]
+        tick_radii = np.concatenate([radii, np.full(len(air), uav_radius)])
         tick = _Tick(
             np.concatenate([obs_pos, *(u.position[None] for u in air)]),
             np.concatenate([obs_vel, *(u.velocity[None] for u in air)]),
-            np.concatenate([radii, np.full(len(air), uav_radius)]),
+            tick_radii,
             {u.id: len(names) + i for i, u in enumerate(air)},
             names + [f"uav {u.id}" for u in air],
+            tick_radii + params.safety_margin,
         )
         for u in uavs:
             if u.mode is _Mode.WAITING:
@@ -445,8 +466,10 @@ class _Seen:
 
 
 def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
-    """:func:`mission.binn.visible` for every row of the tick but the UAV's own."""
-    d = np.linalg.norm(tick.positions - u.position, axis=1)
+    """:func:`mission.binn.visible` for every row of the tick but the UAV's own (the distance
+    computed as ``numpy.linalg.norm`` does)."""
+    off = tick.positions - u.position
+    d = np.sqrt(np.add.reduce(off * off, axis=1))
     seen = d - tick.radii <= params.sensor_range
     own = tick.rows.get(u.id)
     if own is not None:
@@ -461,27 +484,28 @@ def _threats(u: _Uav, tick: _Tick, params: BinnParams, speed: float) -> np.ndarr
     if not seen.any():
         return seen
     horizon = params.threat_horizon_s
-    rows = u.future(speed, horizon)
-    if len(rows) > 1:
-        rows = [r for r in rows if r[0] <= horizon + 1e-9]
-    reach = tick.radii + params.safety_margin
-    fut = np.array(rows)
-    if len(fut) < 2:
+    times, pts = u.future(speed, horizon)
+    if len(times) > 1 and times[-1] > horizon + 1e-9:  # times grow: only the last can be late
+        keep = times <= horizon + 1e-9
+        times, pts = times[keep], pts[keep]
+    reach = tick.reach
+    if len(times) < 2:
         moving = _Seen(tick.positions, tick.velocities, tick.radii)
-        d, _ = closest_approach(fut[:, 1:4], np.zeros((1, 3)), 0.0, horizon, moving)
+        d, _ = closest_approach(pts, np.zeros((1, 3)), 0.0, horizon, moving)
         return seen & (d[0] < reach)
-    t0 = fut[:-1, 0]
-    dt = np.maximum(np.diff(fut[:, 0]), 1e-12)
-    seg_v = np.diff(fut[:, 1:4], axis=0) / dt[:, None]
+    t0 = times[:-1]
+    dt = np.maximum(times[1:] - t0, 1e-12)
+    seg_v = (pts[1:] - pts[:-1]) / dt[:, None]
     pos, vel = tick.positions, tick.velocities
-    rel0 = fut[:-1, None, 1:4] - (pos[None] + vel[None] * t0[:, None, None])
-    rel_v = seg_v[:, None, :] - vel[None]
+    rel0 = pts[:-1, None, :] - (pos + vel * t0[:, None, None])
+    rel_v = seg_v[:, None, :] - vel
     vv = np.einsum("nkc,nkc->nk", rel_v, rel_v)
     rv = np.einsum("nkc,nkc->nk", rel0, rel_v)
-    tau = np.clip(-rv / np.maximum(vv, 1e-12), 0.0, dt[:, None])
+    # min(max()) for numpy.clip: they differ only in the sign of a zero tau, which moves nothing.
+    tau = np.minimum(np.maximum(-rv / np.maximum(vv, 1e-12), 0.0), dt[:, None])
     closest = rel0 + rel_v * tau[..., None]
     d = np.sqrt(np.einsum("nkc,nkc->nk", closest, closest))
-    return seen & (np.min(d, axis=0) < reach)
+    return seen & (np.minimum.reduce(d, axis=0) < reach)
 
 
 def _decide(
