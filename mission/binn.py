@@ -645,7 +645,7 @@ def _step(
         severity = np.zeros(CANDIDATE_COUNT)
         escape = gap
     to_target = tgt - p
-    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
+    target_index = int((dirs @ to_target).argmax()) if to_target @ to_target > 1e-18 else 0
     if static is not None:
         # The target candidate's continuation is the way to the target (on the feasible global
         # path), not the straight line beyond it: checked at its middle and its end instead.
@@ -694,7 +694,7 @@ def _step(
             hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
     else:
-        chosen = int(np.argmax(activities))
+        chosen = int(activities.argmax())
     return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
 
 

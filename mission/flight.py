@@ -318,15 +318,22 @@ class _Uav:
 class _Tick:
     """What the UAVs see during one tick: the moving obstacles, then every UAV airborne at its
     start, as rows of ``positions`` (start of the tick), ``velocities`` (updated as the UAVs
-    decide) and ``radii``; ``rows`` maps a UAV id to its row, ``labels`` names every row."""
+    decide) and ``radii``; ``rows`` maps a UAV id to its row (after the ``names`` of the
+    obstacles)."""
 
     positions: np.ndarray
     velocities: np.ndarray
     radii: np.ndarray
     rows: dict[int, int]
-    labels: list[str]
+    names: list[str]
     reach: np.ndarray
     """``radii + safety_margin``."""
+
+    def label(self, row: int) -> str:
+        """What row ``row`` is: ``"obstacle 2"``, ``"uav 3"``."""
+        if row < len(self.names):
+            return self.names[row]
+        return next(f"uav {i}" for i, r in self.rows.items() if r == row)
 
 
 def _obstacle_ticks(
@@ -398,7 +405,7 @@ def simulate(
             np.concatenate([obs_vel, *(u.velocity[None] for u in air)]),
             tick_radii,
             {u.id: len(names) + i for i, u in enumerate(air)},
-            names + [f"uav {u.id}" for u in air],
+            names,
             tick_radii + params.safety_margin,
         )
         for u in uavs:
@@ -530,7 +537,7 @@ def _decide(
         u.off_path = True
         u.episode_start = t
         u.episode_steps = 0
-        u.episode_reason = tick.labels[int(np.flatnonzero(threat)[0])]
+        u.episode_reason = tick.label(int(threat.argmax()))
     else:
         s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
         u.s = max(u.s, s_proj)

@@ -74,8 +74,12 @@ def terrain_clearance(track: np.ndarray, scenario: Scenario) -> tuple[np.ndarray
     pts = track[:, 1:4]
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     counts = np.maximum(np.ceil(seg / TERRAIN_SAMPLE).astype(int), 1)
-    frac = np.concatenate([np.arange(c) / c for c in counts] + [np.array([0.0])])
-    seg_index = np.concatenate([np.full(c, i) for i, c in enumerate(counts)] + [[len(seg) - 1]])
+    # Sample k of segment i (k = 0 .. counts[i] - 1) sits at k / counts[i] along it; the last
+    # row closes the track.
+    seg_index = np.append(np.repeat(np.arange(len(seg)), counts), len(seg) - 1)
+    starts = np.cumsum(counts) - counts
+    k = np.arange(len(seg_index) - 1) - np.repeat(starts, counts)
+    frac = np.append(k / np.repeat(counts, counts), 0.0)
     frac[-1] = 1.0
     if len(seg) == 0:
         samples = pts[:1]
