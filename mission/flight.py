@@ -193,8 +193,7 @@ class _Route:
         self.points = line.points
         self.arc = line.arc
         self.length = line.length
-        self.arcs: list[float] = line.arc.tolist()
-        self._arc = self.arcs
+        self._arc: list[float] = line.arc.tolist()
         self._pts: list[Point] = [tuple(p) for p in line.points.tolist()]
 
     def at(self, s: float) -> Point:
@@ -223,10 +222,27 @@ class _Route:
             [self.at(s0), *self._pts[i0:i1], self.at(s1)],
         )
 
+    def stretch(self, s0: float, s1: float, lead: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`between` as arrays, arc lengths (n,) and points (n, 3), after ``lead`` rows
+        left for the caller to fill."""
+        s0 = min(max(s0, 0.0), self.length)
+        s1 = min(max(s1, s0), self.length)
+        i0 = bisect_right(self._arc, s0)
+        i1 = max(bisect_left(self._arc, s1), i0)
+        n = lead + i1 - i0 + 2
+        arcs = np.empty(n)
+        pts = np.empty((n, 3))
+        arcs[lead + 1 : n - 1] = self.arc[i0:i1]
+        pts[lead + 1 : n - 1] = self.points[i0:i1]
+        arcs[: lead + 1] = s0
+        arcs[n - 1] = s1
+        pts[lead] = self.at(s0)
+        pts[n - 1] = self.at(s1)
+        return arcs, pts
+
     def project(self, point: np.ndarray, s_from: float, s_to: float) -> tuple[float, float]:
         """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``."""
-        arcs, pts = self.between(s_from, s_to)
-        return closest_on_stretch(np.array(arcs), np.array(pts), point)
+        return closest_on_stretch(*self.stretch(s_from, s_to), point)
 
 
 class _Uav:
@@ -260,27 +276,11 @@ class _Uav:
         Mirrors :meth:`follow`: back from an episode, the first period flies straight onto the
         path one step ahead, then the path's vertices."""
         s = self.s
-        route = self.route
         s0 = s + (speed * self.period if self.off_path else 0.0)
-        s0 = min(max(s0, 0.0), route.length)
-        s1 = min(max(s + speed * horizon_s, s0), route.length)
-        i0 = bisect_right(route.arcs, s0)
-        i1 = max(bisect_left(route.arcs, s1), i0)
-        lead = 1 if self.off_path else 0
-        n = lead + i1 - i0 + 2
-        times = np.empty(n)
-        pts = np.empty((n, 3))
-        times[lead + 1 : n - 1] = (route.arc[i0:i1] - s) / speed
-        pts[lead + 1 : n - 1] = route.points[i0:i1]
-        times[lead] = (s0 - s) / speed
-        times[n - 1] = (s1 - s) / speed
-        pts[n - 1] = route.at(s1)
-        if self.off_path:
-            times[0] = 0.0
-            pts[0] = self.position
-            pts[1] = route.at(s0)
-        else:
-            pts[0] = self.position
+        arcs, pts = self.route.stretch(s0, s + speed * horizon_s, lead=int(self.off_path))
+        times = (arcs - s) / speed
+        times[0] = 0.0  # the current position: the lead row, or the stretch's start at s
+        pts[0] = self.position
         return times, pts
 
     def follow(self, t0: float, t1: float, speed: float) -> None:
@@ -548,10 +548,10 @@ def _decide(
             u.finish_episode(t, rejoined=False)
             return None
     s_target = min(u.s + lookahead, u.route.length)
-    _, path_points = u.route.between(u.s, s_target)
+    _, path_points = u.route.stretch(u.s, s_target)
     mask = _visible(u, tick, params)
     nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
-    return nearby, np.array(u.route.at(s_target)), np.array(path_points)
+    return nearby, np.array(u.route.at(s_target)), path_points
 
 
 def obstacle_tracks(
