@@ -499,7 +499,8 @@ def _obstacle_conflicts(
     d0 = (rel0 * rel0).sum(-1)  # (K,)
     # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a: within the step [0, T],
     # the reference window [T, 2T + H] and the escape window [0, 2T], all three at once.
-    t_cpa = -b / a
+    minus_b = -b
+    t_cpa = minus_b / a
     lo, hi = _windows(period, end)
     t_win = np.minimum(np.maximum(t_cpa, lo), hi)  # (3, N, K)
     dist = np.sqrt(np.maximum(d0 + t_win * (2.0 * b + a * t_win), 0.0))
@@ -508,7 +509,7 @@ def _obstacle_conflicts(
     depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
     # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
-    t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
+    t_in = np.maximum((minus_b - np.sqrt(disc)) / a, period)
     severity = np.maximum.reduce(depth * _time_factor(t_in, params), axis=1)
     escape = np.minimum.reduce(dist[2] - radii, axis=1)
     return gap, severity, escape
@@ -549,6 +550,14 @@ def _static_times(period: float, horizon: float) -> np.ndarray:
     times = np.concatenate([[period], later])
     times.setflags(write=False)
     return times
+
+
+@lru_cache(maxsize=8)
+def _later_factors(params: BinnParams) -> np.ndarray:
+    """:func:`_time_factor` of the continuation's check times after the step (2T on)."""
+    factors = _time_factor(_static_times(params.period_s, params.static_horizon_s)[1:], params)
+    factors.setflags(write=False)
+    return factors
 
 
 def binn_step(
@@ -656,16 +665,18 @@ def _step(
         gap = np.minimum(gap, margin[0])
         broken = margin[1:] < 0
         if broken.any():  # else no continuation is hit and the severities stay
-            first = times[1:][np.argmax(broken, axis=0)]
+            # The time factor of the first broken continuation point of each candidate.
+            factor = _later_factors(params)[np.argmax(broken, axis=0)]
             hit = broken.any(axis=0)
             back_broken = broken[:k, target_index]
             hit[target_index] = back_broken.any()
             if hit[target_index]:
                 back_len = math.sqrt(float(back @ back))
-                first[target_index] = params.period_s + (
+                first = params.period_s + (
                     _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
                 )
-            severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
+                factor[target_index] = _time_factor(np.array([first]), params)[0]
+            severity = np.where(hit, np.maximum(severity, factor), severity)
     occupied = gap < 0
 
     if path_points is not None and len(path_points):

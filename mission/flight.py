@@ -484,10 +484,13 @@ def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
     return seen
 
 
-def _threats(u: _Uav, tick: _Tick, params: BinnParams, speed: float) -> np.ndarray:
+def _threats(
+    u: _Uav, tick: _Tick, params: BinnParams, speed: float, seen: np.ndarray | None = None
+) -> np.ndarray:
     """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
-    tick but its own (False there); the same arithmetic, row by row."""
-    seen = _visible(u, tick, params)
+    tick but its own (False there); the same arithmetic, row by row. ``seen``: the UAV's
+    :func:`_visible` rows when known."""
+    seen = _visible(u, tick, params) if seen is None else seen
     if not seen.any():
         return seen
     horizon = params.threat_horizon_s
@@ -529,6 +532,7 @@ def _decide(
     if local is None:
         return None
     params = config.binn
+    seen = None  # the rows the UAV sees, once computed
     if u.mode is _Mode.FOLLOW:
         threat = _threats(u, tick, params, config.speed)
         if not threat.any():
@@ -541,7 +545,8 @@ def _decide(
     else:
         s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
         u.s = max(u.s, s_proj)
-        if off <= step and not _threats(u, tick, params, config.speed).any():
+        seen = _visible(u, tick, params)
+        if off <= step and not _threats(u, tick, params, config.speed, seen).any():
             u.finish_episode(t, rejoined=True)
             return None
         if t - u.episode_start >= config.max_episode_s:
@@ -549,7 +554,7 @@ def _decide(
             return None
     s_target = min(u.s + lookahead, u.route.length)
     _, path_points = u.route.stretch(u.s, s_target)
-    mask = _visible(u, tick, params)
+    mask = _visible(u, tick, params) if seen is None else seen
     nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
     return nearby, np.array(u.route.at(s_target)), path_points
 
