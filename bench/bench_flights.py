@@ -8,12 +8,13 @@ the flights are a sample of the protocol's), then times the same flights with tw
 code: this one and ``--baseline`` (a git revision, by default ``1420db7``, the last one before
 the flight speed-up), each in its own process, alternately, ``--repeats`` times.
 
-Printed per tree: the median wall time per flight for one and six UAVs (median over the flights
-of each flight's fastest repeat), the mean, the CPU time of one pass over all flights, and the
-projected CPU time of the protocol's 1600 flights (800 x the mean of each fleet size); the ratio
-baseline / this tree; and whether both trees flew the same: every track, episode and collision
-count, compared to the bit. The machine is shared: the load average is printed before and after,
-and the ratio of two trees timed alternately is the figure to trust.
+Printed per tree, in wall time and in CPU time (of the flying process): the median time per
+flight for one and six UAVs (median over the flights of each flight's fastest repeat), the mean,
+and the projected time of the protocol's 1600 flights (800 x the mean of each fleet size); the
+ratios baseline / this tree; and whether both trees flew the same: every track, episode and
+collision count, compared to the bit. The machine is shared: the load average is printed before
+and after; CPU time is the steadier figure under load, and the ratio of two trees timed
+alternately is the one to trust.
 
 Run from the repository root: ``PYTHONPATH=. python bench/bench_flights.py [--runs 2]
 [--repeats 3] [--baseline 1420db7 | --no-baseline]``.
@@ -90,7 +91,7 @@ def worker(flights_file: str, out_file: str) -> None:
 
     flights = pickle.loads(Path(flights_file).read_bytes())
     scenarios = {}
-    times, outcomes = [], []
+    times, cpus, outcomes = [], [], []
     cpu0 = time.process_time()
     for f in flights:
         key = (f["scenario"], f["uavs"])
@@ -103,9 +104,10 @@ def worker(flights_file: str, out_file: str) -> None:
                 for i, t, d in zip(f["ids"], f["trajectories"], f["departures"], strict=True)
             ]
         )
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         summary = fly_plan(scenario, plan)
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         outcomes.append({k: v for k, v in vars(summary).items() if k != "wall_time_s"})
     cpu = time.process_time() - cpu0
     # The tracks themselves, outside the timing, for the comparison of the two trees.
@@ -125,7 +127,9 @@ def worker(flights_file: str, out_file: str) -> None:
             for u in flight.uavs
         ]
     Path(out_file).write_bytes(
-        pickle.dumps({"times": times, "cpu": cpu, "outcomes": outcomes, "tracks": tracks})
+        pickle.dumps(
+            {"times": times, "cpus": cpus, "cpu": cpu, "outcomes": outcomes, "tracks": tracks}
+        )
     )
 
 
@@ -154,24 +158,24 @@ def same_flights(a: dict, b: dict) -> tuple[bool, float]:
     return same, worst
 
 
-def summarize(name: str, flights: list[dict], passes: list[dict]) -> dict[int, float]:
-    best = np.min([p["times"] for p in passes], axis=0)
-    cpu = statistics.median(p["cpu"] for p in passes)
-    means = {}
-    parts = []
-    for n in (1, 6):
-        sel = [t for t, f in zip(best, flights, strict=True) if f["uavs"] == n]
-        means[n] = float(np.mean(sel))
-        parts.append(
-            f"{n} UAV{'s' if n > 1 else ''}: median {1e3 * statistics.median(sel):6.1f} ms, "
-            f"mean {1e3 * means[n]:6.1f} ms"
-        )
-    total = sum(PROTOCOL_FLIGHTS[n] * means[n] for n in means)
-    print(
-        f"  {name:9s} {'; '.join(parts)}; one pass CPU {cpu:.2f} s; "
-        f"protocol's 1600 flights {total:6.1f} s"
-    )
-    return means
+def summarize(name: str, flights: list[dict], passes: list[dict]) -> dict[str, dict[int, float]]:
+    """Print and return the mean time per flight of each fleet size, wall and CPU."""
+    out: dict[str, dict[int, float]] = {}
+    for kind, key in (("wall", "times"), ("CPU", "cpus")):
+        best = np.min([p[key] for p in passes], axis=0)
+        means = {}
+        parts = []
+        for n in (1, 6):
+            sel = [t for t, f in zip(best, flights, strict=True) if f["uavs"] == n]
+            means[n] = float(np.mean(sel))
+            parts.append(
+                f"{n} UAV{'s' if n > 1 else ''} median {1e3 * statistics.median(sel):6.1f} ms, "
+                f"mean {1e3 * means[n]:6.1f} ms"
+            )
+        total = sum(PROTOCOL_FLIGHTS[n] * means[n] for n in means)
+        print(f"  {name:17s} {kind:4s}: {'; '.join(parts)}; 1600 flights {total:6.1f} s")
+        out[kind] = means
+    return out
 
 
 def main() -> None:
@@ -221,13 +225,15 @@ def main() -> None:
     )
     means = {name: summarize(name, flights, p) for name, p in passes.items()}
     if len(trees) == 2:
-        (bn, bm), (tn, tm) = means.items()
-        total_b = sum(PROTOCOL_FLIGHTS[n] * bm[n] for n in bm)
-        total_t = sum(PROTOCOL_FLIGHTS[n] * tm[n] for n in tm)
-        print(
-            f"  ratio {bn} / {tn}: 1 UAV {bm[1] / tm[1]:.2f}, 6 UAVs {bm[6] / tm[6]:.2f}, "
-            f"protocol's flights {total_b / total_t:.2f}"
-        )
+        (bn, b_all), (tn, t_all) = means.items()
+        for kind in ("wall", "CPU"):
+            bm, tm = b_all[kind], t_all[kind]
+            total_b = sum(PROTOCOL_FLIGHTS[n] * bm[n] for n in bm)
+            total_t = sum(PROTOCOL_FLIGHTS[n] * tm[n] for n in tm)
+            print(
+                f"  ratio {bn} / {tn}, {kind}: 1 UAV {bm[1] / tm[1]:.2f}, "
+                f"6 UAVs {bm[6] / tm[6]:.2f}, the protocol's flights {total_b / total_t:.2f}"
+            )
         same, worst = same_flights(passes[bn][0], passes[tn][0])
         print(
             f"  same flights: outcomes and episodes {'identical' if same else 'DIFFER'}, "
