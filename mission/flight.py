@@ -14,6 +14,12 @@ tick; a UAV that has already decided is seen with the velocity it will fly in th
 setpoint it broadcasts), the others with last tick's; the obstacles come from
 :func:`mission.obstacles.obstacle_states`. Nothing is random: the result depends only on the
 inputs. Units: scenario units, seconds from t = 0 (the scenario clock the obstacles run on).
+
+The per-tick work is a few numpy calls on small arrays, so their fixed cost is the running time:
+one table per tick of what the UAVs see (:class:`_Tick`), arc-length queries in plain floats
+(:class:`_Route`), the threat test written out. Each element is computed with the same operations
+as the plain formulation (``mission.binn.threat_mask``, ``Polyline``), so the flights are the
+same to the bit (``tests/mission/test_flight_pins.py``, ``docs/experiments.md``).
 """
 
 from __future__ import annotations

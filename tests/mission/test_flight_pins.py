@@ -2,11 +2,13 @@
 
 ``data/flight_pins.npz`` holds, for a few of the benchmark protocol's dynamic-case plans (their
 global paths stored in the file, so the pins do not depend on the planner), what the simulation
-flew at commit ``1420db7`` (the per-tick implementation before the speed-up of
-``docs/experiments.md``): every UAV's track, its episodes and whether it reached its goal, the
-last obstacle's track and the collision spells of the flight report; and the full output of
-``binn_step`` (the companion's avoidance step) on seeded random inputs. The current code must
-give the same to 1e-9 (it gives the same bits on this machine) and the same discrete outcomes.
+flew with the per-tick implementation before the speed-up of ``docs/experiments.md`` (commit
+``e8528d7`` of main; its flights are those of ``1420db7``): every UAV's track, its episodes and
+whether it reached its goal, the last obstacle's track and the collision spells of the flight
+report; and the full output of ``binn_step`` (the companion's avoidance step) on seeded random
+inputs, with the default parameters and with ``target_way`` (the companion's). The current code
+must give the same to 1e-9 (it gives the same bits on this machine) and the same discrete
+outcomes.
 
 Regenerate only for an intended change of behaviour, with the implementation to pin on the path:
 ``PYTHONPATH=<tree> python tests/mission/test_flight_pins.py --write`` (plans the runs with
@@ -39,6 +41,8 @@ FLIGHTS = (
     ("paper:dynamic-2", 6, "hho-pd", 0, "potential"),  # threat and UAV contacts
 )
 STEP_CASES = 40
+WAY_CASES = 20
+"""``binn_step`` calls with ``BinnParams(target_way=True)``, on the inputs of the first ones."""
 
 
 def _fly(scenario_ref: str, uavs: int, paths: list[GlobalPath], avoidance: str) -> dict:
@@ -85,11 +89,11 @@ def _step_inputs(i: int) -> dict:
     }
 
 
-def _step(inp: dict, world: StaticWorld) -> dict:
+def _step(inp: dict, world: StaticWorld, params: BinnParams) -> dict:
     s = binn_step(
         UavState(inp["position"], inp["velocity"], 1.7),
         Obstacles(inp["obstacles"], inp["obstacle_velocities"], inp["radii"]),
-        BinnParams(),
+        params,
         target=inp["target"],
         path_points=inp["path"] if len(inp["path"]) else None,
         world=world if inp["world"] else None,
@@ -107,6 +111,12 @@ def _step(inp: dict, world: StaticWorld) -> dict:
         "blocked": s.blocked,
         "gaps": s.gaps,
     }
+
+
+_STEP_SETS = (
+    ("s", STEP_CASES, BinnParams()),
+    ("w", WAY_CASES, BinnParams(target_way=True)),
+)
 
 
 def _load() -> tuple[dict, dict[str, np.ndarray]]:
@@ -153,15 +163,16 @@ def test_flight_matches_the_pinned_flight(index: int) -> None:
 def test_binn_step_matches_the_pinned_steps() -> None:
     meta, arrays = _load()
     world = world_of(load_scenario("paper:dynamic-1"))
-    assert meta["steps"] == STEP_CASES
-    for i in range(STEP_CASES):
-        got = _step(_step_inputs(i), world)
-        for key, value in got.items():
-            pinned = arrays[f"s{i}/{key}"]
-            if key in ("chosen", "blocked", "occupied"):
-                assert np.array_equal(value, pinned), (i, key)
-            else:
-                _assert_close(value, pinned, f"step {i} {key}")
+    assert (meta["steps"], meta["way_steps"]) == (STEP_CASES, WAY_CASES)
+    for prefix, count, params in _STEP_SETS:
+        for i in range(count):
+            got = _step(_step_inputs(i), world, params)
+            for key, value in got.items():
+                pinned = arrays[f"{prefix}{i}/{key}"]
+                if key in ("chosen", "blocked", "occupied"):
+                    assert np.array_equal(value, pinned), (prefix, i, key)
+                else:
+                    _assert_close(value, pinned, f"{prefix}{i} {key}")
 
 
 def write_pins(path: Path = PIN_FILE) -> None:
@@ -204,10 +215,11 @@ def write_pins(path: Path = PIN_FILE) -> None:
             }
         )
     world = world_of(load_scenario("paper:dynamic-1"))
-    for i in range(STEP_CASES):
-        for key, value in _step(_step_inputs(i), world).items():
-            arrays[f"s{i}/{key}"] = np.asarray(value)
-    meta = {"flights": cases, "steps": STEP_CASES}
+    for prefix, count, params in _STEP_SETS:
+        for i in range(count):
+            for key, value in _step(_step_inputs(i), world, params).items():
+                arrays[f"{prefix}{i}/{key}"] = np.asarray(value)
+    meta = {"flights": cases, "steps": STEP_CASES, "way_steps": WAY_CASES}
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
 
