@@ -244,6 +244,8 @@ class StaticWorld:
         radii = np.array([t.radius for t in self.threats], dtype=float)
         object.__setattr__(self, "_threat_centres", centres)
         object.__setattr__(self, "_threat_radii", radii)
+        size = None if self.space is None else np.asarray(self.space.size, dtype=float)
+        object.__setattr__(self, "_size", size)
 
     @property
     def threat_centres(self) -> np.ndarray:
@@ -263,19 +265,21 @@ class StaticWorld:
         ``min_clearance``), the distance outside each threat radius plus ``threat_margin``, and
         the distance inside the space's walls."""
         pts = np.asarray(points, dtype=float)
-        margin = np.full(len(pts), np.inf)
+        # Each part is taken as it is where it comes first: min(inf, x) is x, bit for bit.
+        margin = None
         if self.terrain is not None:
             floor = self.min_clearance if clearance is None else clearance
             ground = self.terrain.height(pts[:, 0], pts[:, 1])
-            margin = np.minimum(margin, pts[:, 2] - ground - floor)
+            margin = pts[:, 2] - ground - floor
         if len(self._threat_radii):
             off = pts[:, None, :] - self._threat_centres
             d = np.sqrt((off * off).sum(-1)) - self._threat_radii - threat_margin
-            margin = np.minimum(margin, d.min(axis=1))
-        if self.space is not None:
-            inside = np.minimum(pts, np.asarray(self.space.size) - pts).min(axis=1)
-            margin = np.minimum(margin, inside)
-        return margin
+            nearest = np.minimum.reduce(d, axis=1)
+            margin = nearest if margin is None else np.minimum(margin, nearest)
+        if self._size is not None:
+            inside = np.minimum.reduce(np.minimum(pts, self._size - pts), axis=1)
+            margin = inside if margin is None else np.minimum(margin, inside)
+        return np.full(len(pts), np.inf) if margin is None else margin
 
     def violations(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
         """Boolean mask of the ``(N, 3)`` points whose :meth:`margins` are negative."""
@@ -343,7 +347,7 @@ def grid_frame(heading: np.ndarray, fallback: np.ndarray | None = None) -> np.nd
 def _unit(v: np.ndarray | None) -> tuple[float, float, float] | None:
     if v is None:
         return None
-    x, y, z = (float(c) for c in v)
+    x, y, z = np.asarray(v, dtype=float).tolist()
     n = math.sqrt(x * x + y * y + z * z)
     return (x / n, y / n, z / n) if n > 1e-12 else None
 
@@ -436,6 +440,27 @@ def integrate_activities(
     return x
 
 
+def _settle(inputs: np.ndarray, reference_inputs: np.ndarray, params: BinnParams) -> np.ndarray:
+    """:func:`integrate_activities` from rest over ``settle_s`` with the candidates' weights,
+    bit for bit: the first sub-step starts at x = 0, where the lateral input is 0 and
+    ``x* + (0 - x*) exp(-h rate)`` is ``x* - x* exp(-h rate)``."""
+    w = lateral_weights(params)
+    h = params.settle_s / params.substeps
+    inh = np.maximum(-inputs, 0.0) + np.maximum(-reference_inputs, 0.0)
+    exc_ext = np.maximum(inputs, 0.0) + np.maximum(reference_inputs, 0.0)
+    base_rate = params.A + exc_ext + inh
+    base_drive = params.B * exc_ext - params.D * inh
+    b = params.B
+    target = base_drive / base_rate
+    x = target - target * np.exp(-h * base_rate)
+    for _ in range(params.substeps - 1):
+        lateral = w @ np.maximum(x, 0.0)
+        rate = base_rate + lateral
+        target = (base_drive + b * lateral) / rate
+        x = target + (x - target) * np.exp(-h * rate)
+    return x
+
+
 # ---------------------------------------------------------------------------------------------
 # The step
 
@@ -455,9 +480,15 @@ def _world_arrays(
 
 
 def _obstacle_conflicts(
-    p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
+    p: np.ndarray,
+    velocities: np.ndarray,
+    positions: np.ndarray,
+    obstacle_velocities: np.ndarray,
+    radii: np.ndarray,
+    params: BinnParams,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step gaps and reference severities of the straight flights ``p + velocities[n] t``.
+    """Step gaps and reference severities of the straight flights ``p + velocities[n] t``
+    against the obstacles (``positions``, ``obstacle_velocities``, ``radii``, K of each).
 
     ``gap`` (n,): the smallest distance from the step (window [0, T]) to any obstacle's reach
     (radius + margin), negative when the step is occupied. ``severity`` (n,) in [0, 1]: how badly
@@ -469,28 +500,40 @@ def _obstacle_conflicts(
     """
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
-    reach = obstacles.radii + params.safety_margin
-    rel0 = p - obstacles.positions  # (K, 3)
-    ov = obstacles.velocities
+    reach = radii + params.safety_margin
+    rel0 = p - positions  # (K, 3)
+    ov = obstacle_velocities
     # rel_v = v_n - v_k, so |rel_v|^2 and rel_v . rel0 come from two small matrix products.
     vv = (velocities * velocities).sum(-1)[:, None]  # (N, 1)
     a = np.maximum(vv - 2.0 * (velocities @ ov.T) + (ov * ov).sum(-1), 1e-12)  # (N, K)
     b = velocities @ rel0.T - (ov * rel0).sum(-1)  # (N, K)
     d0 = (rel0 * rel0).sum(-1)  # (K,)
-    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a.
-    t_cpa = -b / a
-    t_step = np.minimum(np.maximum(t_cpa, 0.0), period)
-    gap = (np.sqrt(np.maximum(d0 + t_step * (2.0 * b + a * t_step), 0.0)) - reach).min(axis=1)
-    t_ref = np.minimum(np.maximum(t_cpa, period), end)
-    closest = np.sqrt(np.maximum(d0 + t_ref * (2.0 * b + a * t_ref), 0.0))
+    # |rel0 + rel_v t|^2 = d0 + 2 b t + a t^2, closest at t = -b / a: within the step [0, T],
+    # the reference window [T, 2T + H] and the escape window [0, 2T], all three at once.
+    minus_b = -b
+    t_cpa = minus_b / a
+    lo, hi = _windows(period, end)
+    t_win = np.minimum(np.maximum(t_cpa, lo), hi)  # (3, N, K)
+    dist = np.sqrt(np.maximum(d0 + t_win * (2.0 * b + a * t_win), 0.0))
+    gap = np.minimum.reduce(dist[0] - reach, axis=1)
+    closest = dist[1]
     depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
     # Entry into the reach: the first root of |rel0 + rel_v t| = reach, not before T.
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
-    t_in = np.maximum((-b - np.sqrt(disc)) / a, period)
-    severity = (depth * _time_factor(t_in, params)).max(axis=1)
-    t_esc = np.minimum(np.maximum(t_cpa, 0.0), 2.0 * period)
-    escape = np.sqrt(np.maximum(d0 + t_esc * (2.0 * b + a * t_esc), 0.0)) - obstacles.radii
-    return gap, severity, escape.min(axis=1)
+    t_in = np.maximum((minus_b - np.sqrt(disc)) / a, period)
+    severity = np.maximum.reduce(depth * _time_factor(t_in, params), axis=1)
+    escape = np.minimum.reduce(dist[2] - radii, axis=1)
+    return gap, severity, escape
+
+
+@lru_cache(maxsize=8)
+def _windows(period: float, end: float) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and ends (3, 1, 1) of the step, reference and escape windows (s)."""
+    lo = np.array([0.0, period, 0.0]).reshape(3, 1, 1)
+    hi = np.array([period, end, 2.0 * period]).reshape(3, 1, 1)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
 
 
 def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
@@ -515,7 +558,12 @@ def _way_severity(
     velocity = way * (speed / length) if length > 1e-9 else np.zeros(3)
     # The line start + v (t - T) is the line (start - v T) + v t: the same closed form.
     _, severity, _ = _obstacle_conflicts(
-        start - velocity * params.period_s, velocity[None], obstacles, params
+        start - velocity * params.period_s,
+        velocity[None],
+        obstacles.positions,
+        obstacles.velocities,
+        obstacles.radii,
+        params,
     )
     return float(severity[0])
 
@@ -534,6 +582,14 @@ def _static_times(period: float, horizon: float) -> np.ndarray:
     times = np.concatenate([[period], later])
     times.setflags(write=False)
     return times
+
+
+@lru_cache(maxsize=8)
+def _later_factors(params: BinnParams) -> np.ndarray:
+    """:func:`_time_factor` of the continuation's check times after the step (2T on)."""
+    factors = _time_factor(_static_times(params.period_s, params.static_horizon_s)[1:], params)
+    factors.setflags(write=False)
+    return factors
 
 
 def binn_step(
@@ -558,13 +614,60 @@ def binn_step(
     step (its end point) and for the reference neuron (its continuation, checked every period).
     Obstacles are all treated as seen (filter by range with :func:`visible` first).
     """
+    static = _world_arrays(world, terrain, min_clearance, threats, space)
+    chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap = _step(
+        state, obstacles, params, np.asarray(target, dtype=float), path_points, static
+    )
+    return BinnStep(
+        next_position=cand[chosen],
+        velocity=dirs[chosen] * state.speed,
+        chosen=chosen,
+        candidates=cand,
+        directions=dirs,
+        activities=activities,
+        inputs=inputs,
+        reference_inputs=reference,
+        occupied=occupied,
+        blocked=blocked,
+        gaps=gap,
+    )
+
+
+def binn_next_position(
+    state: UavState,
+    obstacles: Obstacles,
+    params: BinnParams,
+    *,
+    target: np.ndarray,
+    path_points: np.ndarray | None,
+    world: StaticWorld | None,
+) -> np.ndarray:
+    """``binn_step(...).next_position`` without the diagnostics, for callers that only need
+    the step (the flight simulation). Duck-typed and not validated: ``state`` needs
+    ``position`` and ``velocity`` (3,) float arrays and ``speed``, ``obstacles`` the
+    ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
+    a (3,) float array. Same result as :func:`binn_step`, bit for bit."""
+    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world)
+    return cand[chosen]
+
+
+def _step(
+    state: UavState,
+    obstacles: Obstacles,
+    params: BinnParams,
+    tgt: np.ndarray,
+    path_points: np.ndarray | None,
+    static: StaticWorld | None,
+) -> tuple[
+    int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray
+]:
+    """The update of :func:`binn_step`: ``(chosen, candidates, directions, activities, inputs,
+    reference_inputs, occupied, blocked, gaps)``."""
     p = state.position
     speed = state.speed
     step = speed * params.period_s
-    tgt = np.asarray(target, dtype=float)
     frame = grid_frame(state.velocity, tgt - p)
     dirs = _UNIT_DIRECTIONS @ frame
-    static = _world_arrays(world, terrain, min_clearance, threats, space)
     if static is not None:
         # Row 0: the candidates (one step, at T); then the straight continuation from 2T on.
         times = _static_times(params.period_s, params.static_horizon_s)
@@ -574,14 +677,17 @@ def binn_step(
         cand = p + step * dirs
     e = params.E
 
-    gap = np.full(CANDIDATE_COUNT, np.inf)
-    severity = np.zeros(CANDIDATE_COUNT)
-    escape = gap
-    if len(obstacles):
-        gap, severity, escape = _obstacle_conflicts(p, dirs * speed, obstacles, params)
+    if len(obstacles.radii):
+        gap, severity, escape = _obstacle_conflicts(
+            p, dirs * speed, obstacles.positions, obstacles.velocities, obstacles.radii, params
+        )
+    else:
+        gap = np.full(CANDIDATE_COUNT, np.inf)
+        severity = np.zeros(CANDIDATE_COUNT)
+        escape = gap
     to_target = tgt - p
-    target_index = int(np.argmax(dirs @ to_target)) if to_target @ to_target > 1e-18 else 0
-    if params.target_way and len(obstacles):
+    target_index = int((dirs @ to_target).argmax()) if to_target @ to_target > 1e-18 else 0
+    if params.target_way and len(obstacles.radii):
         severity[target_index] = _way_severity(cand[target_index], tgt, speed, obstacles, params)
     if static is not None:
         # The target candidate's continuation is the way to the target (on the feasible global
@@ -592,16 +698,19 @@ def binn_step(
         margin = static.margins(along.reshape(-1, 3), params.threat_margin).reshape(along.shape[:2])
         gap = np.minimum(gap, margin[0])
         broken = margin[1:] < 0
-        first = times[1:][np.argmax(broken, axis=0)]
-        hit = broken.any(axis=0)
-        back_broken = broken[:k, target_index]
-        hit[target_index] = back_broken.any()
-        if hit[target_index]:
-            back_len = math.sqrt(float(back @ back))
-            first[target_index] = params.period_s + (
-                _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
-            )
-        severity = np.where(hit, np.maximum(severity, _time_factor(first, params)), severity)
+        if broken.any():  # else no continuation is hit and the severities stay
+            # The time factor of the first broken continuation point of each candidate.
+            factor = _later_factors(params)[np.argmax(broken, axis=0)]
+            hit = broken.any(axis=0)
+            back_broken = broken[:k, target_index]
+            hit[target_index] = back_broken.any()
+            if hit[target_index]:
+                back_len = math.sqrt(float(back @ back))
+                first = params.period_s + (
+                    _BACK_FRACTIONS[int(np.argmax(back_broken))] * back_len / speed
+                )
+                factor[target_index] = _time_factor(np.array([first]), params)[0]
+            severity = np.where(hit, np.maximum(severity, factor), severity)
     occupied = gap < 0
 
     if path_points is not None and len(path_points):
@@ -617,7 +726,7 @@ def binn_step(
     if severity[target_index] == 0:
         reference[target_index] = 2.0 * e
 
-    activities = integrate_activities(inputs, reference, params)
+    activities = _settle(inputs, reference, params)
     blocked = bool(occupied.all())
     if blocked:
         # Eq. 27 has no answer: take the direction that keeps farthest from a real contact over
@@ -630,20 +739,8 @@ def binn_step(
             hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
     else:
-        chosen = int(np.argmax(activities))
-    return BinnStep(
-        next_position=cand[chosen],
-        velocity=dirs[chosen] * speed,
-        chosen=chosen,
-        candidates=cand,
-        directions=dirs,
-        activities=activities,
-        inputs=inputs,
-        reference_inputs=reference,
-        occupied=occupied,
-        blocked=blocked,
-        gaps=gap,
-    )
+        chosen = int(activities.argmax())
+    return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
 
 
 # ---------------------------------------------------------------------------------------------
