@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mission import kernels
 from mission.floor import AltitudeFloor
 from mission.paths import PathEncoding
 from mission.scenario import Scenario
@@ -111,6 +112,10 @@ class PathCost:
     ``others`` are the timed flights of UAVs planned before this one; ``departure_s`` is this
     UAV's departure time on the same clock. Call the object with a ``(P, D)`` array of decision
     vectors (decoded by ``encoding``) to get ``(P,)`` costs.
+
+    ``kernel`` picks the implementation (:mod:`mission.kernels`: ``"auto"``, ``"numba"`` or
+    ``"numpy"``; default ``$MISSION_KERNEL``, else ``"auto"``); both give the same numbers up
+    to rounding, and ``self.kernel`` tells which one runs.
     """
 
     def __init__(
@@ -123,6 +128,7 @@ class PathCost:
         others: Sequence[TimedTrack] = (),
         departure_s: float = 0.0,
         params: CostParams | None = None,
+        kernel: str | None = None,
     ) -> None:
         self.scenario = scenario
         self.params = params or CostParams()
@@ -174,21 +180,32 @@ class PathCost:
         self.speed = scenario.uavs.speed
         self.separation = scenario.uavs.separation
         self._setup_separation(list(others))
+        self._nb = kernels.numba_kernels(kernel)
+        self.kernel = "numpy" if self._nb is None else "numba"
+        if self._nb is not None:
+            self._setup_kernel()
 
     # -- public entry points ----------------------------------------------------------------
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``(P, D)`` decision vectors -> ``(P,)`` penalized costs."""
+        if self._nb is not None:
+            return self._run_kernel(self._decode(x))[self._nb.O_COST]
         return self._evaluate(self.codec.decode_components(x)).cost
 
     def evaluate(self, x: np.ndarray) -> PathEvaluation:
         """Full evaluation of ``(P, D)`` decision vectors."""
+        if self._nb is not None:
+            return self._kernel_evaluation(self._decode(x))
         return self._evaluate(self.codec.decode_components(x), full=True)
 
     def evaluate_vertices(self, verts: np.ndarray) -> PathEvaluation:
         """Full evaluation of ``(P, V, 3)`` paths (vertex 0 should be the start, the last the
         goal; the take-off and landing disks are those of this object's start and goal)."""
-        return self._evaluate(np.ascontiguousarray(np.moveaxis(verts, 2, 0)), full=True)
+        comps = np.ascontiguousarray(np.moveaxis(np.asarray(verts, dtype=float), 2, 0))
+        if self._nb is not None:
+            return self._kernel_evaluation(comps)
+        return self._evaluate(comps, full=True)
 
     def report(self, vertices: np.ndarray) -> PathReport:
         """Evaluation of one path given by its ``(V, 3)`` vertices (start and goal included;
@@ -206,6 +223,120 @@ class PathCost:
             violation=float(e.violation[0]),
             vertices=v.copy(),
         )
+
+    # -- the compiled kernel (mission._numba_kernels) ------------------------------------------
+
+    def _setup_kernel(self) -> None:
+        """Tables of :func:`mission._numba_kernels.path_costs` (the same numbers the numpy code
+        uses, packed as contiguous float64 arrays)."""
+        nb = self._nb
+        sc = np.zeros(nb.N_SCALARS)
+        sc[nb.S_INV_CELL] = self.floor.inv_cell
+        sc[nb.S_ROW] = self.floor._row
+        sc[nb.S_PER_UNIT] = self.max_length / self.params.spacing
+        sc[nb.S_MAX_LENGTH] = self.max_length
+        sc[nb.S_GOAL_MARGIN] = self._goal_margin
+        sc[nb.S_SIZE_X : nb.S_SIZE_Z + 1] = self.size
+        sc[nb.S_MAX_SLOPE] = self._max_slope
+        sc[nb.S_W_LENGTH] = self._w_length
+        sc[nb.S_W_ZSUM] = self._w_zsum
+        sc[nb.S_W_THREAT] = self._w_threat
+        sc[nb.S_OFFSET] = self._infeasible_offset
+        sc[nb.S_PENALTY] = self.params.penalty
+        sc[nb.S_DEPARTURE] = self.departure_s
+        sc[nb.S_SPEED] = self.speed
+        sc[nb.S_SEPARATION] = self.separation
+        sc[nb.S_SERIES] = SERIES_RATIO2
+        self._k_scalars = sc
+        r = self.threat_radii
+        self._k_threats = np.ascontiguousarray(
+            np.column_stack([self.threat_centers, r, r**4]).reshape(-1, 5)
+        )
+        if self._has_others:
+            u, n = self._other_times.shape
+            self._k_others = (
+                np.ascontiguousarray(self._other_times),
+                np.ascontiguousarray(self._other_t.reshape(u, n + 1)),
+                np.ascontiguousarray(self._other_pos.T.reshape(u, n + 1, 3)),
+                np.ascontiguousarray(self._other_rate.T.reshape(u, n + 1, 3)),
+                np.ascontiguousarray(self._other_vertices[:, :, 0, :].transpose(1, 2, 0)),
+            )
+        else:
+            self._k_others = (
+                np.zeros((0, 1)),
+                np.zeros((0, 2)),
+                np.zeros((0, 2, 3)),
+                np.zeros((0, 2, 3)),
+                np.zeros((0, 1, 3)),
+            )
+        codec = self.codec
+        if codec.encoding.kind == "axis":
+            self._k_decode = (
+                codec.start,
+                codec.goal,
+                float(codec._half_slot),
+                np.ascontiguousarray(codec.axis, dtype=float),
+                np.ascontiguousarray(codec.normal, dtype=float),
+                np.ascontiguousarray(codec._slot_centres[:, 0, :]),
+                np.ascontiguousarray(codec._room_left, dtype=float),
+                np.ascontiguousarray(codec._room_right, dtype=float),
+                codec.size,
+            )
+        else:
+            self._k_decode = None
+
+    def _decode(self, x: np.ndarray) -> np.ndarray:
+        """``(P, D)`` -> ``(3, P, V)`` vertex planes, by the compiled decoder when it applies."""
+        if self._k_decode is None:
+            return self.codec.decode_components(x)
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.ndim != 2 or x.shape[1] != self.lower.size:
+            raise ValueError(f"x must have shape (P, {self.lower.size}), got {x.shape}")
+        comps = np.empty((3, x.shape[0], self.lower.size // 3 + 2))
+        self._nb.decode_axis(x, *self._k_decode, comps)
+        return comps
+
+    def _run_kernel(self, comps: np.ndarray) -> np.ndarray:
+        """The kernel's ``(N_OUT, P)`` table for ``(3, P, V)`` paths."""
+        out = np.empty((self._nb.N_OUT, comps.shape[1]))
+        self._nb.path_costs(
+            comps, self._k_scalars, self.floor._coef, self._k_threats, *self._k_others, out
+        )
+        return out
+
+    def _kernel_evaluation(self, comps: np.ndarray) -> PathEvaluation:
+        """:meth:`_evaluate` with ``full=True`` from the kernel's table."""
+        nb = self._nb
+        out = self._run_kernel(comps)
+        feasible = out[nb.O_FEASIBLE] > 0.5
+        length = out[nb.O_LENGTH]
+        safe_length = np.maximum(length, 1e-12)
+        named = {
+            "terrain": out[nb.O_TERRAIN].copy(),
+            "threat": out[nb.O_THREAT].copy(),
+            "separation": out[nb.O_SEPARATION].copy(),
+            "length": out[nb.O_LENGTH_MARGIN].copy(),
+            "climb_deg": self._climb_deg_margin(comps),
+            "space": out[nb.O_SPACE].copy(),
+        }
+        return PathEvaluation(
+            cost=out[nb.O_COST].copy(),
+            feasible=feasible,
+            length=length.copy(),
+            violation=np.where(feasible, 0.0, out[nb.O_VIOLATION]),
+            terms={
+                "length": length / self.straight,
+                "height": out[nb.O_ZSUM] / (2.0 * self.size[2] * safe_length),
+                "threat": out[nb.O_THREAT_INTEGRAL] / safe_length,
+            },
+            margins=named,
+        )
+
+    def _climb_deg_margin(self, comps: np.ndarray) -> np.ndarray:
+        """``theta_max`` minus the steepest leg's climb angle (degrees), per path."""
+        d = comps[:, :, 1:] - comps[:, :, :-1]
+        horiz = np.sqrt(d[0] * d[0] + d[1] * d[1])
+        return self.max_climb_deg - np.degrees(np.arctan2(np.abs(d[2]), horiz)).max(axis=1)
 
     # -- the evaluation -----------------------------------------------------------------------
 
@@ -254,9 +385,8 @@ class PathCost:
             return PathEvaluation(cost, feasible, length, violation, {}, {})
 
         safe_length = np.maximum(length, 1e-12)
-        climb = np.degrees(np.arctan2(np.abs(d[2]), np.sqrt(horiz2))).max(axis=1)
         named = {name: margins[i].copy() for i, name in enumerate(MARGINS)}
-        named["climb_deg"] = self.max_climb_deg - climb
+        named["climb_deg"] = self._climb_deg_margin(comps)
         return PathEvaluation(
             cost=cost,
             feasible=feasible,

@@ -6,12 +6,14 @@ rule and the formulas of ``mission/cost.py``'s docstring, and the exact pairwise
 may skip work that cannot change the cost, and ``PathCost.evaluate``, which reports every
 margin) must agree with it to floating-point tolerance on random populations: wide random
 paths (mostly infeasible), paths near the straight line at several heights (feasible ones and
-ones that graze the terrain, the threats or the other UAVs), one and several UAVs.
+ones that graze the terrain, the threats or the other UAVs), one and several UAVs. Every test
+runs once per kernel (:mod:`mission.kernels`: the numba-compiled loops and the numpy code).
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -23,6 +25,13 @@ from mission.tracks import TimedTrack, min_separation
 from tests.mission.test_cost import flat_scenario
 
 REL = 1e-9
+
+
+@pytest.fixture(autouse=True, params=["numba", "numpy"])
+def kernel(request, monkeypatch):
+    """Every test of this module once with each kernel (``$MISSION_KERNEL``)."""
+    monkeypatch.setenv("MISSION_KERNEL", request.param)
+    return request.param
 
 
 def reference(c: PathCost, v: np.ndarray) -> dict:
@@ -102,6 +111,7 @@ def populations(c: PathCost, rng: np.random.Generator, count: int) -> np.ndarray
 
 def assert_matches(c: PathCost, x: np.ndarray) -> int:
     """Fast path == reference on every row of ``x``; returns the number of feasible rows."""
+    assert c.kernel == os.environ["MISSION_KERNEL"]
     costs = c(x)
     e = c.evaluate(x)
     np.testing.assert_array_equal(costs, e.cost)  # skipping work never changes the cost

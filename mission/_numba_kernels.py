@@ -1,0 +1,355 @@
+"""numba-compiled loops for the path cost and HHO's step (optional; see :mod:`mission.kernels`).
+
+Each function computes, one path (or hawk) at a time, exactly the formulas of the numpy code
+it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mission.optim.hho`), with the
+operations in the same order where numpy works elementwise, so that the results agree to
+rounding (sums over legs may be added in another order; ``atan2`` may differ in the last bit).
+Compiled with ``error_model="numpy"`` (a division by zero gives ``inf``/``nan`` as in numpy,
+no exception) and without fast-math (no reassociation, so the rounding is IEEE's).
+
+Only :mod:`mission.kernels` imports this module (it imports numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+# Rows of the scalar table ``sc`` of :func:`path_costs` (see ``PathCost._kernel_scalars``).
+(
+    S_INV_CELL,
+    S_ROW,
+    S_PER_UNIT,
+    S_MAX_LENGTH,
+    S_GOAL_MARGIN,
+    S_SIZE_X,
+    S_SIZE_Y,
+    S_SIZE_Z,
+    S_MAX_SLOPE,
+    S_W_LENGTH,
+    S_W_ZSUM,
+    S_W_THREAT,
+    S_OFFSET,
+    S_PENALTY,
+    S_DEPARTURE,
+    S_SPEED,
+    S_SEPARATION,
+    S_SERIES,
+) = range(18)
+N_SCALARS = 18
+
+# Rows of the output table ``out`` of :func:`path_costs`.
+(
+    O_COST,
+    O_FEASIBLE,
+    O_LENGTH,
+    O_VIOLATION,
+    O_ZSUM,
+    O_THREAT_INTEGRAL,
+    O_TERRAIN,
+    O_THREAT,
+    O_SEPARATION,
+    O_LENGTH_MARGIN,
+    O_CLIMB,
+    O_SPACE,
+) = range(12)
+N_OUT = 12
+
+
+@njit(**_JIT)
+def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, room_right, size, out):
+    """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
+    ``(3, P, K + 2)`` vertex coordinates (units); ``centres`` ``(2, K)`` slot centres,
+    ``room_left``/``room_right`` ``(K,)``."""
+    p_count = x.shape[0]
+    k_count = x.shape[1] // 3
+    for p in range(p_count):
+        for c in range(3):
+            out[c, p, 0] = start[c]
+            out[c, p, k_count + 1] = goal[c]
+        for k in range(k_count):
+            u = x[p, 3 * k]
+            v = x[p, 3 * k + 1]
+            w = x[p, 3 * k + 2]
+            offset = max(v, 0.0) * room_left[k]
+            offset += min(v, 0.0) * room_right[k]
+            hu = u * half_slot
+            for c in range(2):
+                q = hu * axis[c]
+                q += centres[c, k]
+                q += offset * normal[c]
+                q = max(q, 0.0)
+                out[c, p, k + 1] = min(q, size[c])
+            out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
+
+
+@njit(**_JIT)
+def _inverse_fourth(foot, ell, h2, d0, d1, series_ratio2):
+    """One value of :func:`mission.cost.inverse_fourth_integral` (closed form or series)."""
+    if h2 < series_ratio2 * min(d0, d1) + 1e-300:
+        s1 = -foot
+        s2 = s1 + ell
+        if not s1 * s2 > 0:
+            return math.inf
+        q2 = s2 * s2
+        e2 = h2 / q2
+        q1 = s1 * s1
+        e1 = h2 / q1
+        a2 = (-1.0 / 3.0 + e2 * (2.0 / 5.0 - e2 * (3.0 / 7.0))) / (q2 * s2)
+        a1 = (-1.0 / 3.0 + e1 * (2.0 / 5.0 - e1 * (3.0 / 7.0))) / (q1 * s1)
+        return a2 - a1
+    h = math.sqrt(h2)
+    angle = math.atan2(h * ell, d0 - foot * ell)
+    angle /= h
+    out = (ell - foot) / d1
+    out += foot / d0
+    out += angle
+    return out / (2.0 * h2)
+
+
+@njit(**_JIT)
+def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, out):
+    """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
+
+    ``comps`` ``(3, P, V)`` vertex coordinates (units); ``sc`` the scalar table (rows
+    ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients; ``threats`` ``(m, 5)``
+    centre x, y, z, radius, radius^4; the earlier flights ``o_times`` ``(U, n)`` vertex times,
+    ``o_t`` ``(U, n + 1)``, ``o_pos``/``o_rate`` ``(U, n + 1, 3)`` their tables and
+    ``o_verts`` ``(U, n, 3)`` (``U = 0``: no separation); ``out`` ``(N_OUT, P)`` receives the
+    rows ``O_*`` (the climb margin in units of spare rise, as the penalty uses it).
+    """
+    p_count = comps.shape[1]
+    nv = comps.shape[2]
+    nl = nv - 1
+    inv_cell = sc[S_INV_CELL]
+    row = sc[S_ROW]
+    max_length = sc[S_MAX_LENGTH]
+    max_slope = sc[S_MAX_SLOPE]
+    departure = sc[S_DEPARTURE]
+    u_count = o_times.shape[0]
+    n_other = o_times.shape[1]
+    m_count = threats.shape[0]
+    dx = np.empty(nl)
+    dy = np.empty(nl)
+    dz = np.empty(nl)
+    leg = np.empty(nl)
+    horiz2 = np.empty(nl)
+    dist2 = np.empty(nv)
+    own_t = np.empty(nv)
+    rate = np.zeros((3, nv))
+    for p in range(p_count):
+        xs = comps[0, p]
+        ys = comps[1, p]
+        zs = comps[2, p]
+        length = 0.0
+        zsum = 0.0
+        for j in range(nl):
+            ax = xs[j + 1] - xs[j]
+            ay = ys[j + 1] - ys[j]
+            az = zs[j + 1] - zs[j]
+            h2 = ax * ax + ay * ay
+            ell = math.sqrt(h2 + az * az)
+            dx[j] = ax
+            dy[j] = ay
+            dz[j] = az
+            horiz2[j] = h2
+            leg[j] = ell
+            length += ell
+            zsum += ell * (zs[j + 1] + zs[j])
+        zsum = max(zsum, 0.0)
+
+        # Terrain: n = ceil(l * per_unit) equal steps per leg, start vertex included.
+        per_unit = sc[S_PER_UNIT] / max(length, max_length)
+        terrain = math.inf
+        for j in range(nl):
+            n = max(math.ceil(leg[j] * per_unit), 1)
+            fn = float(n)
+            sx = (dx[j] / fn) * inv_cell
+            sy = (dy[j] / fn) * inv_cell
+            sz = dz[j] / fn
+            x0 = xs[j] * inv_cell
+            y0 = ys[j] * inv_cell
+            z0 = zs[j]
+            for k in range(n):
+                fk = float(k)
+                gx = sx * fk + x0
+                gy = sy * fk + y0
+                gz = sz * fk + z0
+                ix = math.floor(gx)
+                iy = math.floor(gy)
+                fx = gx - ix
+                fy = gy - iy
+                cell = int(iy * row + ix)
+                floor = coef[cell, 3] * fx
+                floor += coef[cell, 2]
+                floor *= fy
+                floor += fx * coef[cell, 1]
+                floor += coef[cell, 0]
+                terrain = min(terrain, gz - floor)
+        terrain = min(terrain, sc[S_GOAL_MARGIN])
+
+        # Threats: exact nearest distance and the integral of (R / D)^4 per leg.
+        threat_margin = math.inf
+        threat_integral = 0.0
+        for t in range(m_count):
+            cx = threats[t, 0]
+            cy = threats[t, 1]
+            cz = threats[t, 2]
+            nearest2 = math.inf
+            for j in range(nv):
+                ax = cx - xs[j]
+                ay = cy - ys[j]
+                az = cz - zs[j]
+                q = ax * ax + ay * ay + az * az
+                dist2[j] = q
+                nearest2 = min(nearest2, q)
+            for j in range(nl):
+                ax = cx - xs[j]
+                ay = cy - ys[j]
+                az = cz - zs[j]
+                ell = leg[j]
+                foot = (ax * dx[j] + ay * dy[j] + az * dz[j]) / max(ell, 1e-300)
+                d0 = dist2[j]
+                h2 = max(d0 - foot * foot, 0.0)
+                if foot > 0.0 and foot < ell:
+                    nearest2 = min(nearest2, h2)
+                index = _inverse_fourth(foot, ell, h2, d0, dist2[j + 1], sc[S_SERIES])
+                threat_integral += min(index * threats[t, 4], ell)
+            threat_margin = min(threat_margin, math.sqrt(nearest2) - threats[t, 3])
+
+        # Separation: exact closest approach to every earlier flight over time.
+        separation = math.inf
+        if u_count:
+            speed = sc[S_SPEED]
+            inv_speed = 1.0 / speed
+            own_t[0] = departure
+            acc = 0.0
+            for j in range(nl):
+                acc += leg[j] * inv_speed
+                own_t[j + 1] = acc + departure
+                scale = speed / max(leg[j], 1e-300)
+                rate[0, j] = dx[j] * scale
+                rate[1, j] = dy[j] * scale
+                rate[2, j] = dz[j] * scale
+            best2 = math.inf
+            for u in range(u_count):
+                k = 0
+                g = 0
+                first = True
+                p0 = 0.0
+                p1 = 0.0
+                p2 = 0.0
+                while k < nv or g < n_other:
+                    if k < nv and (g >= n_other or own_t[k] < o_times[u, g]):
+                        # Candidate vertex k; the flight is in its table entry g.
+                        tt = own_t[k] - o_t[u, g]
+                        r0 = xs[k] - (o_rate[u, g, 0] * tt + o_pos[u, g, 0])
+                        r1 = ys[k] - (o_rate[u, g, 1] * tt + o_pos[u, g, 1])
+                        r2 = zs[k] - (o_rate[u, g, 2] * tt + o_pos[u, g, 2])
+                        k += 1
+                    else:
+                        # Flight vertex g; the candidate is on its leg from vertex k - 1.
+                        kk = max(k - 1, 0)
+                        tt = max(o_times[u, g], departure) - own_t[kk]
+                        r0 = (rate[0, kk] * tt + xs[kk]) - o_verts[u, g, 0]
+                        r1 = (rate[1, kk] * tt + ys[kk]) - o_verts[u, g, 1]
+                        r2 = (rate[2, kk] * tt + zs[kk]) - o_verts[u, g, 2]
+                        g += 1
+                    if not first:
+                        e0 = r0 - p0
+                        e1 = r1 - p1
+                        e2 = r2 - p2
+                        dd = e0 * e0 + e1 * e1 + e2 * e2
+                        back = (p0 * e0 + p1 * e1 + p2 * e2) / max(dd, 1e-300)
+                        back = min(max(back, -1.0), 0.0)
+                        q0 = p0 - e0 * back
+                        q1 = p1 - e1 * back
+                        q2 = p2 - e2 * back
+                        best2 = min(best2, q0 * q0 + q1 * q1 + q2 * q2)
+                    first = False
+                    p0 = r0
+                    p1 = r1
+                    p2 = r2
+            separation = math.sqrt(best2) - sc[S_SEPARATION]
+
+        climb = math.inf
+        if max_slope < math.inf:
+            for j in range(nl):
+                climb = min(climb, max_slope * math.sqrt(horiz2[j]) - abs(dz[j]))
+        space = math.inf
+        for j in range(nv):
+            space = min(space, xs[j], sc[S_SIZE_X] - xs[j])
+            space = min(space, ys[j], sc[S_SIZE_Y] - ys[j])
+            space = min(space, zs[j], sc[S_SIZE_Z] - zs[j])
+
+        length_margin = max_length - length
+        shortfall = min(terrain, 0.0)
+        shortfall += min(threat_margin, 0.0)
+        shortfall += min(separation, 0.0)
+        shortfall += min(length_margin, 0.0)
+        shortfall += min(climb, 0.0)
+        shortfall += min(space, 0.0)
+        violation = -shortfall
+        feasible = violation == 0.0 and threat_margin > 0
+        if u_count:
+            feasible = feasible and separation > 0
+        f = sc[S_W_LENGTH] * length
+        f += (sc[S_W_ZSUM] * zsum + sc[S_W_THREAT] * threat_integral) / max(length, 1e-12)
+        if not feasible:
+            f = f + sc[S_OFFSET] + sc[S_PENALTY] * violation
+        out[O_COST, p] = f
+        out[O_FEASIBLE, p] = 1.0 if feasible else 0.0
+        out[O_LENGTH, p] = length
+        out[O_VIOLATION, p] = violation
+        out[O_ZSUM, p] = zsum
+        out[O_THREAT_INTEGRAL, p] = threat_integral
+        out[O_TERRAIN, p] = terrain
+        out[O_THREAT, p] = threat_margin
+        out[O_SEPARATION, p] = separation
+        out[O_LENGTH_MARGIN, p] = length_margin
+        out[O_CLIMB, p] = climb
+        out[O_SPACE, p] = space
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the callers pass,
+    on a tiny problem: two paths of three vertices, one threat, one earlier flight."""
+    x = np.zeros((2, 3))
+    comps = np.empty((3, 2, 3))
+    v2 = np.array([1.0, 0.0])
+    decode_axis(
+        x,
+        np.array([1.0, 1.0, 1.0]),
+        np.array([3.0, 1.0, 1.0]),
+        0.5,
+        v2,
+        v2[::-1].copy(),
+        np.ones((2, 1)),
+        np.ones(1),
+        np.ones(1),
+        np.full(3, 4.0),
+        comps,
+    )
+    sc = np.zeros(N_SCALARS)
+    sc[[S_INV_CELL, S_ROW, S_PER_UNIT, S_MAX_LENGTH, S_SPEED]] = (1.0, 5.0, 5.0, 5.0, 1.0)
+    coef = np.zeros((25, 4))
+    coef.flags.writeable = False  # the floor tables are read-only
+    threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
+    out = np.empty((N_OUT, 2))
+    for u in (0, 1):
+        path_costs(
+            comps,
+            sc,
+            coef,
+            threats,
+            np.zeros((u, 2)),
+            np.zeros((u, 3)),
+            np.zeros((u, 3, 3)),
+            np.zeros((u, 3, 3)),
+            np.zeros((u, 2, 3)),
+            out,
+        )
