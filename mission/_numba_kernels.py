@@ -39,8 +39,10 @@ _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
     S_SPEED,
     S_SEPARATION,
     S_SERIES,
-) = range(18)
-N_SCALARS = 18
+    S_OTHER_TMIN,
+    S_OTHER_TMAX,
+) = range(20)
+N_SCALARS = 20
 
 # Rows of the output table ``out`` of :func:`path_costs`.
 (
@@ -85,6 +87,91 @@ def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, roo
                 q = max(q, 0.0)
                 out[c, p, k + 1] = min(q, size[c])
             out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
+
+
+@njit(**_JIT)
+def _block_sum(a, lo, n):
+    """numpy's pairwise summation of ``a[lo:lo + n]`` for ``n <= 128``: plain below 8 terms,
+    else 8 running sums combined as a tree, then the rest one by one."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0 = a[lo]
+    r1 = a[lo + 1]
+    r2 = a[lo + 2]
+    r3 = a[lo + 3]
+    r4 = a[lo + 4]
+    r5 = a[lo + 5]
+    r6 = a[lo + 6]
+    r7 = a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(**_JIT)
+def _pairwise_sum(a, lo, n):
+    """``a[lo:lo + n].sum()`` added in numpy's order, so that the result is numpy's to the bit:
+    blocks of at most 128 terms (:func:`_block_sum`), longer runs split in two halves (the first
+    a multiple of 8 terms) added recursively. The recursion runs on an explicit stack (numba
+    cannot cache recursive functions: loading one from the cache crashed)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    phase = np.zeros(64, dtype=np.int64)
+    part = np.empty(64)
+    top = 0
+    los[0] = lo
+    ns[0] = n
+    ret = 0.0
+    returned = False
+    while True:
+        if returned:
+            if top < 0:
+                return ret
+            if phase[top] == 1:  # the left half is done: keep it, do the right half
+                part[top] = ret
+                phase[top] = 2
+                half = ns[top] // 2
+                half -= half % 8
+                los[top + 1] = los[top] + half
+                ns[top + 1] = ns[top] - half
+                phase[top + 1] = 0
+                top += 1
+                returned = False
+            else:  # both halves done
+                ret = part[top] + ret
+                top -= 1
+            continue
+        m = ns[top]
+        if m <= 128:
+            ret = _block_sum(a, los[top], m)
+            top -= 1
+            returned = True
+            continue
+        phase[top] = 1
+        half = m // 2
+        half -= half % 8
+        los[top + 1] = los[top]
+        ns[top + 1] = half
+        phase[top + 1] = 0
+        top += 1
 
 
 @njit(**_JIT)
@@ -138,15 +225,32 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
     dz = np.empty(nl)
     leg = np.empty(nl)
     horiz2 = np.empty(nl)
+    term = np.empty(nl)
+    cut = np.empty(max(m_count, 1) * nl)
     dist2 = np.empty(nv)
     own_t = np.empty(nv)
     rate = np.zeros((3, nv))
+    span = 0.0
+    lo = 0.0
+    if u_count:
+        # numpy merges the timelines by a searchsorted over rows shifted apart by
+        # ``u * span - lo``; near-ties are decided on the shifted times, here too.
+        lo = min(sc[S_OTHER_TMIN], departure)
+        last = sc[S_OTHER_TMAX]
+        inv_speed = 1.0 / sc[S_SPEED]
+        for p in range(p_count):
+            acc = 0.0
+            for j in range(nl):
+                ax = comps[0, p, j + 1] - comps[0, p, j]
+                ay = comps[1, p, j + 1] - comps[1, p, j]
+                az = comps[2, p, j + 1] - comps[2, p, j]
+                acc += math.sqrt((ax * ax + ay * ay) + az * az) * inv_speed
+            last = max(last, acc + departure)
+        span = last - lo + 1.0
     for p in range(p_count):
         xs = comps[0, p]
         ys = comps[1, p]
         zs = comps[2, p]
-        length = 0.0
-        zsum = 0.0
         for j in range(nl):
             ax = xs[j + 1] - xs[j]
             ay = ys[j + 1] - ys[j]
@@ -158,9 +262,9 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
             dz[j] = az
             horiz2[j] = h2
             leg[j] = ell
-            length += ell
-            zsum += ell * (zs[j + 1] + zs[j])
-        zsum = max(zsum, 0.0)
+            term[j] = ell * (zs[j + 1] + zs[j])
+        length = _pairwise_sum(leg, 0, nl)
+        zsum = max(_pairwise_sum(term, 0, nl), 0.0)
 
         # Terrain: n = ceil(l * per_unit) equal steps per leg, start vertex included.
         per_unit = sc[S_PER_UNIT] / max(length, max_length)
@@ -218,8 +322,14 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
                 if foot > 0.0 and foot < ell:
                     nearest2 = min(nearest2, h2)
                 index = _inverse_fourth(foot, ell, h2, d0, dist2[j + 1], sc[S_SERIES])
-                threat_integral += min(index * threats[t, 4], ell)
+                cut[t * nl + j] = min(index * threats[t, 4], ell)
+            if p_count > 1:
+                threat_integral += _pairwise_sum(cut, t * nl, nl)
             threat_margin = min(threat_margin, math.sqrt(nearest2) - threats[t, 3])
+        if p_count == 1:
+            # numpy sums one path's (m, 1, L) values as one run of m L terms, several paths'
+            # threat by threat.
+            threat_integral = _pairwise_sum(cut, 0, m_count * nl)
 
         # Separation: exact closest approach to every earlier flight over time.
         separation = math.inf
@@ -237,6 +347,7 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
                 rate[2, j] = dz[j] * scale
             best2 = math.inf
             for u in range(u_count):
+                shift = float(u) * span - lo
                 k = 0
                 g = 0
                 first = True
@@ -244,7 +355,7 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
                 p1 = 0.0
                 p2 = 0.0
                 while k < nv or g < n_other:
-                    if k < nv and (g >= n_other or own_t[k] < o_times[u, g]):
+                    if k < nv and (g >= n_other or own_t[k] + shift < o_times[u, g] + shift):
                         # Candidate vertex k; the flight is in its table entry g.
                         tt = own_t[k] - o_t[u, g]
                         r0 = xs[k] - (o_rate[u, g, 0] * tt + o_pos[u, g, 0])
@@ -315,6 +426,126 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
         out[O_SPACE, p] = space
 
 
+# -- HHO (mission.optim.hho) -------------------------------------------------------------------
+
+# Rows of the per-hawk uniform draw (mission.optim.hho): E0, q, r1, r2, r3, r4, escape, r5, pick.
+_E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
+
+
+@njit(**_JIT)
+def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
+    """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
+    exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
+    clipped into ``moved`` ``(n, D)``. ``r`` ``(9, n, 1)`` the iteration's draws, ``energies``
+    ``(n, 1)`` every hawk's escape energy E. Writes the diving hawks' indices into ``divers``
+    (ascending) and returns their count."""
+    n, dim = x.shape
+    mean = np.zeros(dim)
+    for i in range(n):
+        for j in range(dim):
+            mean[j] += x[i, j]
+    inv_n = 1.0 / n
+    for j in range(dim):
+        mean[j] *= inv_n
+    count = 0
+    for i in range(n):
+        energy = energies[i, 0]
+        abs_e = abs(energy)
+        if abs_e >= 1.0:
+            pick = min(int(r[_PICK, i, 0] * n), n - 1)
+            r1 = r[_R1, i, 0]
+            r2 = 2.0 * r[_R2, i, 0]
+            r3 = r[_R3, i, 0]
+            r4 = r[_R4, i, 0]
+            family = r[_Q, i, 0] < 0.5
+            for j in range(dim):
+                if family:
+                    v = (prey[j] - mean[j]) - r3 * (lower[j] + r4 * span[j])
+                else:
+                    xr = x[pick, j]
+                    v = xr - r1 * abs(xr - r2 * x[i, j])
+                v = max(v, lower[j])
+                moved[i, j] = min(v, upper[j])
+            continue
+        soft = abs_e >= 0.5
+        dive = r[_ESCAPE, i, 0] < 0.5
+        jump = 2.0 - 2.0 * r[_R5, i, 0] if soft or dive else 1.0
+        hard_dive = dive and not soft
+        soft_plain = soft and not dive
+        for j in range(dim):
+            ref = mean[j] if hard_dive else x[i, j]
+            pull = abs(jump * prey[j] - ref) * energy
+            base = prey[j] - x[i, j] if soft_plain else prey[j]
+            v = max(base - pull, lower[j])
+            moved[i, j] = min(v, upper[j])
+        if dive:
+            divers[count] = i
+            count += 1
+    return count
+
+
+@njit(**_JIT)
+def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
+    """Z = Y + S * LF (Eq. 19-22) for the hawks ``rows`` of ``y``, clipped, into ``z``
+    ``(len(rows), D)``; ``uniform`` ``(k, D)`` is S and ``normal`` ``(2, k, D)`` Levy's u, v;
+    ``scale`` is ``levy_scale * sigma``."""
+    dim = y.shape[1]
+    inv_beta = 1.0 / beta
+    for i in range(rows.shape[0]):
+        h = rows[i]
+        for j in range(dim):
+            v = normal[1, i, j]
+            root = np.cbrt(v * v) if beta == 1.5 else abs(v) ** inv_beta
+            levy = (scale * normal[0, i, j]) / root
+            q = uniform[i, j] * levy + y[h, j]
+            q = max(q, lower[j])
+            z[i, j] = min(q, upper[j])
+
+
+@njit(**_JIT)
+def hho_failed(divers, count, f_moved, fx, failed):
+    """The divers (first ``count`` of ``divers``) whose Y did not beat their cost, into
+    ``failed``; returns their count."""
+    k = 0
+    for i in range(count):
+        h = divers[i]
+        if f_moved[h] >= fx[h]:
+            failed[k] = h
+            k += 1
+    return k
+
+
+@njit(**_JIT)
+def hho_settle(x, fx, moved, f_moved, hawks, count, z, f_z, check_y, divers, n_divers, greedy):
+    """Acceptance of one HHO iteration, in place on ``moved``/``f_moved``: each of the first
+    ``count`` ``hawks`` (with ``check_y``: only those whose Y failed) takes its Z row if
+    ``f_z`` beats its cost, else stays; with ``greedy``, every non-diving hawk whose move did
+    not beat its cost stays too."""
+    dim = x.shape[1]
+    for i in range(count):
+        h = hawks[i]
+        if check_y and f_moved[h] < fx[h]:
+            continue
+        if f_z[i] < fx[h]:
+            for j in range(dim):
+                moved[h, j] = z[i, j]
+            f_moved[h] = f_z[i]
+        else:
+            for j in range(dim):
+                moved[h, j] = x[h, j]
+            f_moved[h] = fx[h]
+    if greedy:
+        n = x.shape[0]
+        diving = np.zeros(n, dtype=np.bool_)
+        for i in range(n_divers):
+            diving[divers[i]] = True
+        for h in range(n):
+            if not diving[h] and f_moved[h] >= fx[h]:
+                for j in range(dim):
+                    moved[h, j] = x[h, j]
+                f_moved[h] = fx[h]
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel for the argument types the callers pass,
     on a tiny problem: two paths of three vertices, one threat, one earlier flight."""
@@ -340,6 +571,18 @@ def warm_up() -> None:
     coef.flags.writeable = False  # the floor tables are read-only
     threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
     out = np.empty((N_OUT, 2))
+    n = 4
+    hx = np.zeros((n, 3))
+    fx = np.zeros(n)
+    lo, hi = -np.ones(3), np.ones(3)
+    moved = np.empty((2 * n, 3))
+    divers = np.empty(n, dtype=np.intp)
+    count = hho_moves(hx, np.full((9, n, 1), 0.25), np.full((n, 1), 0.5), lo, lo, hi, hi - lo, moved, divers)
+    hho_dives(moved, divers[:count], np.zeros((count, 3)), np.ones((2, count, 3)), 0.01, 1.5,
+              lo, hi, moved[n:n + count])
+    failed = np.empty(n, dtype=np.intp)
+    k = hho_failed(divers, count, fx, fx, failed)
+    hho_settle(hx, fx, moved, fx, failed, k, moved[n:], fx, True, divers, count, True)
     for u in (0, 1):
         path_costs(
             comps,

@@ -247,6 +247,9 @@ class PathCost:
         sc[nb.S_SPEED] = self.speed
         sc[nb.S_SEPARATION] = self.separation
         sc[nb.S_SERIES] = SERIES_RATIO2
+        if self._has_others:
+            sc[nb.S_OTHER_TMIN] = self._other_tmin
+            sc[nb.S_OTHER_TMAX] = self._other_tmax
         self._k_scalars = sc
         r = self.threat_radii
         self._k_threats = np.ascontiguousarray(

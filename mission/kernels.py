@@ -14,9 +14,10 @@ numpy (always available, a few dozen array operations per call) and numba-compil
 
 Objects that use a kernel also take ``kernel="auto" | "numba" | "numpy"`` to override the
 variable. numba is imported only when a kernel is first asked for, so ``import mission`` stays
-as quick as before. Compiled code is cached on disk (``cache=True``: in ``__pycache__`` next to
-the module, or numba's user cache directory, or ``NUMBA_CACHE_DIR``), so only the first process
-ever pays the compilation (a few seconds); later ones load it (well under a second).
+as quick as before. Compiled code is cached on disk (``cache=True``: numba's ``__pycache__``
+next to the module, else its user-wide cache directory, or ``$NUMBA_CACHE_DIR``), so only the
+first process ever pays the compilation (a few seconds); later ones load it (a fraction of a
+second, see ``bench/bench_plan.py``).
 """
 
 from __future__ import annotations
@@ -88,11 +89,11 @@ def _load() -> ModuleType | None:
             _failure.append("numba is not installed")
         else:
             try:
-                from mission import _numba_kernels
+                from mission import _numba_kernels as module
 
-                _numba_kernels.warm_up()
-                module = _numba_kernels
+                module.warm_up()
             except Exception as exc:  # a numba that cannot compile these kernels
+                module = None
                 _failure.append(f"{type(exc).__name__}: {exc}".splitlines()[0])
                 warnings.warn(
                     f"numba is installed but its kernels failed to compile ({_failure[0]}); "

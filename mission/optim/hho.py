@@ -35,6 +35,11 @@ escape energy by Eq. 23. Conventions fixed here (also in ``docs/optimizers.md``)
   count for the best-so-far.
 * Random draws per iteration, in this order: a ``(9, P, 1)`` uniform array (rows E0, q, r1,
   r2, r3, r4, escape, r5, pick), then for the Z rows S (uniform) and the Levy u, v (normal).
+
+The step has two implementations (:mod:`mission.kernels`): numpy array operations, and
+numba-compiled loops over the hawks (:mod:`mission._numba_kernels`) that draw the same random
+numbers and compute the same elementwise formulas in the same order, so both give the same run
+(bitwise on this project's machine; at most last-bit differences of ``cbrt`` elsewhere).
 """
 
 from __future__ import annotations
@@ -42,10 +47,11 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+from mission import kernels
 from mission.optim.base import Optimizer, Run, Swarm
 
 DIVE_MODES = ("sequential", "stacked")
@@ -164,9 +170,15 @@ class HHO(Optimizer):
         return 2 * population
 
     def _start(self, run: Run, positions: np.ndarray, costs: np.ndarray) -> Swarm:
-        return Swarm(positions, costs)
+        nb = kernels.numba_kernels()
+        if nb is None:
+            return Swarm(positions, costs)
+        return _CompiledSwarm(np.ascontiguousarray(positions, dtype=float), costs, nb)
 
     def _step(self, state: Swarm, run: Run) -> None:
+        if isinstance(state, _CompiledSwarm):
+            self._step_compiled(state, run)
+            return
         p = self._params
         x, fx = state.positions, state.costs
         n = x.shape[0]
@@ -214,6 +226,42 @@ class HHO(Optimizer):
             moved[worse] = x[worse]
             f_moved[worse] = fx[worse]
         state.positions, state.costs = moved, f_moved
+
+    def _step_compiled(self, state: _CompiledSwarm, run: Run) -> None:
+        """:meth:`_step` by the compiled kernels: the same draws, moves and acceptance."""
+        p = self._params
+        nb = state.nb
+        x, fx = state.positions, state.costs
+        n, dim = x.shape
+        r = run.rng.random((9, n, 1))
+        energy = np.ascontiguousarray(self.energy(2.0 * r[_E0] - 1.0, run.t, run.T), dtype=float)
+        both = np.empty((2 * n, dim))
+        divers = np.empty(n, dtype=np.intp)
+        count = nb.hho_moves(x, r, energy, run.best_x, run.lower, run.upper, run.span, both, divers)
+        levy = p.levy_scale * levy_sigma(p.levy_beta)
+        beta = float(p.levy_beta)
+        if count and p.dives == "stacked":
+            z = both[n : n + count]
+            uniform = run.rng.random((count, dim))
+            normal = run.rng.standard_normal((2, count, dim))
+            nb.hho_dives(both, divers[:count], uniform, normal, levy, beta, run.lower, run.upper, z)
+            f_both = run.evaluate(both[: n + count])
+            f_moved, f_z = f_both[:n], f_both[n:]
+            hawks, k, check_y = divers, count, True
+        else:
+            f_moved = run.evaluate(both[:n])
+            hawks = np.empty(n, dtype=np.intp)
+            k = nb.hho_failed(divers, count, f_moved, fx, hawks) if count else 0
+            z = both[n : n + k]
+            f_z = f_moved[:0]
+            if k:
+                uniform = run.rng.random((k, dim))
+                normal = run.rng.standard_normal((2, k, dim))
+                nb.hho_dives(both, hawks[:k], uniform, normal, levy, beta, run.lower, run.upper, z)
+                f_z = run.evaluate(z)
+            check_y = False
+        nb.hho_settle(x, fx, both, f_moved, hawks, k, z, f_z, check_y, divers, count, p.greedy)
+        state.positions, state.costs = both[:n], f_moved
 
     def _rapid_dive(self, y: np.ndarray, run: Run) -> np.ndarray:
         """Z = Y + S * LF(D) of Eq. 19 and 22 for the rows ``y``, clipped to the bounds."""
@@ -274,3 +322,10 @@ class HHOPD(HHO):
     def energy(self, e0: np.ndarray, t: int, T: int) -> np.ndarray:
         """Escape energy of every hawk at iteration ``t`` of ``T`` (Eq. 23)."""
         return hho_pd_energy(e0, t, T, self._params.k)
+
+
+@dataclass
+class _CompiledSwarm(Swarm):
+    """The swarm of a run stepped by the compiled kernels ``nb`` (:mod:`mission._numba_kernels`)."""
+
+    nb: Any = None
