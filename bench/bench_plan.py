@@ -14,6 +14,12 @@ Prints:
   with the same population and epochs: median wall time, mean final cost, and the ratio of
   median wall times (mealpy / ours) measured in this process.
 
+Everything above runs once per kernel (``--kernels``, default ``numba,numpy`` when numba is
+installed: :mod:`mission.kernels`), alternating, so that the two are compared in the same
+minutes; mealpy gets the objective of the first kernel. With numba it also prints, from fresh
+processes with an empty numba cache directory, the first call's cost (import and compilation)
+and then, in another fresh process, the cached load.
+
 With ``--uavs 6`` (any N > 1) it times instead, for every algorithm, N-UAV plans with the
 settings of the experiment protocol (``mission bench``: HHO's dives sequential, one optimizer
 run per UAV) against single-UAV plans of the same algorithm as the peer, and projects the
@@ -23,17 +29,26 @@ Run from the repository root with the project installed with its bench extra
 (``pip install -e ".[bench]"``) or with ``PYTHONPATH=.``.
 
 Usage: python bench/bench_plan.py [--runs 15] [--mealpy-runs 5] [--scenario paper:static-1]
-       [--population 30] [--iterations 200] [--uavs 6 [--algorithms hho-pd,hho,pso,ssa]]
+       [--population 30] [--iterations 200] [--kernels numba,numpy] [--uavs 6
+       [--algorithms hho-pd,hho,pso,ssa]]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
+from mission import kernels
 from mission.cost import PathCost
 from mission.optim import Termination, make_optimizer
 from mission.planning import plan
@@ -164,6 +179,53 @@ def fleet_main(args: argparse.Namespace) -> None:
     )
 
 
+@contextlib.contextmanager
+def kernel(name: str) -> Iterator[None]:
+    """``$MISSION_KERNEL`` set to ``name`` inside the block."""
+    before = os.environ.get(kernels.KERNEL_ENV)
+    os.environ[kernels.KERNEL_ENV] = name
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[kernels.KERNEL_ENV]
+        else:
+            os.environ[kernels.KERNEL_ENV] = before
+
+
+FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+from mission.cost import PathCost
+from mission.scenario import load_scenario
+s = load_scenario({ref!r})
+t1 = time.perf_counter()
+c = PathCost(s, s.uavs.starts()[0], s.uavs.goals()[0], kernel="numba")
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def bench_first_call(ref: str) -> tuple[float, float, float, float]:
+    """``(import_s, compile_s, import_s, cached_s)``: two fresh processes sharing an empty numba
+    cache directory; the first compiles every kernel, the second loads them (numba's import
+    is in the second figure of each pair, mission's in the first)."""
+    root = Path(__file__).resolve().parents[1]
+    figures = []
+    with tempfile.TemporaryDirectory(prefix="bench-numba-cache-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(root), *filter(None, [os.environ.get("PYTHONPATH")])]
+        )
+        for _ in range(2):
+            out = subprocess.run(
+                [sys.executable, "-c", FIRST_CALL.format(ref=ref)],
+                env=env, capture_output=True, text=True, check=True, timeout=600,
+            )  # fmt: skip
+            figures.extend(float(v) for v in out.stdout.split())
+    return tuple(figures)  # type: ignore[return-value]
+
+
 def bench_mealpy(
     ref: str, runs: int, population: int, iterations: int
 ) -> dict[str, list[float]] | None:
@@ -191,6 +253,89 @@ def bench_mealpy(
     return out
 
 
+def single_main(args: argparse.Namespace, kernel_names: list[str]) -> None:
+    """One-UAV plans per kernel and dive mode, six-UAV plans, then mealpy."""
+    n, t = args.population, args.iterations
+    print(f"{args.scenario}, one UAV, HHO-PD, N={n}, T={t}, D=30; kernels: {', '.join(kernel_names)}")
+    results: dict[tuple[str, str], tuple[float, dict[str, list[float]]]] = {}
+    fleets: dict[str, list[tuple[float, bool, float]]] = {}
+    for name in kernel_names:
+        with kernel(name):
+            for dives in ("sequential", "stacked"):
+                ours = bench_plan(args.scenario, args.runs, n, t, dives)
+                med = statistics.median(ours["wall_s"])
+                results[name, dives] = (med, ours)
+                print(
+                    f"[{name}] ours ({dives} dives) plan(): median {med * 1e3:6.1f} ms over "
+                    f"{args.runs} runs (CPU {statistics.median(ours['cpu_s']) * 1e3:.1f} ms); "
+                    f"mean cost {np.mean(ours['cost']):.4f}, best {np.min(ours['cost']):.4f}, "
+                    f"feasible {sum(ours['feasible'])}/{args.runs}"
+                )
+                run = bench_optimizer(args.scenario, args.runs, n, t, dives)
+                wall = statistics.median(run["wall_s"])
+                obj = statistics.median(run["objective_s"])
+                calls = statistics.median(run["calls"])
+                rows = statistics.median(run["rows"])
+                print(
+                    f"    optimizer run alone: median {wall * 1e3:.1f} ms = objective "
+                    f"{obj * 1e3:.1f} ms + optimizer steps {(wall - obj) * 1e3:.1f} ms; objective "
+                    f"{obj / calls * 1e6:.0f} us per call, {obj / rows * 1e6:.2f} us per path "
+                    f"({rows / calls:.1f} paths per call)"
+                )
+            fleet = fleets[name] = []
+            for seed in range(3):
+                t0 = time.perf_counter()
+                p = plan(args.scenario, seed=seed, uav_count=6, population=n, iterations=t)
+                fleet.append((time.perf_counter() - t0, p.feasible, p.min_separation))
+            print(
+                f"[{name}] six UAVs (default settings): median "
+                f"{statistics.median(f[0] for f in fleet):.3f} s over 3 runs, feasible "
+                f"{sum(f[1] for f in fleet)}/3, closest approach {min(f[2] for f in fleet):.4f} "
+                f"(R2 = {load_scenario(args.scenario).uavs.separation})"
+            )
+    if len(kernel_names) > 1:
+        fast, slow = kernel_names[0], kernel_names[1]
+        for dives in ("sequential", "stacked"):
+            print(
+                f"{slow} / {fast} ({dives}): "
+                f"{results[slow, dives][0] / results[fast, dives][0]:.1f}x"
+            )
+        f6 = statistics.median(f[0] for f in fleets[fast])
+        s6 = statistics.median(f[0] for f in fleets[slow])
+        print(f"{slow} / {fast} (six UAVs): {s6 / f6:.1f}x")
+    if "numba" in kernel_names:
+        imp1, first, imp2, cached = bench_first_call(args.scenario)
+        print(
+            f"numba in a fresh process (empty cache directory): first PathCost {first:.2f} s "
+            f"(numba import and compilation of every kernel); next fresh process, cached: "
+            f"{cached:.2f} s (import of mission and the scenario: {imp1:.2f} s, {imp2:.2f} s)"
+        )
+
+    with kernel(kernel_names[0]):
+        theirs = bench_mealpy(args.scenario, args.mealpy_runs, n, t)
+    if theirs is None:
+        return
+    s = load_scenario(args.scenario)
+    bound = PathCost(s, s.uavs.starts()[0], s.uavs.goals()[0]).feasible_cost_bound
+    tmed = statistics.median(theirs["plan_s"])
+    print(
+        f"mealpy OriginalHHO ({kernel_names[0]} objective): median {tmed * 1e3:7.1f} ms over "
+        f"{args.mealpy_runs} runs (CPU {statistics.median(theirs['cpu_s']) * 1e3:.1f} ms); "
+        f"mean cost {np.mean(theirs['cost']):.4f}, best {np.min(theirs['cost']):.4f}, "
+        f"feasible {sum(c <= bound for c in theirs['cost'])}/{args.mealpy_runs}"
+    )
+    tcpu = statistics.median(theirs["cpu_s"])
+    for (name, dives), (med, ours) in results.items():
+        if name != kernel_names[0]:
+            continue  # mealpy ran on this kernel's objective only
+        cpu = statistics.median(ours["cpu_s"])
+        print(
+            f"ratio mealpy / ours ([{name}] {dives}): {tmed / med:.1f}x slower (CPU time "
+            f"{tcpu / cpu:.1f}x); mean cost {np.mean(theirs['cost']):.4f} (mealpy) vs "
+            f"{np.mean(ours['cost']):.4f} (ours)"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="paper:static-1")
@@ -198,69 +343,29 @@ def main() -> None:
     parser.add_argument("--mealpy-runs", type=int, default=5)
     parser.add_argument("--population", type=int, default=30)
     parser.add_argument("--iterations", type=int, default=200)
+    parser.add_argument(
+        "--kernels",
+        default=None,
+        help="comma-separated kernels to time (numba, numpy); default both when numba is "
+        "installed, else numpy",
+    )
     parser.add_argument("--uavs", type=int, default=1, help="N > 1: time N-UAV plans")
     parser.add_argument("--algorithms", default="hho-pd,hho,pso,ssa")
     args = parser.parse_args()
+    if args.kernels is None:
+        names = ["numba", "numpy"] if kernels.active("auto") == "numba" else ["numpy"]
+    else:
+        names = [k.strip() for k in args.kernels.split(",") if k.strip()]
+        bad = [k for k in names if k not in ("numba", "numpy")]
+        if bad or not names:
+            parser.error(f"--kernels takes numba and/or numpy, got {args.kernels!r}")
     if args.uavs > 1:
-        fleet_main(args)
+        for name in names:
+            with kernel(name):
+                print(f"[{name} kernel]")
+                fleet_main(args)
         return
-    n, t = args.population, args.iterations
-    print(f"{args.scenario}, one UAV, HHO-PD, N={n}, T={t}, D=30")
-
-    results = {}
-    for dives in ("sequential", "stacked"):
-        ours = bench_plan(args.scenario, args.runs, n, t, dives)
-        med = statistics.median(ours["wall_s"])
-        results[dives] = (med, ours)
-        print(
-            f"ours ({dives} dives) plan(): median {med * 1e3:6.1f} ms over {args.runs} runs "
-            f"(CPU {statistics.median(ours['cpu_s']) * 1e3:.1f} ms); "
-            f"mean cost {np.mean(ours['cost']):.4f}, best {np.min(ours['cost']):.4f}, "
-            f"feasible {sum(ours['feasible'])}/{args.runs}"
-        )
-        run = bench_optimizer(args.scenario, args.runs, n, t, dives)
-        wall = statistics.median(run["wall_s"])
-        obj = statistics.median(run["objective_s"])
-        calls = statistics.median(run["calls"])
-        rows = statistics.median(run["rows"])
-        print(
-            f"    optimizer run alone: median {wall * 1e3:.1f} ms = objective {obj * 1e3:.1f} ms "
-            f"+ optimizer steps {(wall - obj) * 1e3:.1f} ms; objective {obj / calls * 1e6:.0f} "
-            f"us per call, {obj / rows * 1e6:.2f} us per path ({rows / calls:.1f} paths per call)"
-        )
-    med, ours = results["sequential"]
-
-    fleet = []
-    for seed in range(3):
-        t0 = time.perf_counter()
-        p = plan(args.scenario, seed=seed, uav_count=6, population=n, iterations=t)
-        fleet.append((time.perf_counter() - t0, p.feasible, p.min_separation))
-    print(
-        f"six UAVs (default settings): median {statistics.median(f[0] for f in fleet):.2f} s "
-        f"over 3 runs, feasible {sum(f[1] for f in fleet)}/3, closest approach "
-        f"{min(f[2] for f in fleet):.4f} (R2 = {load_scenario(args.scenario).uavs.separation})"
-    )
-
-    theirs = bench_mealpy(args.scenario, args.mealpy_runs, n, t)
-    if theirs is None:
-        return
-    s = load_scenario(args.scenario)
-    bound = PathCost(s, s.uavs.starts()[0], s.uavs.goals()[0]).feasible_cost_bound
-    tmed = statistics.median(theirs["plan_s"])
-    print(
-        f"mealpy OriginalHHO: median {tmed * 1e3:7.1f} ms over {args.mealpy_runs} runs "
-        f"(CPU {statistics.median(theirs['cpu_s']) * 1e3:.1f} ms); "
-        f"mean cost {np.mean(theirs['cost']):.4f}, best {np.min(theirs['cost']):.4f}, "
-        f"feasible {sum(c <= bound for c in theirs['cost'])}/{args.mealpy_runs}"
-    )
-    tcpu = statistics.median(theirs["cpu_s"])
-    for dives, (med, ours) in results.items():
-        cpu = statistics.median(ours["cpu_s"])
-        print(
-            f"ratio mealpy / ours ({dives}): {tmed / med:.1f}x slower (CPU time "
-            f"{tcpu / cpu:.1f}x); mean cost {np.mean(theirs['cost']):.4f} (mealpy) vs "
-            f"{np.mean(ours['cost']):.4f} (ours)"
-        )
+    single_main(args, names)
 
 
 if __name__ == "__main__":
