@@ -41,8 +41,10 @@ _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
     S_SERIES,
     S_OTHER_TMIN,
     S_OTHER_TMAX,
-) = range(20)
-N_SCALARS = 20
+    S_CELLS_X,
+    S_CELLS_Y,
+) = range(22)
+N_SCALARS = 22
 
 # Rows of the output table ``out`` of :func:`path_costs`.
 (
@@ -198,17 +200,61 @@ def _inverse_fourth(foot, ell, h2, d0, d1, series_ratio2):
     return out / (2.0 * h2)
 
 
+TOP_BLOCK = 8
+"""Cells per side of a block of :func:`floor_tops`."""
+
+
+def floor_tops(nodes: np.ndarray) -> np.ndarray:
+    """``(ceil(ny / 8), ceil(nx / 8))``: the highest floor node of each 8 x 8 block of table
+    cells (the nodes of a cell are its corner and the next ones in x and y, as the floor's
+    bilinear coefficients use them; edges repeated), an upper bound of the interpolated floor
+    anywhere in the block."""
+    b = TOP_BLOCK
+    ny, nx = nodes.shape
+    nby, nbx = -(-ny // b), -(-nx // b)
+    padded = np.pad(nodes, ((0, nby * b + 1 - ny), (0, nbx * b + 1 - nx)), mode="edge")
+    width = padded.shape[1]
+    rows = np.maximum(padded[:-1].reshape(nby, b, width).max(axis=1), padded[b::b])
+    return np.ascontiguousarray(
+        np.maximum(rows[:, :-1].reshape(nby, nbx, b).max(axis=2), rows[:, b::b])
+    )
+
+
 @njit(**_JIT)
-def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, out):
+def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
+    """Whether leg j is certainly above the floor everywhere: its lower end clears (by more
+    than rounding) the highest node of every block its samples' cells can fall in (its
+    bounding box in cells, one cell wider on each side)."""
+    gx0 = min(xs[j], xs[j + 1]) * inv_cell - 1.0
+    gx1 = max(xs[j], xs[j + 1]) * inv_cell + 1.0
+    gy0 = min(ys[j], ys[j + 1]) * inv_cell - 1.0
+    gy1 = max(ys[j], ys[j + 1]) * inv_cell + 1.0
+    if not (gx0 >= 0.0 and gy0 >= 0.0 and gx1 < cells_x and gy1 < cells_y):
+        return False
+    zmin = min(zs[j], zs[j + 1])
+    top = -math.inf
+    for by in range(int(gy0) // TOP_BLOCK, int(gy1) // TOP_BLOCK + 1):
+        for bx in range(int(gx0) // TOP_BLOCK, int(gx1) // TOP_BLOCK + 1):
+            top = max(top, tops[by, bx])
+    return zmin - top > 1e-9 * (1.0 + abs(zmin) + abs(top))
+
+
+@njit(**_JIT)
+def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_verts, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
     ``comps`` ``(3, P, V)`` vertex coordinates (units); ``sc`` the scalar table (rows
-    ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients; ``threats`` ``(m, 5)``
-    centre x, y, z, radius, radius^4; the earlier flights ``o_times`` ``(U, n)`` vertex times,
-    ``o_t`` ``(U, n + 1)``, ``o_pos``/``o_rate`` ``(U, n + 1, 3)`` their tables and
-    ``o_verts`` ``(U, n, 3)`` (``U = 0``: no separation); ``out`` ``(N_OUT, P)`` receives the
-    rows ``O_*`` (the climb margin in units of spare rise, as the penalty uses it).
+    ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients and ``tops`` its
+    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; the earlier
+    flights ``o_times`` ``(U, n)`` vertex times, ``o_t`` ``(U, n + 1)``, ``o_pos``/``o_rate``
+    ``(U, n + 1, 3)`` their tables and ``o_verts`` ``(U, n, 3)`` (``U = 0``: no separation);
+    ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of spare rise,
+    as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg` certifies are not
+    sampled, so ``O_TERRAIN`` is then exact only where it is negative (the cost and the
+    feasibility are exact, and the same, either way).
     """
+    cells_x = sc[S_CELLS_X]
+    cells_y = sc[S_CELLS_Y]
     p_count = comps.shape[1]
     nv = comps.shape[2]
     nl = nv - 1
@@ -270,6 +316,8 @@ def path_costs(comps, sc, coef, threats, o_times, o_t, o_pos, o_rate, o_verts, o
         per_unit = sc[S_PER_UNIT] / max(length, max_length)
         terrain = math.inf
         for j in range(nl):
+            if not full and _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
+                continue  # its samples are all >= 0: they cannot change min(margin, 0)
             n = max(math.ceil(leg[j] * per_unit), 1)
             fn = float(n)
             sx = (dx[j] / fn) * inv_cell
@@ -569,6 +617,8 @@ def warm_up() -> None:
     sc[[S_INV_CELL, S_ROW, S_PER_UNIT, S_MAX_LENGTH, S_SPEED]] = (1.0, 5.0, 5.0, 5.0, 1.0)
     coef = np.zeros((25, 4))
     coef.flags.writeable = False  # the floor tables are read-only
+    tops = floor_tops(np.zeros((5, 5)))
+    sc[[S_CELLS_X, S_CELLS_Y]] = 5.0
     threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
     out = np.empty((N_OUT, 2))
     n = 4
@@ -588,11 +638,13 @@ def warm_up() -> None:
             comps,
             sc,
             coef,
+            tops,
             threats,
             np.zeros((u, 2)),
             np.zeros((u, 3)),
             np.zeros((u, 3, 3)),
             np.zeros((u, 3, 3)),
             np.zeros((u, 2, 3)),
+            u == 0,
             out,
         )

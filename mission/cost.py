@@ -250,7 +250,11 @@ class PathCost:
         if self._has_others:
             sc[nb.S_OTHER_TMIN] = self._other_tmin
             sc[nb.S_OTHER_TMAX] = self._other_tmax
+        cells_y, cells_x = self.floor.nodes.shape
+        sc[nb.S_CELLS_X] = cells_x
+        sc[nb.S_CELLS_Y] = cells_y
         self._k_scalars = sc
+        self._k_tops = nb.floor_tops(self.floor.nodes)
         r = self.threat_radii
         self._k_threats = np.ascontiguousarray(
             np.column_stack([self.threat_centers, r, r**4]).reshape(-1, 5)
@@ -299,18 +303,26 @@ class PathCost:
         self._nb.decode_axis(x, *self._k_decode, comps)
         return comps
 
-    def _run_kernel(self, comps: np.ndarray) -> np.ndarray:
-        """The kernel's ``(N_OUT, P)`` table for ``(3, P, V)`` paths."""
+    def _run_kernel(self, comps: np.ndarray, full: bool = False) -> np.ndarray:
+        """The kernel's ``(N_OUT, P)`` table for ``(3, P, V)`` paths (without ``full`` the
+        terrain margin is exact only where negative; the costs are exact)."""
         out = np.empty((self._nb.N_OUT, comps.shape[1]))
         self._nb.path_costs(
-            comps, self._k_scalars, self.floor._coef, self._k_threats, *self._k_others, out
+            comps,
+            self._k_scalars,
+            self.floor._coef,
+            self._k_tops,
+            self._k_threats,
+            *self._k_others,
+            full,
+            out,
         )
         return out
 
     def _kernel_evaluation(self, comps: np.ndarray) -> PathEvaluation:
         """:meth:`_evaluate` with ``full=True`` from the kernel's table."""
         nb = self._nb
-        out = self._run_kernel(comps)
+        out = self._run_kernel(comps, full=True)
         feasible = out[nb.O_FEASIBLE] > 0.5
         length = out[nb.O_LENGTH]
         safe_length = np.maximum(length, 1e-12)
