@@ -255,6 +255,7 @@ def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_ve
     """
     cells_x = sc[S_CELLS_X]
     cells_y = sc[S_CELLS_Y]
+    n_cells = coef.shape[0]
     p_count = comps.shape[1]
     nv = comps.shape[2]
     nl = nv - 1
@@ -336,6 +337,10 @@ def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_ve
                 fx = gx - ix
                 fy = gy - iy
                 cell = int(iy * row + ix)
+                if cell < 0 or cell >= n_cells:  # as numpy's take: wrap negatives, else raise
+                    cell += n_cells
+                    if cell < 0 or cell >= n_cells:
+                        raise IndexError("path sample outside the floor table (outside the space)")
                 floor = coef[cell, 3] * fx
                 floor += coef[cell, 2]
                 floor *= fy

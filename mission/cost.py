@@ -114,8 +114,9 @@ class PathCost:
     vectors (decoded by ``encoding``) to get ``(P,)`` costs.
 
     ``kernel`` picks the implementation (:mod:`mission.kernels`: ``"auto"``, ``"numba"`` or
-    ``"numpy"``; default ``$MISSION_KERNEL``, else ``"auto"``); both give the same numbers up
-    to rounding, and ``self.kernel`` tells which one runs.
+    ``"numpy"``; default ``$MISSION_KERNEL``, else ``"auto"``); both give the same numbers (to
+    the bit where numpy calls the C library's ``atan2``, see ``docs/planning.md``), and
+    ``self.kernel`` tells which one runs.
     """
 
     def __init__(

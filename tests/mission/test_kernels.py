@@ -110,6 +110,29 @@ def test_one_uav_costs_are_bitwise_equal(ref):
         assert (a.cost, a.cost_terms, a.margins) == (b.cost, b.cost_terms, b.margins)
 
 
+def test_paths_leaving_the_space_are_handled_alike():
+    """Vertices a little outside the space (the floor lookup wraps, as numpy's ``take``) give
+    the same numbers; far outside, both kernels refuse with IndexError instead of reading
+    outside the table."""
+    s = load_scenario("paper:static-1")
+    start, goal = s.uavs.starts()[0], s.uavs.goals()[0]
+    pair = _both(s, start, goal)
+    size = np.asarray(s.space.size)
+    rng = np.random.default_rng(2)
+    verts = np.stack(
+        [np.vstack([start, rng.uniform(-0.4, 1.0, (4, 3)) * size, goal]) for _ in range(20)]
+    )
+    a, b = pair[0].evaluate_vertices(verts), pair[1].evaluate_vertices(verts)
+    np.testing.assert_array_equal(a.cost, b.cost)
+    for name in b.margins:
+        np.testing.assert_array_equal(a.margins[name], b.margins[name], err_msg=name)
+    assert (a.margins["space"] < 0).any()
+    far = np.vstack([start, [20.0, 5.0 * size[1], 10.0], goal])[None]
+    for c in pair:
+        with pytest.raises(IndexError):
+            c.evaluate_vertices(far)
+
+
 def test_separation_costs_are_bitwise_equal():
     """UAV i of six against the flights of UAVs 1 .. i-1, departures 2 s apart."""
     s = load_scenario("paper:static-1").with_uav_count(6)
