@@ -234,7 +234,8 @@ class HHO(Optimizer):
         x, fx = state.positions, state.costs
         n, dim = x.shape
         r = run.rng.random((9, n, 1))
-        energy = np.ascontiguousarray(self.energy(2.0 * r[_E0] - 1.0, run.t, run.T), dtype=float)
+        energy = self.energy(2.0 * r[_E0] - 1.0, run.t, run.T)
+        energy = np.ascontiguousarray(np.broadcast_to(energy, (n, 1)), dtype=float)
         both = np.empty((2 * n, dim))
         divers = np.empty(n, dtype=np.intp)
         count = nb.hho_moves(x, r, energy, run.best_x, run.lower, run.upper, run.span, both, divers)
