@@ -1,0 +1,655 @@
+"""numba-compiled loops for the path cost and HHO's step (optional; see :mod:`mission.kernels`).
+
+Each function computes, one path (or hawk) at a time, exactly the formulas of the numpy code
+it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mission.optim.hho`), with the
+operations in the same order where numpy works elementwise, so that the results agree to
+rounding (sums over legs may be added in another order; ``atan2`` may differ in the last bit).
+Compiled with ``error_model="numpy"`` (a division by zero gives ``inf``/``nan`` as in numpy,
+no exception) and without fast-math (no reassociation, so the rounding is IEEE's).
+
+Only :mod:`mission.kernels` imports this module (it imports numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+# Rows of the scalar table ``sc`` of :func:`path_costs` (see ``PathCost._kernel_scalars``).
+(
+    S_INV_CELL,
+    S_ROW,
+    S_PER_UNIT,
+    S_MAX_LENGTH,
+    S_GOAL_MARGIN,
+    S_SIZE_X,
+    S_SIZE_Y,
+    S_SIZE_Z,
+    S_MAX_SLOPE,
+    S_W_LENGTH,
+    S_W_ZSUM,
+    S_W_THREAT,
+    S_OFFSET,
+    S_PENALTY,
+    S_DEPARTURE,
+    S_SPEED,
+    S_SEPARATION,
+    S_SERIES,
+    S_OTHER_TMIN,
+    S_OTHER_TMAX,
+    S_CELLS_X,
+    S_CELLS_Y,
+) = range(22)
+N_SCALARS = 22
+
+# Rows of the output table ``out`` of :func:`path_costs`.
+(
+    O_COST,
+    O_FEASIBLE,
+    O_LENGTH,
+    O_VIOLATION,
+    O_ZSUM,
+    O_THREAT_INTEGRAL,
+    O_TERRAIN,
+    O_THREAT,
+    O_SEPARATION,
+    O_LENGTH_MARGIN,
+    O_CLIMB,
+    O_SPACE,
+) = range(12)
+N_OUT = 12
+
+
+@njit(**_JIT)
+def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, room_right, size, out):
+    """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
+    ``(3, P, K + 2)`` vertex coordinates (units); ``centres`` ``(2, K)`` slot centres,
+    ``room_left``/``room_right`` ``(K,)``."""
+    p_count = x.shape[0]
+    k_count = x.shape[1] // 3
+    for p in range(p_count):
+        for c in range(3):
+            out[c, p, 0] = start[c]
+            out[c, p, k_count + 1] = goal[c]
+        for k in range(k_count):
+            u = x[p, 3 * k]
+            v = x[p, 3 * k + 1]
+            w = x[p, 3 * k + 2]
+            offset = max(v, 0.0) * room_left[k]
+            offset += min(v, 0.0) * room_right[k]
+            hu = u * half_slot
+            for c in range(2):
+                q = hu * axis[c]
+                q += centres[c, k]
+                q += offset * normal[c]
+                q = max(q, 0.0)
+                out[c, p, k + 1] = min(q, size[c])
+            out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
+
+
+@njit(**_JIT)
+def _block_sum(a, lo, n):
+    """numpy's pairwise summation of ``a[lo:lo + n]`` for ``n <= 128``: plain below 8 terms,
+    else 8 running sums combined as a tree, then the rest one by one."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0 = a[lo]
+    r1 = a[lo + 1]
+    r2 = a[lo + 2]
+    r3 = a[lo + 3]
+    r4 = a[lo + 4]
+    r5 = a[lo + 5]
+    r6 = a[lo + 6]
+    r7 = a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(**_JIT)
+def _pairwise_sum(a, lo, n):
+    """``a[lo:lo + n].sum()`` added in numpy's order, so that the result is numpy's to the bit:
+    blocks of at most 128 terms (:func:`_block_sum`), longer runs split in two halves (the first
+    a multiple of 8 terms) added recursively. The recursion runs on an explicit stack (numba
+    cannot cache recursive functions: loading one from the cache crashed)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    phase = np.zeros(64, dtype=np.int64)
+    part = np.empty(64)
+    top = 0
+    los[0] = lo
+    ns[0] = n
+    ret = 0.0
+    returned = False
+    while True:
+        if returned:
+            if top < 0:
+                return ret
+            if phase[top] == 1:  # the left half is done: keep it, do the right half
+                part[top] = ret
+                phase[top] = 2
+                half = ns[top] // 2
+                half -= half % 8
+                los[top + 1] = los[top] + half
+                ns[top + 1] = ns[top] - half
+                phase[top + 1] = 0
+                top += 1
+                returned = False
+            else:  # both halves done
+                ret = part[top] + ret
+                top -= 1
+            continue
+        m = ns[top]
+        if m <= 128:
+            ret = _block_sum(a, los[top], m)
+            top -= 1
+            returned = True
+            continue
+        phase[top] = 1
+        half = m // 2
+        half -= half % 8
+        los[top + 1] = los[top]
+        ns[top + 1] = half
+        phase[top + 1] = 0
+        top += 1
+
+
+@njit(**_JIT)
+def _inverse_fourth(foot, ell, h2, d0, d1, series_ratio2):
+    """One value of :func:`mission.cost.inverse_fourth_integral` (closed form or series)."""
+    if h2 < series_ratio2 * min(d0, d1) + 1e-300:
+        s1 = -foot
+        s2 = s1 + ell
+        if not s1 * s2 > 0:
+            return math.inf
+        q2 = s2 * s2
+        e2 = h2 / q2
+        q1 = s1 * s1
+        e1 = h2 / q1
+        a2 = (-1.0 / 3.0 + e2 * (2.0 / 5.0 - e2 * (3.0 / 7.0))) / (q2 * s2)
+        a1 = (-1.0 / 3.0 + e1 * (2.0 / 5.0 - e1 * (3.0 / 7.0))) / (q1 * s1)
+        return a2 - a1
+    h = math.sqrt(h2)
+    angle = math.atan2(h * ell, d0 - foot * ell)
+    angle /= h
+    out = (ell - foot) / d1
+    out += foot / d0
+    out += angle
+    return out / (2.0 * h2)
+
+
+TOP_BLOCK = 8
+"""Cells per side of a block of :func:`floor_tops`."""
+
+
+def floor_tops(nodes: np.ndarray) -> np.ndarray:
+    """``(ceil(ny / 8), ceil(nx / 8))``: the highest floor node of each 8 x 8 block of table
+    cells (the nodes of a cell are its corner and the next ones in x and y, as the floor's
+    bilinear coefficients use them; edges repeated), an upper bound of the interpolated floor
+    anywhere in the block."""
+    b = TOP_BLOCK
+    ny, nx = nodes.shape
+    nby, nbx = -(-ny // b), -(-nx // b)
+    padded = np.pad(nodes, ((0, nby * b + 1 - ny), (0, nbx * b + 1 - nx)), mode="edge")
+    width = padded.shape[1]
+    rows = np.maximum(padded[:-1].reshape(nby, b, width).max(axis=1), padded[b::b])
+    return np.ascontiguousarray(
+        np.maximum(rows[:, :-1].reshape(nby, nbx, b).max(axis=2), rows[:, b::b])
+    )
+
+
+@njit(**_JIT)
+def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
+    """Whether leg j is certainly above the floor everywhere: its lower end clears (by more
+    than rounding) the highest node of every block its samples' cells can fall in (its
+    bounding box in cells, one cell wider on each side)."""
+    gx0 = min(xs[j], xs[j + 1]) * inv_cell - 1.0
+    gx1 = max(xs[j], xs[j + 1]) * inv_cell + 1.0
+    gy0 = min(ys[j], ys[j + 1]) * inv_cell - 1.0
+    gy1 = max(ys[j], ys[j + 1]) * inv_cell + 1.0
+    if not (gx0 >= 0.0 and gy0 >= 0.0 and gx1 < cells_x and gy1 < cells_y):
+        return False
+    zmin = min(zs[j], zs[j + 1])
+    top = -math.inf
+    for by in range(int(gy0) // TOP_BLOCK, int(gy1) // TOP_BLOCK + 1):
+        for bx in range(int(gx0) // TOP_BLOCK, int(gx1) // TOP_BLOCK + 1):
+            top = max(top, tops[by, bx])
+    return zmin - top > 1e-9 * (1.0 + abs(zmin) + abs(top))
+
+
+@njit(**_JIT)
+def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_verts, full, out):
+    """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
+
+    ``comps`` ``(3, P, V)`` vertex coordinates (units); ``sc`` the scalar table (rows
+    ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients and ``tops`` its
+    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; the earlier
+    flights ``o_times`` ``(U, n)`` vertex times, ``o_t`` ``(U, n + 1)``, ``o_pos``/``o_rate``
+    ``(U, n + 1, 3)`` their tables and ``o_verts`` ``(U, n, 3)`` (``U = 0``: no separation);
+    ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of spare rise,
+    as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg` certifies are not
+    sampled, so ``O_TERRAIN`` is then exact only where it is negative (the cost and the
+    feasibility are exact, and the same, either way).
+    """
+    cells_x = sc[S_CELLS_X]
+    cells_y = sc[S_CELLS_Y]
+    n_cells = coef.shape[0]
+    p_count = comps.shape[1]
+    nv = comps.shape[2]
+    nl = nv - 1
+    inv_cell = sc[S_INV_CELL]
+    row = sc[S_ROW]
+    max_length = sc[S_MAX_LENGTH]
+    max_slope = sc[S_MAX_SLOPE]
+    departure = sc[S_DEPARTURE]
+    u_count = o_times.shape[0]
+    n_other = o_times.shape[1]
+    m_count = threats.shape[0]
+    dx = np.empty(nl)
+    dy = np.empty(nl)
+    dz = np.empty(nl)
+    leg = np.empty(nl)
+    horiz2 = np.empty(nl)
+    term = np.empty(nl)
+    cut = np.empty(max(m_count, 1) * nl)
+    dist2 = np.empty(nv)
+    own_t = np.empty(nv)
+    rate = np.zeros((3, nv))
+    span = 0.0
+    lo = 0.0
+    if u_count:
+        # numpy merges the timelines by a searchsorted over rows shifted apart by
+        # ``u * span - lo``; near-ties are decided on the shifted times, here too.
+        lo = min(sc[S_OTHER_TMIN], departure)
+        last = sc[S_OTHER_TMAX]
+        inv_speed = 1.0 / sc[S_SPEED]
+        for p in range(p_count):
+            acc = 0.0
+            for j in range(nl):
+                ax = comps[0, p, j + 1] - comps[0, p, j]
+                ay = comps[1, p, j + 1] - comps[1, p, j]
+                az = comps[2, p, j + 1] - comps[2, p, j]
+                acc += math.sqrt((ax * ax + ay * ay) + az * az) * inv_speed
+            last = max(last, acc + departure)
+        span = last - lo + 1.0
+    for p in range(p_count):
+        xs = comps[0, p]
+        ys = comps[1, p]
+        zs = comps[2, p]
+        for j in range(nl):
+            ax = xs[j + 1] - xs[j]
+            ay = ys[j + 1] - ys[j]
+            az = zs[j + 1] - zs[j]
+            h2 = ax * ax + ay * ay
+            ell = math.sqrt(h2 + az * az)
+            dx[j] = ax
+            dy[j] = ay
+            dz[j] = az
+            horiz2[j] = h2
+            leg[j] = ell
+            term[j] = ell * (zs[j + 1] + zs[j])
+        length = _pairwise_sum(leg, 0, nl)
+        zsum = max(_pairwise_sum(term, 0, nl), 0.0)
+
+        # Terrain: n = ceil(l * per_unit) equal steps per leg, start vertex included.
+        per_unit = sc[S_PER_UNIT] / max(length, max_length)
+        terrain = math.inf
+        for j in range(nl):
+            if not full and _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
+                continue  # its samples are all >= 0: they cannot change min(margin, 0)
+            n = max(math.ceil(leg[j] * per_unit), 1)
+            fn = float(n)
+            sx = (dx[j] / fn) * inv_cell
+            sy = (dy[j] / fn) * inv_cell
+            sz = dz[j] / fn
+            x0 = xs[j] * inv_cell
+            y0 = ys[j] * inv_cell
+            z0 = zs[j]
+            for k in range(n):
+                fk = float(k)
+                gx = sx * fk + x0
+                gy = sy * fk + y0
+                gz = sz * fk + z0
+                ix = math.floor(gx)
+                iy = math.floor(gy)
+                fx = gx - ix
+                fy = gy - iy
+                cell = int(iy * row + ix)
+                if cell < 0 or cell >= n_cells:  # as numpy's take: wrap negatives, else raise
+                    cell += n_cells
+                    if cell < 0 or cell >= n_cells:
+                        raise IndexError("path sample outside the floor table (outside the space)")
+                floor = coef[cell, 3] * fx
+                floor += coef[cell, 2]
+                floor *= fy
+                floor += fx * coef[cell, 1]
+                floor += coef[cell, 0]
+                terrain = min(terrain, gz - floor)
+        terrain = min(terrain, sc[S_GOAL_MARGIN])
+
+        # Threats: exact nearest distance and the integral of (R / D)^4 per leg.
+        threat_margin = math.inf
+        threat_integral = 0.0
+        for t in range(m_count):
+            cx = threats[t, 0]
+            cy = threats[t, 1]
+            cz = threats[t, 2]
+            nearest2 = math.inf
+            for j in range(nv):
+                ax = cx - xs[j]
+                ay = cy - ys[j]
+                az = cz - zs[j]
+                q = ax * ax + ay * ay + az * az
+                dist2[j] = q
+                nearest2 = min(nearest2, q)
+            for j in range(nl):
+                ax = cx - xs[j]
+                ay = cy - ys[j]
+                az = cz - zs[j]
+                ell = leg[j]
+                foot = (ax * dx[j] + ay * dy[j] + az * dz[j]) / max(ell, 1e-300)
+                d0 = dist2[j]
+                h2 = max(d0 - foot * foot, 0.0)
+                if foot > 0.0 and foot < ell:
+                    nearest2 = min(nearest2, h2)
+                index = _inverse_fourth(foot, ell, h2, d0, dist2[j + 1], sc[S_SERIES])
+                cut[t * nl + j] = min(index * threats[t, 4], ell)
+            if p_count > 1:
+                threat_integral += _pairwise_sum(cut, t * nl, nl)
+            threat_margin = min(threat_margin, math.sqrt(nearest2) - threats[t, 3])
+        if p_count == 1:
+            # numpy sums one path's (m, 1, L) values as one run of m L terms, several paths'
+            # threat by threat.
+            threat_integral = _pairwise_sum(cut, 0, m_count * nl)
+
+        # Separation: exact closest approach to every earlier flight over time.
+        separation = math.inf
+        if u_count:
+            speed = sc[S_SPEED]
+            inv_speed = 1.0 / speed
+            own_t[0] = departure
+            acc = 0.0
+            for j in range(nl):
+                acc += leg[j] * inv_speed
+                own_t[j + 1] = acc + departure
+                scale = speed / max(leg[j], 1e-300)
+                rate[0, j] = dx[j] * scale
+                rate[1, j] = dy[j] * scale
+                rate[2, j] = dz[j] * scale
+            best2 = math.inf
+            for u in range(u_count):
+                shift = float(u) * span - lo
+                k = 0
+                g = 0
+                first = True
+                p0 = 0.0
+                p1 = 0.0
+                p2 = 0.0
+                while k < nv or g < n_other:
+                    if k < nv and (g >= n_other or own_t[k] + shift < o_times[u, g] + shift):
+                        # Candidate vertex k; the flight is in its table entry g.
+                        tt = own_t[k] - o_t[u, g]
+                        r0 = xs[k] - (o_rate[u, g, 0] * tt + o_pos[u, g, 0])
+                        r1 = ys[k] - (o_rate[u, g, 1] * tt + o_pos[u, g, 1])
+                        r2 = zs[k] - (o_rate[u, g, 2] * tt + o_pos[u, g, 2])
+                        k += 1
+                    else:
+                        # Flight vertex g; the candidate is on its leg from vertex k - 1.
+                        kk = max(k - 1, 0)
+                        tt = max(o_times[u, g], departure) - own_t[kk]
+                        r0 = (rate[0, kk] * tt + xs[kk]) - o_verts[u, g, 0]
+                        r1 = (rate[1, kk] * tt + ys[kk]) - o_verts[u, g, 1]
+                        r2 = (rate[2, kk] * tt + zs[kk]) - o_verts[u, g, 2]
+                        g += 1
+                    if not first:
+                        e0 = r0 - p0
+                        e1 = r1 - p1
+                        e2 = r2 - p2
+                        dd = e0 * e0 + e1 * e1 + e2 * e2
+                        back = (p0 * e0 + p1 * e1 + p2 * e2) / max(dd, 1e-300)
+                        back = min(max(back, -1.0), 0.0)
+                        q0 = p0 - e0 * back
+                        q1 = p1 - e1 * back
+                        q2 = p2 - e2 * back
+                        best2 = min(best2, q0 * q0 + q1 * q1 + q2 * q2)
+                    first = False
+                    p0 = r0
+                    p1 = r1
+                    p2 = r2
+            separation = math.sqrt(best2) - sc[S_SEPARATION]
+
+        climb = math.inf
+        if max_slope < math.inf:
+            for j in range(nl):
+                climb = min(climb, max_slope * math.sqrt(horiz2[j]) - abs(dz[j]))
+        space = math.inf
+        for j in range(nv):
+            space = min(space, xs[j], sc[S_SIZE_X] - xs[j])
+            space = min(space, ys[j], sc[S_SIZE_Y] - ys[j])
+            space = min(space, zs[j], sc[S_SIZE_Z] - zs[j])
+
+        length_margin = max_length - length
+        shortfall = min(terrain, 0.0)
+        shortfall += min(threat_margin, 0.0)
+        shortfall += min(separation, 0.0)
+        shortfall += min(length_margin, 0.0)
+        shortfall += min(climb, 0.0)
+        shortfall += min(space, 0.0)
+        violation = -shortfall
+        feasible = violation == 0.0 and threat_margin > 0
+        if u_count:
+            feasible = feasible and separation > 0
+        f = sc[S_W_LENGTH] * length
+        f += (sc[S_W_ZSUM] * zsum + sc[S_W_THREAT] * threat_integral) / max(length, 1e-12)
+        if not feasible:
+            f = f + sc[S_OFFSET] + sc[S_PENALTY] * violation
+        out[O_COST, p] = f
+        out[O_FEASIBLE, p] = 1.0 if feasible else 0.0
+        out[O_LENGTH, p] = length
+        out[O_VIOLATION, p] = violation
+        out[O_ZSUM, p] = zsum
+        out[O_THREAT_INTEGRAL, p] = threat_integral
+        out[O_TERRAIN, p] = terrain
+        out[O_THREAT, p] = threat_margin
+        out[O_SEPARATION, p] = separation
+        out[O_LENGTH_MARGIN, p] = length_margin
+        out[O_CLIMB, p] = climb
+        out[O_SPACE, p] = space
+
+
+# -- HHO (mission.optim.hho) -------------------------------------------------------------------
+
+# Rows of the per-hawk uniform draw (mission.optim.hho): E0, q, r1, r2, r3, r4, escape, r5, pick.
+_E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
+
+
+@njit(**_JIT)
+def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
+    """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
+    exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
+    clipped into ``moved`` ``(n, D)``. ``r`` ``(9, n, 1)`` the iteration's draws, ``energies``
+    ``(n, 1)`` every hawk's escape energy E. Writes the diving hawks' indices into ``divers``
+    (ascending) and returns their count."""
+    n, dim = x.shape
+    mean = np.zeros(dim)
+    for i in range(n):
+        for j in range(dim):
+            mean[j] += x[i, j]
+    inv_n = 1.0 / n
+    for j in range(dim):
+        mean[j] *= inv_n
+    count = 0
+    for i in range(n):
+        energy = energies[i, 0]
+        abs_e = abs(energy)
+        if abs_e >= 1.0:
+            pick = min(int(r[_PICK, i, 0] * n), n - 1)
+            r1 = r[_R1, i, 0]
+            r2 = 2.0 * r[_R2, i, 0]
+            r3 = r[_R3, i, 0]
+            r4 = r[_R4, i, 0]
+            family = r[_Q, i, 0] < 0.5
+            for j in range(dim):
+                if family:
+                    v = (prey[j] - mean[j]) - r3 * (lower[j] + r4 * span[j])
+                else:
+                    xr = x[pick, j]
+                    v = xr - r1 * abs(xr - r2 * x[i, j])
+                v = max(v, lower[j])
+                moved[i, j] = min(v, upper[j])
+            continue
+        soft = abs_e >= 0.5
+        dive = r[_ESCAPE, i, 0] < 0.5
+        jump = 2.0 - 2.0 * r[_R5, i, 0] if soft or dive else 1.0
+        hard_dive = dive and not soft
+        soft_plain = soft and not dive
+        for j in range(dim):
+            ref = mean[j] if hard_dive else x[i, j]
+            pull = abs(jump * prey[j] - ref) * energy
+            base = prey[j] - x[i, j] if soft_plain else prey[j]
+            v = max(base - pull, lower[j])
+            moved[i, j] = min(v, upper[j])
+        if dive:
+            divers[count] = i
+            count += 1
+    return count
+
+
+@njit(**_JIT)
+def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
+    """Z = Y + S * LF (Eq. 19-22) for the hawks ``rows`` of ``y``, clipped, into ``z``
+    ``(len(rows), D)``; ``uniform`` ``(k, D)`` is S and ``normal`` ``(2, k, D)`` Levy's u, v;
+    ``scale`` is ``levy_scale * sigma``."""
+    dim = y.shape[1]
+    inv_beta = 1.0 / beta
+    for i in range(rows.shape[0]):
+        h = rows[i]
+        for j in range(dim):
+            v = normal[1, i, j]
+            root = np.cbrt(v * v) if beta == 1.5 else abs(v) ** inv_beta
+            levy = (scale * normal[0, i, j]) / root
+            q = uniform[i, j] * levy + y[h, j]
+            q = max(q, lower[j])
+            z[i, j] = min(q, upper[j])
+
+
+@njit(**_JIT)
+def hho_failed(divers, count, f_moved, fx, failed):
+    """The divers (first ``count`` of ``divers``) whose Y did not beat their cost, into
+    ``failed``; returns their count."""
+    k = 0
+    for i in range(count):
+        h = divers[i]
+        if f_moved[h] >= fx[h]:
+            failed[k] = h
+            k += 1
+    return k
+
+
+@njit(**_JIT)
+def hho_settle(x, fx, moved, f_moved, hawks, count, z, f_z, check_y, divers, n_divers, greedy):
+    """Acceptance of one HHO iteration, in place on ``moved``/``f_moved``: each of the first
+    ``count`` ``hawks`` (with ``check_y``: only those whose Y failed) takes its Z row if
+    ``f_z`` beats its cost, else stays; with ``greedy``, every non-diving hawk whose move did
+    not beat its cost stays too."""
+    dim = x.shape[1]
+    for i in range(count):
+        h = hawks[i]
+        if check_y and f_moved[h] < fx[h]:
+            continue
+        if f_z[i] < fx[h]:
+            for j in range(dim):
+                moved[h, j] = z[i, j]
+            f_moved[h] = f_z[i]
+        else:
+            for j in range(dim):
+                moved[h, j] = x[h, j]
+            f_moved[h] = fx[h]
+    if greedy:
+        n = x.shape[0]
+        diving = np.zeros(n, dtype=np.bool_)
+        for i in range(n_divers):
+            diving[divers[i]] = True
+        for h in range(n):
+            if not diving[h] and f_moved[h] >= fx[h]:
+                for j in range(dim):
+                    moved[h, j] = x[h, j]
+                f_moved[h] = fx[h]
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the callers pass,
+    on a tiny problem: two paths of three vertices, one threat, one earlier flight."""
+    x = np.zeros((2, 3))
+    comps = np.empty((3, 2, 3))
+    v2 = np.array([1.0, 0.0])
+    decode_axis(
+        x,
+        np.array([1.0, 1.0, 1.0]),
+        np.array([3.0, 1.0, 1.0]),
+        0.5,
+        v2,
+        v2[::-1].copy(),
+        np.ones((2, 1)),
+        np.ones(1),
+        np.ones(1),
+        np.full(3, 4.0),
+        comps,
+    )
+    sc = np.zeros(N_SCALARS)
+    sc[[S_INV_CELL, S_ROW, S_PER_UNIT, S_MAX_LENGTH, S_SPEED]] = (1.0, 5.0, 5.0, 5.0, 1.0)
+    coef = np.zeros((25, 4))
+    coef.flags.writeable = False  # the floor tables are read-only
+    tops = floor_tops(np.zeros((5, 5)))
+    sc[[S_CELLS_X, S_CELLS_Y]] = 5.0
+    threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
+    out = np.empty((N_OUT, 2))
+    n = 4
+    hx = np.zeros((n, 3))
+    fx = np.zeros(n)
+    lo, hi = -np.ones(3), np.ones(3)
+    moved = np.empty((2 * n, 3))
+    divers = np.empty(n, dtype=np.intp)
+    count = hho_moves(hx, np.full((9, n, 1), 0.25), np.full((n, 1), 0.5), lo, lo, hi, hi - lo, moved, divers)
+    hho_dives(moved, divers[:count], np.zeros((count, 3)), np.ones((2, count, 3)), 0.01, 1.5,
+              lo, hi, moved[n:n + count])
+    failed = np.empty(n, dtype=np.intp)
+    k = hho_failed(divers, count, fx, fx, failed)
+    hho_settle(hx, fx, moved, fx, failed, k, moved[n:], fx, True, divers, count, True)
+    for u in (0, 1):
+        path_costs(
+            comps,
+            sc,
+            coef,
+            tops,
+            threats,
+            np.zeros((u, 2)),
+            np.zeros((u, 3)),
+            np.zeros((u, 3, 3)),
+            np.zeros((u, 3, 3)),
+            np.zeros((u, 2, 3)),
+            u == 0,
+            out,
+        )
