@@ -14,7 +14,9 @@ class Vehicle:
     """A vehicle (an autopilot component heard by its HEARTBEAT) on a connection.
 
     Updated by the connection as messages arrive; read it, do not write it. ``latest`` holds the
-    newest message of each type from this system. Times are on the connection's clock (s).
+    newest message of each type from this system, except the mission-transfer requests and
+    items a running transfer takes undecoded (the connection's raw path: they reach the
+    transfer, the streams and the tlog, not ``latest``). Times are on the connection's clock (s).
     """
 
     def __init__(self, heartbeat: Message, now: float) -> None:
