@@ -35,13 +35,12 @@ import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
 from companion.framing import (
-    MARKER_V2,
-    OVERHEAD_V2,
     FramePacker,
     Packed,
     checked_payload,
     decode_frame,
     parse_frames,
+    single_frame,
 )
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
@@ -255,17 +254,12 @@ class MavlinkConnection:
         fast = self._fast
         if fast:
             # The raw path of a transfer's round trips: ``data`` is exactly one unsigned
-            # MAVLink 2 frame (framing.single_frame, inlined) of a message id that the only
-            # machine running for its vehicle takes undecoded (Machine.frame_ids).
-            n = len(data)
-            if (
-                n >= OVERHEAD_V2
-                and data[0] == MARKER_V2
-                and not data[2]
-                and data[1] + OVERHEAD_V2 == n
-            ):
-                msgid = data[7] | data[8] << 8 | data[9] << 16
-                driver = fast.get(data[5] << 24 | msgid)
+            # MAVLink 2 frame of a message id that the only machine running for its vehicle
+            # takes undecoded (Machine.frame_ids).
+            header = single_frame(data)
+            if header is not None:
+                sysid, _, msgid = header
+                driver = fast.get(sysid << 24 | msgid)
                 if driver is not None and driver.take_raw(transport, peer, data, msgid, datagram):
                     return
         key = (id(transport), peer)
