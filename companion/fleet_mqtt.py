@@ -56,6 +56,7 @@ from companion.mqtt import (
     VehicleState,
 )
 from companion.mqtt.cli import limits_for
+from companion.mqtt.start_barrier import StartBarrier
 from companion.remote_fleet import RemoteVehicle
 from companion.tracker import Observation
 from companion.vehicle_clock import VehicleClock
@@ -114,6 +115,13 @@ class FleetMqtt:
             rng=rng,
             fleet_states=self.vehicle_states,
         )
+        self.start_barrier = StartBarrier(
+            self.telemetry.connection,
+            prefix=settings.prefix,
+            companion_id=companion_id,
+            session=self.telemetry.session,
+        )
+        """The common start of a fleet split between companions."""
 
     @classmethod
     def for_scenario(
@@ -137,7 +145,10 @@ class FleetMqtt:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await self.telemetry.__aexit__(*exc)
+        try:
+            await self.start_barrier.withdraw()
+        finally:
+            await self.telemetry.__aexit__(*exc)
 
     # -- the flight ----------------------------------------------------------------------------
 

@@ -45,6 +45,7 @@ from companion.local_frame import LocalFrame
 from companion.mission_commands import EXIT_BAD_INPUT, EXIT_TIMEOUT
 from companion.mqtt.schema import NAME as _NAME
 from companion.mqtt.settings import BrokerSettings
+from companion.mqtt.start_barrier import plan_fingerprint
 from companion.plan_mission import MissionOptions
 from companion.signals import describe, exit_code_for, signals_cancel_task
 from companion.vehicle_clock import VehicleClock
@@ -93,6 +94,9 @@ class RunConfig:
     system ids (default: all ``fleet_size``)."""
     mqtt: BrokerSettings | None = None
     """Obstacle tracks and fleet state over this broker (:mod:`companion.fleet_mqtt`)."""
+    fleet_start_timeout_s: float = 120.0
+    """With ``uavs`` and ``mqtt``: the longest wait (wall s) for the other companions' UAVs
+    before the common start (:mod:`companion.mqtt.start_barrier`)."""
     mqtt_id: str | None = None
     mqtt_fleet_rate_hz: float = 5.0
     mqtt_connect_timeout_s: float = 5.0
@@ -116,6 +120,10 @@ class RunConfig:
                 raise ValueError(
                     f"--vehicles {self.vehicles} differs from the {len(self.uavs)} UAVs of --uavs"
                 )
+        if not (math.isfinite(self.fleet_start_timeout_s) and self.fleet_start_timeout_s > 0):
+            raise ValueError(
+                f"--fleet-start-timeout-s must be positive, got {self.fleet_start_timeout_s}"
+            )
         if self.mqtt is None and self.mqtt_id is not None:
             raise ValueError("--mqtt-id needs --mqtt")
         if self.mqtt_id is not None and not _NAME.fullmatch(self.mqtt_id):
@@ -221,6 +229,10 @@ async def run_fleet(
             f"in {time.monotonic() - t0:.1f} s (feasible: {fleet_plan.feasible})"
             + (f"; flying UAV(s) {', '.join(map(str, flying))}" if config.uavs else "")
         )
+        fingerprint = plan_fingerprint(
+            [u.waypoints for u in fleet_plan.uavs], [u.departure_s for u in fleet_plan.uavs]
+        )
+        meta["planning"]["fingerprint"] = fingerprint
         by_id = {u.id: u for u in fleet_plan.uavs}
         fleet_plan = replace(fleet_plan, uavs=[by_id[u] for u in flying])
         missions = await build_missions(
@@ -228,6 +240,10 @@ async def run_fleet(
         )
         await upload_all(conn, vehicles, missions)
         say(f"companion: uploaded {sum(len(m.wire) for m in missions)} mission items")
+        if mqtt is not None and config.uavs is not None:
+            meta["fleet_start"] = await _common_start(
+                mqtt, config, fingerprint=fingerprint, fleet_size=fleet_size, say=say
+            )
         reflect = (
             config.reflections
             if config.reflections is not None
@@ -289,6 +305,39 @@ async def run_fleet(
                 write_report(config.report, report)
             _summary(report, say)
     return exit_code
+
+
+async def _common_start(
+    mqtt: Any, config: RunConfig, *, fingerprint: str, fleet_size: int, say: Callable[[str], None]
+) -> dict[str, Any]:
+    """Wait over the broker until every UAV of the split fleet is uploaded, then until the
+    agreed start (:mod:`companion.mqtt.start_barrier`); returns the report's ``fleet_start``.
+
+    Raises:
+        CommandError: the companions disagree (exit 2) or the fleet is incomplete in time
+            (exit 4); no vehicle is armed yet.
+    """
+    from companion.mqtt.start_barrier import FleetStartConflict, FleetStartError
+
+    assert config.uavs is not None
+    say(
+        f"companion: UAV(s) {', '.join(map(str, config.uavs))} ready; waiting for the rest of "
+        f"the fleet of {fleet_size} (plan {fingerprint})"
+    )
+    asked = time.time()
+    try:
+        start = await mqtt.start_barrier.wait(
+            plan=fingerprint,
+            fleet_size=fleet_size,
+            uavs=config.uavs,
+            timeout_s=config.fleet_start_timeout_s,
+        )
+    except FleetStartError as exc:
+        code = EXIT_BAD_INPUT if isinstance(exc, FleetStartConflict) else EXIT_TIMEOUT
+        raise CommandError(str(exc), code) from None
+    lag = time.time() - start
+    say(f"companion: fleet complete; common start after {start - asked:.2f} s of waiting")
+    return {"start_unix": start, "waited_s": round(start - asked, 3), "late_s": round(lag, 4)}
 
 
 async def _connect_mqtt(

@@ -131,6 +131,15 @@ def register_run(sub: argparse._SubParsersAction) -> None:
         help="the planned UAVs this companion flies, e.g. 4-6 or 1,3 (needs --fleet-size); "
         "its vehicles fly them in the order of their system ids",
     )
+    split.add_argument(
+        "--fleet-start-timeout-s",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="with --uavs and --mqtt the companions start together once every UAV of the "
+        "fleet is uploaded; give up (exit 4, nothing armed) when some UAV is not announced "
+        "within S wall seconds (default 120)",
+    )
     add_mqtt_arguments(p)
     _common(p)
     p.set_defaults(func=run_command_handler)
@@ -195,6 +204,7 @@ def run_command_handler(args: argparse.Namespace) -> int:
             mqtt_fleet_rate_hz=args.mqtt_fleet_rate_hz,
             fleet_size=args.fleet_size,
             uavs=args.uavs,
+            fleet_start_timeout_s=args.fleet_start_timeout_s,
             connect=tuple(args.connect),
             scenario=args.scenario,
             algorithm=args.algorithm,

@@ -5,6 +5,8 @@ Topics under a prefix ``P`` (see ``docs/mqtt.md``)::
     P/obstacles/{track_id}          an obstacle track (radar, UTM/Remote ID feed, the emulator)
     P/fleet/{companion}/{vehicle}   one companion's vehicle: position and remaining trajectory
     P/status/{companion}            retained: is that companion online (its last will says no)
+    P/ready/{companion}             retained: its share of a split fleet is uploaded and waits
+                                    for the common start (empty once it has started or left)
 
 Every payload is a UTF-8 JSON object with ``"v": 1``. Units are SI on the wire: metres, m/s,
 seconds; ``time`` is Unix time (UTC seconds) of the observation. ``frame`` is ``"wgs84"``
@@ -137,6 +139,23 @@ class StatusReport:
     session: str
 
 
+@dataclass(frozen=True)
+class ReadyReport:
+    """A companion's announcement that its share of a split fleet waits for the common start.
+
+    ``plan``: the fleet plan's fingerprint (companions flying different plans must not start
+    together); ``fleet_size``: UAVs in that plan; ``uavs``: the planned UAV numbers (1-based)
+    this companion flies; ``time_unix``: when it became ready (Unix seconds).
+    """
+
+    companion: str
+    session: str
+    plan: str
+    fleet_size: int
+    uavs: tuple[int, ...]
+    time_unix: float
+
+
 # --- topics ----------------------------------------------------------------------------------
 
 
@@ -155,6 +174,9 @@ class TopicLayout:
     def status(self, companion: str) -> str:
         return f"{self.prefix}/status/{companion}"
 
+    def ready(self, companion: str) -> str:
+        return f"{self.prefix}/ready/{companion}"
+
     @property
     def obstacle_filter(self) -> str:
         return f"{self.prefix}/obstacles/+"
@@ -166,6 +188,10 @@ class TopicLayout:
     @property
     def status_filter(self) -> str:
         return f"{self.prefix}/status/+"
+
+    @property
+    def ready_filter(self) -> str:
+        return f"{self.prefix}/ready/+"
 
     def levels_after(self, topic: str, section: str, count: int) -> tuple[str, ...]:
         """The ``count`` levels after ``prefix/section/`` in ``topic``; raises ``BAD_TOPIC``."""
@@ -281,6 +307,28 @@ def encode_status(*, companion: str, online: bool, session: str, time_unix: floa
             "companion": companion,
             "online": bool(online),
             "session": session,
+            "time": float(time_unix),
+        }
+    )
+
+
+def encode_ready(
+    *,
+    companion: str,
+    session: str,
+    plan: str,
+    fleet_size: int,
+    uavs: Sequence[int],
+    time_unix: float,
+) -> bytes:
+    return _dumps(
+        {
+            "v": SCHEMA_VERSION,
+            "companion": companion,
+            "session": session,
+            "plan": plan,
+            "fleet_size": int(fleet_size),
+            "uavs": [int(u) for u in uavs],
             "time": float(time_unix),
         }
     )
@@ -538,3 +586,40 @@ def decode_status(companion: str, payload: bytes) -> StatusReport:
         raise PayloadRejected(RejectKind.WRONG_TYPE, "'online' must be true or false")
     session = _string(obj, "session")
     return StatusReport(companion, online, session[:64])
+
+
+MAX_FLEET_SIZE = 255
+"""Largest fleet a ready announcement may describe (one MAVLink system id per UAV)."""
+
+
+def decode_ready(companion: str, payload: bytes) -> ReadyReport:
+    """Decode the payload received on ``P/ready/{companion}`` (not the empty payload that
+    clears it: the caller treats that as "not ready")."""
+    obj = _load_object(payload)
+    _expect(obj, "companion", companion)
+    session = _string(obj, "session")[:64]
+    plan = _string(obj, "plan")
+    if not 1 <= len(plan) <= 64:
+        raise PayloadRejected(RejectKind.OUT_OF_RANGE, "'plan' must be 1-64 characters")
+    fleet_size = _field(obj, "fleet_size")
+    if isinstance(fleet_size, bool) or not isinstance(fleet_size, int):
+        raise PayloadRejected(RejectKind.WRONG_TYPE, "'fleet_size' must be an integer")
+    if not 1 <= fleet_size <= MAX_FLEET_SIZE:
+        raise PayloadRejected(
+            RejectKind.OUT_OF_RANGE,
+            f"'fleet_size' must be in 1..{MAX_FLEET_SIZE}, got {fleet_size}",
+        )
+    uavs = _field(obj, "uavs")
+    if not isinstance(uavs, list) or not uavs:
+        raise PayloadRejected(RejectKind.WRONG_TYPE, "'uavs' must be a non-empty list")
+    for u in uavs:
+        if isinstance(u, bool) or not isinstance(u, int):
+            raise PayloadRejected(RejectKind.WRONG_TYPE, "'uavs' must hold integers")
+        if not 1 <= u <= fleet_size:
+            raise PayloadRejected(
+                RejectKind.OUT_OF_RANGE, f"UAV {u} is outside the fleet of {fleet_size}"
+            )
+    if len(set(uavs)) != len(uavs):
+        raise PayloadRejected(RejectKind.OUT_OF_RANGE, "'uavs' lists a UAV twice")
+    time_unix = _number(_field(obj, "time"), "'time'")
+    return ReadyReport(companion, session, plan, fleet_size, tuple(sorted(uavs)), time_unix)

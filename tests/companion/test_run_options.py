@@ -32,6 +32,8 @@ def test_uav_lists():
         ({"mqtt_id": "c1"}, "--mqtt-id needs --mqtt"),
         ({"mqtt": parse_broker_url("mqtt://h/p"), "mqtt_id": "a:b"}, "--mqtt-id must be"),
         ({"mqtt": parse_broker_url("mqtt://h/p"), "mqtt_fleet_rate_hz": 0.0}, "rate"),
+        ({"fleet_start_timeout_s": 0.0}, "--fleet-start-timeout-s must be positive"),
+        ({"fleet_start_timeout_s": float("nan")}, "--fleet-start-timeout-s must be positive"),
     ],
 )
 def test_bad_split_and_mqtt_options_are_refused(changes, words):

@@ -137,6 +137,12 @@ def test_a_fleet_split_between_two_companions_keeps_its_separation_through_the_b
     for v in flight.referee["vehicles"]:
         assert v["min_vehicle_distance_m"] >= separation_m, (v["sysid"], v)
     c1, c2 = (c.report for c in flight.companions)
+    # both halves started at the instant agreed over the broker (P/ready/...)
+    assert c1["fleet_start"]["start_unix"] == c2["fleet_start"]["start_unix"]
+    assert c1["planning"]["fingerprint"] == c2["planning"]["fingerprint"]
+    for c in flight.companions:
+        assert "waiting for the rest of the fleet of 6" in c.stdout, c.stdout
+        assert 0 <= c.report["fleet_start"]["late_s"] < 0.5
     assert [v["uav_id"] for v in c1["vehicles"]] == [1, 2, 3]
     assert [v["sysid"] for v in c2["vehicles"]] == [4, 5, 6]
     assert [v["uav_id"] for v in c2["vehicles"]] == [4, 5, 6]
@@ -151,6 +157,58 @@ def test_a_fleet_split_between_two_companions_keeps_its_separation_through_the_b
         e["reason"] for r in (c1, c2) for v in r["vehicles"] for e in v["avoidance_episodes"]
     ]
     assert any(r.startswith("fleet:") for r in reasons), reasons
+
+
+def test_a_split_fleet_that_cannot_agree_on_a_start_never_arms(tmp_path: Path):
+    """c1 flies UAVs 1-3 of a 6-UAV plan. Nobody announces UAVs 4-6 -> exit 4 after the
+    start timeout; a retained announcement of c2 for another plan -> exit 2 at once. One
+    line each naming what is wrong, and the referee's vehicles never took off."""
+    ports = [free_port() for _ in range(6)]  # the six emulated vehicles; c1 links to 1-3
+    referee = tmp_path / "simlink-report.json"
+    args = simlink_mqtt_args(
+        scenario=SCENARIO, vehicles=6, speedup=10.0, unit_m=1.0, report=referee,
+        endpoints=[f"udpout://127.0.0.1:{p}" for p in ports], mqtt_url=None,
+    )  # fmt: skip
+    from companion.mqtt import BrokerConnection, TopicLayout, parse_broker_url
+    from companion.mqtt.schema import encode_ready
+    from simlink.process import SimlinkProcess
+
+    def companion_run(url: str, *extra: str) -> subprocess.CompletedProcess:
+        links = [a for p in ports[:3] for a in ("--connect", f"udpin://127.0.0.1:{p}")]
+        return subprocess.run(
+            [sys.executable, "-m", "companion", "run", "--scenario", SCENARIO, "--unit-m", "1",
+             *links, "--mqtt", url, "--mqtt-id", "c1", "--fleet-size", "6", "--uavs", "1-3",
+             "--iterations", "20", *extra],
+            capture_output=True, text=True, timeout=90, cwd=ROOT,
+        )  # fmt: skip
+
+    async def announce_other_plan(url: str) -> None:
+        settings = parse_broker_url(url)
+        async with BrokerConnection(settings, client_id="setup") as conn:
+            await conn.wait_connected(5.0)
+            payload = encode_ready(companion="c2", session="x", plan="ffffffffffffffff",
+                                   fleet_size=6, uavs=[4, 5, 6], time_unix=time.time())  # fmt: skip
+            await conn.publish(
+                TopicLayout(settings.prefix).ready("c2"), payload, qos=1, retain=True
+            )
+
+    with MosquittoBroker(tmp_path / "broker") as broker, SimlinkProcess(args, cwd=str(ROOT)):
+        url = broker.url()
+        started = time.monotonic()
+        alone = companion_run(url, "--fleet-start-timeout-s", "1.5")
+        assert alone.returncode == 4, alone.stdout + alone.stderr
+        (line,) = alone.stderr.strip().splitlines()
+        assert line.startswith("companion: error: no companion announced UAV(s) [4, 5, 6]"), line
+        assert "waiting for the rest of the fleet of 6" in alone.stdout
+        assert time.monotonic() - started < 60.0
+        asyncio.run(announce_other_plan(url))
+        other = companion_run(url)
+        assert other.returncode == 2, other.stdout + other.stderr
+        (line,) = other.stderr.strip().splitlines()
+        assert "companion 'c2' is ready to fly UAV(s) [4, 5, 6] of another plan" in line, line
+        assert "Traceback" not in alone.stderr + other.stderr
+    for judged in json.loads(referee.read_text())["vehicles"]:
+        assert judged["flight_time_s"] == 0.0 and judged["distance_m"] == 0.0  # never took off
 
 
 def test_a_broker_restart_mid_flight_leaves_the_mavlink_side_flying(tmp_path: Path):
