@@ -486,11 +486,12 @@ _E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
 
 
 @njit(**_JIT)
-def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
+def hho_moves(x, r, scale, prey, lower, upper, span, moved, divers):
     """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
     exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
-    clipped into ``moved`` ``(n, D)``. ``r`` ``(9, n, 1)`` the iteration's draws, ``energies``
-    ``(n, 1)`` every hawk's escape energy E. Writes the diving hawks' indices into ``divers``
+    clipped into ``moved`` ``(n, D)``. ``r`` ``(9, n, 1)`` the iteration's draws; every hawk's
+    escape energy is ``E = scale * E0`` with ``E0 = 2 r[E0] - 1`` (``scale`` the schedule of
+    Eq. 11 or 23 at this iteration). Writes the diving hawks' indices into ``divers``
     (ascending) and returns their count."""
     n, dim = x.shape
     mean = np.zeros(dim)
@@ -502,7 +503,7 @@ def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
         mean[j] *= inv_n
     count = 0
     for i in range(n):
-        energy = energies[i, 0]
+        energy = scale * (2.0 * r[_E0, i, 0] - 1.0)
         abs_e = abs(energy)
         if abs_e >= 1.0:
             pick = min(int(r[_PICK, i, 0] * n), n - 1)
@@ -602,6 +603,7 @@ def hho_settle(x, fx, moved, f_moved, hawks, count, z, f_z, check_y, divers, n_d
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel for the argument types the callers pass,
     on a tiny problem: two paths of three vertices, one threat, one earlier flight."""
+    warm_up_swarms()  # SSA and PSO (the section at the end of this module)
     x = np.zeros((2, 3))
     comps = np.empty((3, 2, 3))
     v2 = np.array([1.0, 0.0])
@@ -632,7 +634,7 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     moved = np.empty((2 * n, 3))
     divers = np.empty(n, dtype=np.intp)
-    count = hho_moves(hx, np.full((9, n, 1), 0.25), np.full((n, 1), 0.5), lo, lo, hi, hi - lo, moved, divers)
+    count = hho_moves(hx, np.full((9, n, 1), 0.25), 0.5, lo, lo, hi, hi - lo, moved, divers)
     hho_dives(moved, divers[:count], np.zeros((count, 3)), np.ones((2, count, 3)), 0.01, 1.5,
               lo, hi, moved[n:n + count])
     failed = np.empty(n, dtype=np.intp)
@@ -653,3 +655,267 @@ def warm_up() -> None:
             u == 0,
             out,
         )
+
+
+# -- SSA and PSO steps (mission.optim.ssa, mission.optim.pso) ------------------------------------
+#
+# Kept apart from the path cost above. Each kernel computes, row by row, the elementwise
+# formulas of the numpy step it replaces in numpy's order (``math.exp`` is the same libm ``exp``
+# numpy calls for float64 on this machine, checked bitwise in tests/mission/test_kernels.py), so
+# that the compiled runs are the numpy runs; the random draws stay in numpy, in the same order.
+
+# Rows of SSA's per-sparrow uniform draw (mission.optim.ssa): alpha, K, scout key.
+_SSA_ALPHA, _SSA_K, _SSA_SCOUT_KEY = range(3)
+
+
+@njit(**_JIT)
+def _cost_less(a, b):
+    """numpy's sort order of floats: ``a`` before ``b`` (NaN last)."""
+    return a < b or (b != b and a == a)
+
+
+@njit(**_JIT)
+def ssa_rank(positions, costs, key, n_scout, n_prod, x, f, scout):
+    """The start of one SSA iteration (``SSA._step``): ``x``/``f`` the sparrows in rank order
+    (a stable sort of ``costs``, as ``argsort(kind="stable")``); ``scout`` ``(n,)`` marks the
+    ranks whose ``key`` is among the ``n_scout`` smallest (the set ``argpartition`` selects).
+    Returns ``(producers, near)``: how many of the first ``n_prod`` ranks are not scouts and
+    how many scroungers are near (rank ``i + 1 <= n / 2``); ``(-1, -1)`` without touching
+    anything when two keys tie at the edge of the selection (then ``argpartition``'s choice is
+    its own: the caller fills ``scout`` with it and calls again with ``n_scout = -1``, which
+    keeps ``scout`` as given)."""
+    n, dim = positions.shape
+    if n_scout >= 0:
+        chosen = 0
+        for i in range(n):
+            less = 0
+            for j in range(n):
+                if key[j] < key[i]:
+                    less += 1
+            scout[i] = less < n_scout
+            if less < n_scout:
+                chosen += 1
+        if chosen != n_scout:
+            return -1, -1
+    # Stable insertion sort of the indices by cost.
+    order = np.empty(n, dtype=np.intp)
+    for i in range(n):
+        c = costs[i]
+        k = i
+        while k > 0 and _cost_less(c, costs[order[k - 1]]):
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = i
+    for i in range(n):
+        o = order[i]
+        f[i] = costs[o]
+        for j in range(dim):
+            x[i, j] = positions[o, j]
+    producers = 0
+    for i in range(min(n_prod, n)):
+        if not scout[i]:
+            producers += 1
+    near = 0
+    half = n / 2.0
+    seen = 0
+    for i in range(n):
+        if scout[i]:
+            continue
+        seen += 1
+        if seen > producers and i + 1.0 <= half:
+            near += 1
+    return producers, near
+
+
+@njit(**_JIT)
+def ssa_produce(x, scout, n_prod, u, q, exploit, horizon, lower, upper, moved):
+    """The producers' moves of Eq. 3 (the first ``n_prod`` ranks that are not scouts, in rank
+    order), clipped, into the first rows of ``moved``: ``X exp(-i / (alpha T))`` with
+    ``alpha = 1 - u[0]`` when ``exploit`` (the alarm value was below ST), else ``X + Q``."""
+    dim = x.shape[1]
+    row = 0
+    for i in range(n_prod):
+        if scout[i]:
+            continue
+        if exploit:
+            alpha = 1.0 - u[_SSA_ALPHA, i]
+            factor = math.exp(-(i + 1.0) / (alpha * horizon))
+            for j in range(dim):
+                v = max(x[i, j] * factor, lower[j])
+                moved[row, j] = min(v, upper[j])
+        else:
+            step = q[i]
+            for j in range(dim):
+                v = max(x[i, j] + step, lower[j])
+                moved[row, j] = min(v, upper[j])
+        row += 1
+
+
+@njit(**_JIT)
+def ssa_follow(
+    x, f, scout, n_prod, producers, moved_p, f_moved_p, u, q, signs, normal, best_x, best_cost,
+    lower, upper, moved, to_move
+):
+    """The rest of one SSA iteration up to the second evaluation: the producers' greedy
+    acceptance (``moved_p``/``f_moved_p``, ``producers`` rows), then the scroungers' moves of
+    Eq. 4 (far ones, then near ones, in rank order; ``signs`` ``(near, D)`` the uniform draw
+    that gives A) and the scouters' of Eq. 5 (``normal`` ``(scouts, D)`` is beta), clipped, into
+    ``moved``, their ranks into ``to_move``. ``best_x``/``best_cost`` the best-so-far after the
+    producers' evaluation. Returns the number of rows."""
+    n, dim = x.shape
+    x_p = np.empty(dim)
+    if producers:
+        top = 0
+        for r in range(1, producers):
+            if f_moved_p[r] < f_moved_p[top]:
+                top = r
+        for j in range(dim):
+            x_p[j] = moved_p[top, j]
+        row = 0
+        for i in range(n_prod):
+            if scout[i]:
+                continue
+            if f_moved_p[row] < f[i]:
+                for j in range(dim):
+                    x[i, j] = moved_p[row, j]
+                f[i] = f_moved_p[row]
+            row += 1
+    else:
+        for j in range(dim):
+            x_p[j] = best_x[j]
+    worst = 0
+    for i in range(1, n):
+        if f[i] > f[worst]:
+            worst = i
+    f_worst = f[worst]
+
+    half = n / 2.0
+    count = 0
+    seen = 0
+    for i in range(n):  # far scroungers
+        if scout[i]:
+            continue
+        seen += 1
+        if seen > producers and i + 1.0 > half:
+            to_move[count] = i
+            count += 1
+    n_far = count
+    seen = 0
+    for i in range(n):  # near scroungers
+        if scout[i]:
+            continue
+        seen += 1
+        if seen > producers and i + 1.0 <= half:
+            to_move[count] = i
+            count += 1
+    n_rest = count
+    for i in range(n):
+        if scout[i]:
+            to_move[count] = i
+            count += 1
+
+    for r in range(n_far):
+        i = to_move[r]
+        rank2 = (i + 1.0) * (i + 1.0)
+        for j in range(dim):
+            moved[r, j] = q[i] * math.exp((x[worst, j] - x[i, j]) / rank2)
+    gap = np.empty(dim)
+    for r in range(n_far, n_rest):
+        i = to_move[r]
+        s = r - n_far
+        for j in range(dim):
+            g = abs(x[i, j] - x_p[j])
+            gap[j] = -g if signs[s, j] < 0.5 else g
+        shift = (0.0 + _pairwise_sum(gap, 0, dim)) / dim
+        for j in range(dim):
+            moved[r, j] = x_p[j] + shift
+    scaled = math.isfinite(f_worst)
+    for r in range(n_rest, count):
+        i = to_move[r]
+        s = r - n_rest
+        if f[i] <= best_cost:
+            if scaled:
+                k = 2.0 * u[_SSA_K, i] - 1.0
+                step = k / (f[i] - f_worst + 1e-50)
+                for j in range(dim):
+                    moved[r, j] = x[i, j] + step * abs(x[i, j] - x[worst, j])
+            else:
+                for j in range(dim):
+                    moved[r, j] = x[i, j]
+        else:
+            for j in range(dim):
+                moved[r, j] = best_x[j] + normal[s, j] * abs(x[i, j] - best_x[j])
+    for r in range(count):
+        for j in range(dim):
+            v = max(moved[r, j], lower[j])
+            moved[r, j] = min(v, upper[j])
+    return count
+
+
+@njit(**_JIT)
+def greedy_accept(x, f, rows, count, moved, f_moved):
+    """Rows ``rows[:count]`` of ``x``/``f`` take the rows of ``moved`` that cost less."""
+    dim = x.shape[1]
+    for r in range(count):
+        i = rows[r]
+        if f_moved[r] < f[i]:
+            for j in range(dim):
+                x[i, j] = moved[r, j]
+            f[i] = f_moved[r]
+
+
+@njit(**_JIT)
+def pso_move(x, v, best_positions, best_x, r, w, c1, c2, vmax, lower, upper):
+    """One PSO move (``PSO._step`` up to the evaluation), in place on ``x`` and ``v``: the
+    inertia-weight velocity update, clamped to ``vmax``; the step, clipped to the bounds; the
+    velocity zeroed where the step left them. ``r`` ``(2, P, D)`` are r1, r2."""
+    n, dim = x.shape
+    for i in range(n):
+        for j in range(dim):
+            xi = x[i, j]
+            vi = v[i, j] * w
+            vi += c1 * r[0, i, j] * (best_positions[i, j] - xi)
+            vi += c2 * r[1, i, j] * (best_x[j] - xi)
+            vi = min(max(vi, -vmax[j]), vmax[j])
+            xi += vi
+            if xi < lower[j] or xi > upper[j]:
+                vi = 0.0
+            v[i, j] = vi
+            xi = max(xi, lower[j])
+            x[i, j] = min(xi, upper[j])
+
+
+@njit(**_JIT)
+def pso_accept(x, costs, best_positions, best_costs):
+    """Each particle's best position and cost take its new ones where they cost less."""
+    n, dim = x.shape
+    for i in range(n):
+        if costs[i] < best_costs[i]:
+            for j in range(dim):
+                best_positions[i, j] = x[i, j]
+            best_costs[i] = costs[i]
+
+
+def warm_up_swarms() -> None:
+    """Compile (or load) the SSA and PSO kernels for the argument types their callers pass."""
+    n, dim = 4, 3
+    pos = np.zeros((n, dim))
+    costs = np.arange(n, dtype=float)
+    x, f = np.empty((n, dim)), np.empty(n)
+    scout = np.zeros(n, dtype=np.bool_)
+    lo, hi = -np.ones(dim), np.ones(dim)
+    u = np.full((3, n), 0.5)
+    q = np.zeros(n)
+    for given in (1, -1):
+        ssa_rank(pos, costs, costs, given, 1, x, f, scout)
+    moved = np.empty((n, dim))
+    ssa_produce(x, scout, 1, u, q, True, 200.0, lo, hi, moved)
+    rows = np.empty(n, dtype=np.intp)
+    m = ssa_follow(
+        x, f, scout, 1, 1, moved, costs, u, q, np.zeros((n, dim)), np.zeros((n, dim)), lo, 0.0,
+        lo, hi, moved, rows,
+    )
+    greedy_accept(x, f, rows, m, moved, costs)
+    v = np.zeros((n, dim))
+    pso_move(x, v, pos, lo, np.zeros((2, n, dim)), 0.9, 2.0, 2.0, hi, lo, hi)
+    pso_accept(x, costs, pos, f)

@@ -173,7 +173,18 @@ class HHO(Optimizer):
         nb = kernels.numba_kernels()
         if nb is None:
             return Swarm(positions, costs)
-        return _CompiledSwarm(np.ascontiguousarray(positions, dtype=float), costs, nb)
+        p = self._params
+        n, dim = positions.shape
+        return _CompiledSwarm(
+            np.ascontiguousarray(positions, dtype=float),
+            costs,
+            nb,
+            buffers=(np.empty((2 * n, dim)), np.empty((2 * n, dim))),
+            divers=np.empty(n, dtype=np.intp),
+            hawks=np.empty(n, dtype=np.intp),
+            levy=p.levy_scale * levy_sigma(p.levy_beta),
+            beta=float(p.levy_beta),
+        )
 
     def _step(self, state: Swarm, run: Run) -> None:
         if isinstance(state, _CompiledSwarm):
@@ -234,13 +245,14 @@ class HHO(Optimizer):
         x, fx = state.positions, state.costs
         n, dim = x.shape
         r = run.rng.random((9, n, 1))
-        energy = self.energy(2.0 * r[_E0] - 1.0, run.t, run.T)
-        energy = np.ascontiguousarray(np.broadcast_to(energy, (n, 1)), dtype=float)
-        both = np.empty((2 * n, dim))
-        divers = np.empty(n, dtype=np.intp)
-        count = nb.hho_moves(x, r, energy, run.best_x, run.lower, run.upper, run.span, both, divers)
-        levy = p.levy_scale * levy_sigma(p.levy_beta)
-        beta = float(p.levy_beta)
+        # E = scale * E0 (Eq. 11, 23: the schedule times E0), E0 = 2 r - 1 computed in the kernel.
+        scale = float(self.energy(1.0, run.t, run.T))
+        # Two buffers take turns: this iteration's moves go into the one not holding ``x``.
+        both = state.buffers[state.turn]
+        state.turn ^= 1
+        divers = state.divers
+        count = nb.hho_moves(x, r, scale, run.best_x, run.lower, run.upper, run.span, both, divers)
+        levy, beta = state.levy, state.beta
         if count and p.dives == "stacked":
             z = both[n : n + count]
             uniform = run.rng.random((count, dim))
@@ -251,7 +263,7 @@ class HHO(Optimizer):
             hawks, k, check_y = divers, count, True
         else:
             f_moved = run.evaluate(both[:n])
-            hawks = np.empty(n, dtype=np.intp)
+            hawks = state.hawks
             k = nb.hho_failed(divers, count, f_moved, fx, hawks) if count else 0
             z = both[n : n + k]
             f_z = f_moved[:0]
@@ -327,6 +339,15 @@ class HHOPD(HHO):
 
 @dataclass
 class _CompiledSwarm(Swarm):
-    """The swarm of a run stepped by the compiled kernels ``nb`` (:mod:`mission._numba_kernels`)."""
+    """The swarm of a run stepped by the compiled kernels ``nb`` (:mod:`mission._numba_kernels`),
+    with the buffers its iterations reuse: two ``(2P, D)`` arrays for the moves and dives that
+    take turns (``positions`` is a view of the one filled last), the divers' and failed divers'
+    indices, the Levy factor ``levy_scale * sigma`` and beta."""
 
     nb: Any = None
+    buffers: tuple[np.ndarray, np.ndarray] = ()
+    turn: int = 0
+    divers: np.ndarray | None = None
+    hawks: np.ndarray | None = None
+    levy: float = 0.0
+    beta: float = 1.5

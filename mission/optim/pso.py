@@ -9,16 +9,21 @@ The standard inertia-weight PSO (Shi & Eberhart 1998, 1999), per particle i and 
 with ``w = w_start - (w_start - w_end) t/T`` (``t`` 0-based, ``T`` the horizon), ``p_i`` the
 particle's best position and ``g`` the swarm's best-so-far. Initial velocities are uniform in
 ``[-vmax, vmax]``. Each iteration evaluates the P particles in one call.
+
+The step has two implementations (:mod:`mission.kernels`): numpy array operations, and numba-
+compiled loops (:mod:`mission._numba_kernels`) that take the same random draws and compute the
+same elementwise formulas in the same order, so both give the same run to the bit.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from mission import kernels
 from mission.optim.base import Optimizer, Run
 
 
@@ -60,6 +65,7 @@ class _Particles:
     best_positions: np.ndarray
     best_costs: np.ndarray
     vmax: np.ndarray
+    nb: Any = None  # the compiled kernels (mission._numba_kernels), or None for numpy
 
 
 class PSO(Optimizer):
@@ -71,13 +77,26 @@ class PSO(Optimizer):
     def _start(self, run: Run, positions: np.ndarray, costs: np.ndarray) -> _Particles:
         vmax = self._params.velocity_clamp * run.span
         velocities = (2.0 * run.rng.random(positions.shape) - 1.0) * vmax
-        return _Particles(positions, velocities, positions.copy(), costs.copy(), vmax)
+        nb = kernels.numba_kernels()
+        if nb is not None:
+            positions = np.ascontiguousarray(positions, dtype=float)
+            costs = np.ascontiguousarray(costs, dtype=float)
+        return _Particles(positions, velocities, positions.copy(), costs.copy(), vmax, nb)
 
     def _step(self, state: _Particles, run: Run) -> None:
         p = self._params
         x, v = state.positions, state.velocities
         w = p.w_start - (p.w_start - p.w_end) * run.t / run.T
         r = run.rng.random((2, *x.shape))
+        if state.nb is not None:  # the same arithmetic, compiled
+            c1, c2 = float(p.c1), float(p.c2)
+            state.nb.pso_move(
+                x, v, state.best_positions, run.best_x, r, w, c1, c2, state.vmax, run.lower,
+                run.upper,
+            )  # fmt: skip
+            costs = run.evaluate(x)
+            state.nb.pso_accept(x, costs, state.best_positions, state.best_costs)
+            return
         v *= w
         v += p.c1 * r[0] * (state.best_positions - x)
         v += p.c2 * r[1] * (run.best_x - x)

@@ -35,10 +35,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from mission import kernels
 from mission.optim.base import Optimizer, Run, Swarm
 
 _EPS = 1e-50
@@ -82,9 +83,31 @@ class SSA(Optimizer):
     Params: ClassVar[type] = SSAParams
 
     def _start(self, run: Run, positions: np.ndarray, costs: np.ndarray) -> Swarm:
-        return Swarm(positions, costs)
+        nb = kernels.numba_kernels()
+        if nb is None:
+            return Swarm(positions, costs)
+        p = self._params
+        n, d = positions.shape
+        return _CompiledSparrows(
+            np.ascontiguousarray(positions, dtype=float),
+            np.ascontiguousarray(costs, dtype=float),
+            nb=nb,
+            n_prod=max(1, round(p.producer_fraction * n)),
+            n_scout=round(p.scout_fraction * n),
+            spare_x=np.empty((n, d)),
+            spare_f=np.empty(n),
+            scout=np.zeros(n, dtype=bool),
+            moved_p=np.empty((n, d)),
+            moved=np.empty((n, d)),
+            to_move=np.empty(n, dtype=np.intp),
+            no_draws=np.empty((0, d)),
+            no_costs=np.empty(0),
+        )
 
     def _step(self, state: Swarm, run: Run) -> None:
+        if isinstance(state, _CompiledSparrows):
+            self._step_compiled(state, run)
+            return
         p = self._params
         rng = run.rng
         n, d = state.positions.shape
@@ -133,6 +156,42 @@ class SSA(Optimizer):
         self._accept(x, f, to_move, moved, run.evaluate(moved))
         state.positions, state.costs = x, f
 
+    def _step_compiled(self, state: _CompiledSparrows, run: Run) -> None:
+        """:meth:`_step` by the compiled kernels: the same draws, in the same order, the same
+        moves and acceptance (the rank order, the scouts and the moved rows computed in
+        :mod:`mission._numba_kernels`)."""
+        nb, rng = state.nb, run.rng
+        n = state.costs.shape[0]
+        x, f, scout = state.spare_x, state.spare_f, state.scout
+        u = rng.random((3, n))
+        q = rng.standard_normal(n)
+        key = u[_SCOUT_KEY]
+        args = (state.positions, state.costs, key)
+        producers, near = nb.ssa_rank(*args, state.n_scout, state.n_prod, x, f, scout)
+        if producers < 0:  # two keys tie at the edge of the scouts: argpartition's choice
+            scout[:] = False
+            scout[np.argpartition(key, state.n_scout - 1)[: state.n_scout]] = True
+            producers, near = nb.ssa_rank(*args, -1, state.n_prod, x, f, scout)
+        f_moved_p = state.no_costs
+        if producers:
+            exploit = rng.random() < self._params.safety_threshold
+            nb.ssa_produce(
+                x, scout, state.n_prod, u, q, exploit, float(run.T), run.lower, run.upper,
+                state.moved_p,
+            )  # fmt: skip
+            f_moved_p = run.evaluate(state.moved_p[:producers])
+        d = x.shape[1]
+        signs = rng.random((near, d)) if near else state.no_draws
+        normal = rng.standard_normal((state.n_scout, d)) if state.n_scout else state.no_draws
+        count = nb.ssa_follow(
+            x, f, scout, state.n_prod, producers, state.moved_p, f_moved_p, u, q, signs, normal,
+            run.best_x, run.best_cost, run.lower, run.upper, state.moved, state.to_move,
+        )  # fmt: skip
+        f_moved = run.evaluate(state.moved[:count])
+        nb.greedy_accept(x, f, state.to_move, count, state.moved, f_moved)
+        state.spare_x, state.spare_f = state.positions, state.costs
+        state.positions, state.costs = x, f
+
     @staticmethod
     def _scout(
         xs: np.ndarray,
@@ -162,3 +221,22 @@ class SSA(Optimizer):
         better = f_moved < f[idx]
         x[idx[better]] = moved[better]
         f[idx[better]] = f_moved[better]
+
+
+@dataclass
+class _CompiledSparrows(Swarm):
+    """The swarm of a run stepped by the compiled kernels ``nb`` (:mod:`mission._numba_kernels`):
+    the positions and costs, and the buffers each iteration fills (``spare_x``/``spare_f``
+    take the rank-ordered swarm, then swap with ``positions``/``costs``)."""
+
+    nb: Any = None
+    n_prod: int = 1
+    n_scout: int = 0
+    spare_x: np.ndarray | None = None
+    spare_f: np.ndarray | None = None
+    scout: np.ndarray | None = None
+    moved_p: np.ndarray | None = None
+    moved: np.ndarray | None = None
+    to_move: np.ndarray | None = None
+    no_draws: np.ndarray | None = None
+    no_costs: np.ndarray | None = None
