@@ -486,12 +486,13 @@ _E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
 
 
 @njit(**_JIT)
-def hho_moves(x, r, scale, prey, lower, upper, span, moved, divers):
+def hho_moves(x, r, scale, energies, prey, lower, upper, span, moved, divers):
     """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
     exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
     clipped into ``moved`` ``(n, D)``. ``r`` ``(9, n, 1)`` the iteration's draws; every hawk's
     escape energy is ``E = scale * E0`` with ``E0 = 2 r[E0] - 1`` (``scale`` the schedule of
-    Eq. 11 or 23 at this iteration). Writes the diving hawks' indices into ``divers``
+    Eq. 11 or 23 at this iteration), or ``energies[i, 0]`` when ``energies`` ``(n, 1)`` is not
+    empty. Writes the diving hawks' indices into ``divers``
     (ascending) and returns their count."""
     n, dim = x.shape
     mean = np.zeros(dim)
@@ -503,7 +504,7 @@ def hho_moves(x, r, scale, prey, lower, upper, span, moved, divers):
         mean[j] *= inv_n
     count = 0
     for i in range(n):
-        energy = scale * (2.0 * r[_E0, i, 0] - 1.0)
+        energy = energies[i, 0] if energies.shape[0] else scale * (2.0 * r[_E0, i, 0] - 1.0)
         abs_e = abs(energy)
         if abs_e >= 1.0:
             pick = min(int(r[_PICK, i, 0] * n), n - 1)
@@ -634,7 +635,8 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     moved = np.empty((2 * n, 3))
     divers = np.empty(n, dtype=np.intp)
-    count = hho_moves(hx, np.full((9, n, 1), 0.25), 0.5, lo, lo, hi, hi - lo, moved, divers)
+    count = hho_moves(hx, np.full((9, n, 1), 0.25), 0.5, np.empty((0, 1)), lo, lo, hi, hi - lo,
+                      moved, divers)
     hho_dives(moved, divers[:count], np.zeros((count, 3)), np.ones((2, count, 3)), 0.01, 1.5,
               lo, hi, moved[n:n + count])
     failed = np.empty(n, dtype=np.intp)
@@ -686,17 +688,20 @@ def ssa_rank(positions, costs, key, n_scout, n_prod, x, f, scout):
     keeps ``scout`` as given)."""
     n, dim = positions.shape
     if n_scout >= 0:
+        below = np.empty(n, dtype=np.intp)  # how many keys are smaller
         chosen = 0
         for i in range(n):
             less = 0
             for j in range(n):
                 if key[j] < key[i]:
                     less += 1
-            scout[i] = less < n_scout
+            below[i] = less
             if less < n_scout:
                 chosen += 1
-        if chosen != n_scout:
+        if chosen != n_scout:  # more than n_scout keys below the edge: a tie on it
             return -1, -1
+        for i in range(n):
+            scout[i] = below[i] < n_scout
     # Stable insertion sort of the indices by cost.
     order = np.empty(n, dtype=np.intp)
     for i in range(n):

@@ -184,6 +184,8 @@ class HHO(Optimizer):
             hawks=np.empty(n, dtype=np.intp),
             levy=p.levy_scale * levy_sigma(p.levy_beta),
             beta=float(p.levy_beta),
+            scheduled=type(self).energy in (HHO.energy, HHOPD.energy),
+            no_energies=np.empty((0, 1)),
         )
 
     def _step(self, state: Swarm, run: Run) -> None:
@@ -245,13 +247,20 @@ class HHO(Optimizer):
         x, fx = state.positions, state.costs
         n, dim = x.shape
         r = run.rng.random((9, n, 1))
-        # E = scale * E0 (Eq. 11, 23: the schedule times E0), E0 = 2 r - 1 computed in the kernel.
-        scale = float(self.energy(1.0, run.t, run.T))
+        if state.scheduled:
+            # E = scale * E0 (Eq. 11, 23: a schedule times E0), E0 = 2 r - 1 in the kernel.
+            scale, energies = float(self.energy(1.0, run.t, run.T)), state.no_energies
+        else:  # an energy hook of a subclass: every hawk's E as it gives them
+            energies = self.energy(2.0 * r[_E0] - 1.0, run.t, run.T)
+            energies = np.ascontiguousarray(np.broadcast_to(energies, (n, 1)), dtype=float)
+            scale = 0.0
         # Two buffers take turns: this iteration's moves go into the one not holding ``x``.
         both = state.buffers[state.turn]
         state.turn ^= 1
         divers = state.divers
-        count = nb.hho_moves(x, r, scale, run.best_x, run.lower, run.upper, run.span, both, divers)
+        count = nb.hho_moves(
+            x, r, scale, energies, run.best_x, run.lower, run.upper, run.span, both, divers
+        )
         levy, beta = state.levy, state.beta
         if count and p.dives == "stacked":
             z = both[n : n + count]
@@ -342,7 +351,8 @@ class _CompiledSwarm(Swarm):
     """The swarm of a run stepped by the compiled kernels ``nb`` (:mod:`mission._numba_kernels`),
     with the buffers its iterations reuse: two ``(2P, D)`` arrays for the moves and dives that
     take turns (``positions`` is a view of the one filled last), the divers' and failed divers'
-    indices, the Levy factor ``levy_scale * sigma`` and beta."""
+    indices, the Levy factor ``levy_scale * sigma`` and beta; ``scheduled``: the escape energy
+    is this module's schedule times E0 (else a subclass's ``energy`` gives every hawk's E)."""
 
     nb: Any = None
     buffers: tuple[np.ndarray, np.ndarray] = ()
@@ -351,3 +361,5 @@ class _CompiledSwarm(Swarm):
     hawks: np.ndarray | None = None
     levy: float = 0.0
     beta: float = 1.5
+    scheduled: bool = True
+    no_energies: np.ndarray | None = None

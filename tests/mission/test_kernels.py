@@ -21,6 +21,7 @@ from mission import kernels
 from mission.cost import PathCost
 from mission.fleet import landing_points, spawn_points
 from mission.optim import Termination, make_optimizer
+from mission.optim.base import Run
 from mission.planning import plan
 from mission.scenario import load_scenario
 from mission.tracks import TimedTrack
@@ -210,3 +211,136 @@ def test_compiled_hho_step_equals_the_numpy_step(monkeypatch, algorithm, params)
     np.testing.assert_array_equal(fast.best_x, plain.best_x)
     assert fast.evaluations == plain.evaluations
     assert plain.history[-1] < plain.history[0]  # the runs moved: the comparison is not vacuous
+
+
+# -- SSA and PSO steps, and the HHO step state by state ----------------------------------------
+
+
+class _CoarseGenerator(np.random.Generator):
+    """A generator whose uniform draws are rounded down to quarters, so that ties are common:
+    equal scout keys at the edge of SSA's selection (argpartition's own choice), equal
+    alphas, signs and picks."""
+
+    def random(self, size=None, dtype=np.float64, out=None):
+        return np.floor(super().random(size) * 4.0) / 4.0
+
+
+def _plateau(x: np.ndarray) -> np.ndarray:
+    """A shifted sphere rounded to tenths: many equal costs (ties in the rank order)."""
+    shifted = x - 1.5
+    return np.round((shifted * shifted).sum(axis=1), 1)
+
+
+STEP_CASES = [
+    ("ssa", {}),
+    ("ssa", {"producer_fraction": 0.7, "scout_fraction": 0.5, "safety_threshold": 0.5}),
+    ("ssa", {"producer_fraction": 0.05, "scout_fraction": 0.0, "safety_threshold": 1.0}),
+    ("pso", {}),
+    ("pso", {"c1": 1, "c2": 3, "w_start": 1, "w_end": 0, "velocity_clamp": 1.0}),
+    ("hho-pd", {"dives": "sequential"}),
+    ("hho", {"dives": "stacked", "greedy": True}),
+]
+
+
+# What a step changes: the swarm (HHO, SSA) or the particles (PSO).
+STATE_ARRAYS = ("positions", "costs", "velocities", "best_positions", "best_costs")
+
+
+def _stepped(monkeypatch, kernel, algorithm, params, objective, rng, population, iterations):
+    """The states after every step of one run: (state arrays, best_x, best_cost)."""
+    monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+    opt = make_optimizer(algorithm, **params)
+    lower, upper = -5.0 * np.ones(8), np.linspace(4.0, 6.0, 8)
+    run = Run(objective, lower, upper, rng)
+    positions = lower + rng.random((population, 8)) * (upper - lower)
+    state = opt._start(run, positions, run.evaluate(positions))
+    out = []
+    for t in range(iterations):
+        run.t, run.T = t, iterations
+        opt._step(state, run)
+        arrays = {name: getattr(state, name).copy() for name in STATE_ARRAYS if hasattr(state, name)}
+        out.append((arrays, run.best_x.copy(), run.best_cost))
+    assert run.evaluations > population
+    return out
+
+
+@pytest.mark.parametrize("algorithm, params", STEP_CASES)
+@pytest.mark.parametrize("coarse", [False, True])
+def test_compiled_steps_give_the_numpy_states(monkeypatch, algorithm, params, coarse):
+    """Step by step, over many seeds and populations: the same positions, costs and best, to
+    the bit. ``coarse``: quartered uniform draws and a plateau objective (ties everywhere)."""
+    objective = _plateau if coarse else _rastrigin
+    make_rng = _CoarseGenerator if coarse else np.random.Generator
+    for seed in range(12):
+        for population in (2, 3, 10, 30):
+            states = [
+                _stepped(
+                    monkeypatch, k, algorithm, params, objective,
+                    make_rng(np.random.PCG64(seed)), population, 25,
+                )
+                for k in ("numba", "numpy")
+            ]  # fmt: skip
+            for t, (a, b) in enumerate(zip(*states, strict=True)):
+                where = f"after step {t}, seed {seed}, P={population}"
+                assert a[0].keys() == b[0].keys() and "positions" in a[0]
+                for name in a[0]:
+                    np.testing.assert_array_equal(a[0][name], b[0][name], err_msg=name + where)
+                np.testing.assert_array_equal(a[1], b[1], err_msg="best_x " + where)
+                assert a[2] == b[2]
+
+
+def test_ssa_scouts_tie_falls_back_to_argpartition():
+    """The compiled selection of the scouts refuses a tie at its edge (argpartition's choice
+    is then taken), and selects exactly argpartition's set otherwise."""
+    nb = kernels.numba_kernels("numba")
+    n, d = 12, 3
+    rng = np.random.default_rng(5)
+    positions, costs = rng.random((n, d)), rng.random(n)
+    x, f, scout = np.empty((n, d)), np.empty(n), np.zeros(n, dtype=bool)
+    key = np.array([0.5, 0.1, 0.3, 0.3, 0.9, 0.2, 0.3, 0.8, 0.7, 0.6, 0.4, 0.35])
+    for n_scout in (3, 4):  # three keys of 0.3 share ranks 3 to 5
+        scout[:] = [True, False] * 6
+        assert nb.ssa_rank(positions, costs, key, n_scout, 3, x, f, scout) == (-1, -1)
+        np.testing.assert_array_equal(scout, [True, False] * 6)  # left as it was
+    for n_scout in (0, 1, 2, 5, 7, 11):
+        got = nb.ssa_rank(positions, costs, key, n_scout, 3, x, f, scout)
+        expected = np.zeros(n, dtype=bool)
+        expected[np.argpartition(key, max(n_scout - 1, 0))[:n_scout]] = True
+        np.testing.assert_array_equal(scout, expected)
+        assert got[0] == 3 - np.count_nonzero(expected[:3])
+    np.testing.assert_array_equal(f, np.sort(costs, kind="stable"))
+    np.testing.assert_array_equal(x, positions[np.argsort(costs, kind="stable")])
+
+
+def test_compiled_exp_is_numpys():
+    """The producers' factor ``exp(-i / (alpha T))`` of the compiled SSA step against numpy's
+    ``exp`` on 200 000 rows of random ranks, alphas and horizons (and so the libm ``exp`` the
+    far scroungers' move uses too)."""
+    nb = kernels.numba_kernels("numba")
+    rng = np.random.default_rng(8)
+    n = 200_000
+    x = np.ones((n, 1))
+    u = rng.random((3, n))
+    u[0, :1000] = rng.random(1000) * 1e-3 + (1.0 - 1e-3)  # alpha near 0: large exponents
+    scout = np.zeros(n, dtype=bool)
+    lo, hi = np.zeros(1), np.ones(1)
+    for horizon in (1.0, 7.0, 200.0, 1.0e6):
+        moved = np.empty((n, 1))
+        nb.ssa_produce(x, scout, n, u, u[1], True, horizon, lo, hi, moved)
+        ranks = np.arange(n)
+        expected = np.exp(-(ranks + 1.0) / ((1.0 - u[0]) * horizon))
+        np.testing.assert_array_equal(moved[:, 0], np.minimum(np.maximum(expected, 0.0), 1.0))
+
+
+@pytest.mark.parametrize("algorithm", ["ssa", "pso"])
+def test_same_seed_same_plans_with_either_kernel_ssa_pso(monkeypatch, algorithm):
+    for seed in (0, 1):
+        fast, plain = _plans(monkeypatch, seed=seed, algorithm=algorithm)
+        np.testing.assert_array_equal(fast.convergence, plain.convergence)
+        np.testing.assert_array_equal(fast.uavs[0].waypoints, plain.uavs[0].waypoints)
+        assert fast.uavs[0].cost == plain.uavs[0].cost
+    fast, plain = _plans(monkeypatch, seed=3, algorithm=algorithm, uav_count=6, iterations=40)
+    np.testing.assert_array_equal(fast.convergence, plain.convergence)
+    for a, b in zip(fast.uavs, plain.uavs, strict=True):
+        np.testing.assert_array_equal(a.waypoints, b.waypoints)
+        assert a.cost == b.cost
