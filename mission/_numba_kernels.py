@@ -1,7 +1,8 @@
-"""numba-compiled loops for the path cost and HHO's step (optional; see :mod:`mission.kernels`).
+"""numba-compiled loops for the path cost and the optimizers' steps (optional; see
+:mod:`mission.kernels`).
 
-Each function computes, one path (or hawk) at a time, exactly the formulas of the numpy code
-it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mission.optim.hho`), with the
+Each function computes, one path (or hawk, particle, sparrow) at a time, exactly the formulas of
+the numpy code it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mission.optim`), with the
 operations in the same order where numpy works elementwise, so that the results agree to
 rounding (sums over legs may be added in another order; ``atan2`` may differ in the last bit).
 Compiled with ``error_model="numpy"`` (a division by zero gives ``inf``/``nan`` as in numpy,

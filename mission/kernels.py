@@ -1,7 +1,7 @@
 """Choice of the compiled (numba) or pure-numpy kernels of the hot paths.
 
-The path cost (:class:`mission.cost.PathCost`) and HHO's step (:mod:`mission.optim.hho`) each
-have two implementations that compute the same numbers, to the bit (the compiled loops add in
+The path cost (:class:`mission.cost.PathCost`) and the optimizers' steps (HHO and HHO-PD,
+PSO, SSA: :mod:`mission.optim`) each have two implementations that compute the same numbers, to the bit (the compiled loops add in
 numpy's order and call the same C library functions; ``docs/planning.md``): plain numpy (always
 available, a few dozen array operations per call) and numba-compiled loops
 (:mod:`mission._numba_kernels`, used when the optional dependency ``numba`` is installed:

@@ -29,6 +29,15 @@ Conventions fixed here:
 * The producer move ``X exp(-i/(alpha T))`` and the far scrounger move ``Q exp(...)`` pull
   towards the origin of the coordinates, a known bias of SSA that favours test functions whose
   optimum is at 0; the contract tests use shifted functions.
+
+The step has two implementations (:mod:`mission.kernels`): numpy array operations, and
+numba-compiled loops over the sparrows (:mod:`mission._numba_kernels`) that take the same random
+draws in the same order and compute the same formulas in the same order, so both give the same
+run to the bit: the stable sort by cost, the scouts (the ``round(SD n)`` smallest keys, the set
+``argpartition`` selects; when two keys tie at the edge of that set, ``argpartition`` itself
+chooses), numpy's pairwise sum for the near scroungers' ``sum_j A_j |X_j - X_P_j|`` and libm's
+``exp`` (which numpy's float64 ``exp`` calls on machines without AVX-512; with it, numpy uses its
+own SIMD ``exp`` and the last bit may differ).
 """
 
 from __future__ import annotations
