@@ -688,30 +688,30 @@ def ssa_rank(positions, costs, key, n_scout, n_prod, x, f, scout):
     its own: the caller fills ``scout`` with it and calls again with ``n_scout = -1``, which
     keeps ``scout`` as given)."""
     n, dim = positions.shape
-    if n_scout >= 0:
-        below = np.empty(n, dtype=np.intp)  # how many keys are smaller
-        chosen = 0
-        for i in range(n):
-            less = 0
-            for j in range(n):
-                if key[j] < key[i]:
-                    less += 1
-            below[i] = less
-            if less < n_scout:
-                chosen += 1
-        if chosen != n_scout:  # more than n_scout keys below the edge: a tie on it
+    if n_scout > 0:
+        ordered = np.sort(key)
+        edge = ordered[n_scout - 1]
+        if n_scout < n and ordered[n_scout] == edge:
             return -1, -1
         for i in range(n):
-            scout[i] = below[i] < n_scout
-    # Stable insertion sort of the indices by cost.
-    order = np.empty(n, dtype=np.intp)
+            scout[i] = key[i] <= edge  # exactly n_scout keys: none above the edge equals it
+    elif n_scout == 0:
+        for i in range(n):
+            scout[i] = False
+    nan = False
     for i in range(n):
-        c = costs[i]
-        k = i
-        while k > 0 and _cost_less(c, costs[order[k - 1]]):
-            order[k] = order[k - 1]
-            k -= 1
-        order[k] = i
+        nan = nan or costs[i] != costs[i]
+    if n > 32 and not nan:
+        order = np.argsort(costs, kind="mergesort")  # stable
+    else:  # a stable insertion sort, NaN last as numpy's
+        order = np.empty(n, dtype=np.intp)
+        for i in range(n):
+            c = costs[i]
+            k = i
+            while k > 0 and _cost_less(c, costs[order[k - 1]]):
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = i
     for i in range(n):
         o = order[i]
         f[i] = costs[o]

@@ -272,7 +272,7 @@ def test_compiled_steps_give_the_numpy_states(monkeypatch, algorithm, params, co
     objective = _plateau if coarse else _rastrigin
     make_rng = _CoarseGenerator if coarse else np.random.Generator
     for seed in range(12):
-        for population in (2, 3, 10, 30):
+        for population in (2, 3, 10, 30, 80):  # 80: SSA's sort takes its merge sort
             states = [
                 _stepped(
                     monkeypatch, k, algorithm, params, objective,
@@ -310,6 +310,16 @@ def test_ssa_scouts_tie_falls_back_to_argpartition():
         assert got[0] == 3 - np.count_nonzero(expected[:3])
     np.testing.assert_array_equal(f, np.sort(costs, kind="stable"))
     np.testing.assert_array_equal(x, positions[np.argsort(costs, kind="stable")])
+    # Many equal costs, short (insertion sort) and long (merge sort), with inf and NaN.
+    for n in (12, 33, 200):
+        costs = rng.integers(0, 4, n).astype(float)
+        costs[::7] = np.inf
+        positions = np.arange(n, dtype=float)[:, None] * np.ones(d)
+        for nan in (False, True):
+            costs[5] = np.nan if nan else costs[5]
+            x, f, scout = np.empty((n, d)), np.empty(n), np.zeros(n, dtype=bool)
+            nb.ssa_rank(positions, costs, rng.random(n), 2, 3, x, f, scout)
+            np.testing.assert_array_equal(x[:, 0], np.argsort(costs, kind="stable"))
 
 
 def test_compiled_exp_is_numpys():
