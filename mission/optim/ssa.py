@@ -99,7 +99,7 @@ class SSA(Optimizer):
         n, d = positions.shape
         return _CompiledSparrows(
             np.ascontiguousarray(positions, dtype=float),
-            np.ascontiguousarray(costs, dtype=float),
+            np.array(costs, dtype=float),  # a copy: the iterations write into it
             nb=nb,
             n_prod=max(1, round(p.producer_fraction * n)),
             n_scout=round(p.scout_fraction * n),
