@@ -96,9 +96,13 @@ def test_same_results_with_one_or_two_workers_and_in_any_order() -> None:
     # warm worker must not carry anything from one run to the next)
     again = [execute_run(_spec_of(o.record, a.budgets)) for o in reversed(a.outcomes)]
     assert deterministic(reversed(again)) == deterministic(a.outcomes)
-    # two workers: a window of runs is submitted ahead, so the order is longest first up to it
+    # two workers: a window of runs is submitted ahead, so the order is longest first up to it;
+    # the paper's-protocol runs are all queued at the start, so they go out largest fleet first
+    # (when the equal-budget runs are released depends on timing: a 3-UAV one may go last)
     sizes = [identity(r)[1] for r in b.submitted]
-    assert sizes[:4] == [3, 3, 3, 3] and sizes[-1] == 1
+    assert sizes[:4] == [3, 3, 3, 3]
+    first_protocol = [identity(r)[1] for r in b.submitted if identity(r)[0] == "iterations"]
+    assert first_protocol == sorted(first_protocol, reverse=True) and first_protocol[-1] == 1
     worker_ids = {c.worker for c in b.clocks}
     assert len(worker_ids) == 2  # both processes ran runs
     for c in b.clocks:
