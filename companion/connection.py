@@ -594,6 +594,7 @@ class _MachineDriver(Generic[T]):
         for msgid in machine.frame_ids:
             cls = mavlink.mavlink_map[msgid]
             self.specs[msgid] = (bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
+        self.take_raw = self._raw_taker()
 
     def feed(self, msg: Message, now: float) -> None:
         """A message from the vehicle received at ``now`` (connection clock), in the receive
@@ -610,55 +611,66 @@ class _MachineDriver(Generic[T]):
             self._error = exc
         self._woken()
 
-    def take_raw(
-        self, transport: Transport, peer: PeerKey, data: bytes, msgid: int, datagram: bool
-    ) -> bool:
-        """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` (in ``machine.frame_ids``)
-        from the vehicle, for the machine's :meth:`~Machine.handle_payload`, in the receive
-        callback. When the checksum is right and the machine takes it, its answer is sent back
-        where the frame came from and the frame is accounted for like any other (statistics,
-        route, tlog, a decoded copy for every stream that wants it; only ``Vehicle.latest``
-        does not get it). False: nothing was done, and the bytes take the normal path."""
-        conn = self.conn
-        if data[5] == conn.source_system and data[6] == conn.source_component:
-            return False  # our own echo
-        if not datagram:
-            codec = conn._parsers.get((id(transport), peer))
-            if codec is not None and codec.buf_len():
-                return False  # these bytes continue a partial frame
-        crc_extra, size, kind = self.specs[msgid]
-        payload = checked_payload(data, crc_extra, size)
-        machine = self.machine
-        if payload is None or machine.done or self._error is not None:
-            return False
-        now = conn.clock()
-        try:
-            out = machine.handle_payload(msgid, self.sysid, payload, now)
-            if out is None:
+    def _raw_taker(self) -> Callable[[Transport, PeerKey, bytes, int, bool], bool]:
+        """The driver's :attr:`take_raw`: a closure over everything a round trip reads, so
+        that the path touches as few objects as it can (a transfer runs it once per item,
+        and between two items the vehicle's own work has mostly evicted ours from the
+        caches: the same steps cost 3-4 times as much live as in a hot loop)."""
+        conn, machine, vehicle, sysid = self.conn, self.machine, self.vehicle, self.sysid
+        own_system, own_component = conn.source_system, conn.source_component
+        stats, parsers, tlogs, frame = conn.stats, conn._parsers, conn._tlogs, conn._packer.frame
+        handle, clock, specs = machine.handle_payload, conn.clock, self.specs
+
+        def take_raw(
+            transport: Transport, peer: PeerKey, data: bytes, msgid: int, datagram: bool
+        ) -> bool:
+            """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` (in
+            ``machine.frame_ids``) from the vehicle, for the machine's
+            :meth:`~Machine.handle_payload`, in the receive callback. When the checksum is
+            right and the machine takes it, its answer is sent back where the frame came
+            from and the frame is accounted for like any other (statistics, route, tlog, a
+            decoded copy for every stream that wants it; only ``Vehicle.latest`` does not
+            get it). False: nothing was done, and the bytes take the normal path."""
+            if data[5] == own_system and data[6] == own_component:
+                return False  # our own echo
+            if not datagram:
+                codec = parsers.get((id(transport), peer))
+                if codec is not None and codec.buf_len():
+                    return False  # these bytes continue a partial frame
+            crc_extra, size, kind = specs[msgid]
+            payload = checked_payload(data, crc_extra, size)
+            if payload is None or machine.done or self._error is not None:
                 return False
-            if not machine.done and machine.deadline is not None and now >= machine.deadline:
-                out += machine.poll(now)
-        except Exception as exc:  # a broken machine must fail its run, not the receive path
-            self._error = exc
-            out = []
-        self.vehicle.route = (transport, peer)
-        stats = conn.stats
-        stats.packets_in += 1
-        stats.raw_fed += 1
-        writer = conn._tlogs.get(self.sysid)
-        if writer is not None:
-            writer.write(data)
-        packer = conn._packer
-        for msg in out:  # conn.send, with the route known
-            frame = packer.frame(*msg) if type(msg) is Packed else packer.pack(msg)
-            stats.packets_out += 1
-            transport.send(frame, peer)
+            now = clock()
+            try:
+                out = handle(msgid, sysid, payload, now)
+                if out is None:
+                    return False
+                if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                    out += machine.poll(now)
+            except Exception as exc:  # a broken machine must fail its run, not the receive path
+                self._error = exc
+                out = []
+            route = vehicle.route
+            if route is None or route[0] is not transport or route[1] != peer:
+                vehicle.route = (transport, peer)
+            stats.packets_in += 1
+            stats.raw_fed += 1
+            writer = tlogs.get(sysid) if tlogs else None
             if writer is not None:
-                writer.write(frame)
-        if conn._subs:
-            conn._to_streams(kind, self.sysid, data)
-        self._woken()
-        return True
+                writer.write(data)
+            for msg in out:  # conn.send, with the route known
+                packet = frame(*msg) if type(msg) is Packed else conn.pack(msg)
+                stats.packets_out += 1
+                transport.send(packet, peer)
+                if writer is not None:
+                    writer.write(packet)
+            if conn._subs:
+                conn._to_streams(kind, sysid, data)
+            self._woken()
+            return True
+
+        return take_raw
 
     def _woken(self) -> None:
         """Wake :meth:`drive` when the machine finished, failed or moved its deadline earlier."""

@@ -6,7 +6,8 @@ the one serial device) so that replies go where a vehicle was heard from. No tra
 blocks the event loop on a send: sends that cannot be queued (a TCP peer that stopped reading,
 a full serial buffer) are dropped and counted. The one wait is a UDP reader's for an answer
 while the sink asks for it (``Sink.answer_wait_now``: during a mission transfer, the vehicle's
-next request is about 0.1 ms away), at most :data:`MAX_ANSWER_WAITS_S` per read.
+next request is about 0.1 ms away): no new wait starts after :data:`MAX_ANSWER_WAITS_S` in one
+read, and one wait lasts at most the larger of the sink's wait and one kernel timer tick.
 
 TCP clients (``tcpout``) and serial ports reconnect after a failure with exponential backoff
 and jitter: the n-th consecutive failure waits ``min(backoff_max_s, backoff_min_s * 2**n)``
@@ -21,6 +22,7 @@ import errno
 import os
 import select
 import socket
+import struct
 import termios
 import time
 import tty
@@ -40,10 +42,19 @@ UDP_RECV_BUFFER = 65535
 MAX_DATAGRAMS_PER_READ = 64
 """Datagrams read per wake-up of a UDP socket before other work gets its turn."""
 MAX_ANSWER_WAITS_S = 0.005
-"""Longest time (s) one read of a UDP socket spends waiting for answers (see
-``Sink.answer_wait_now``): the longest the event loop is held up by it."""
+"""Time (s) after which one read of a UDP socket starts no new wait for an answer (see
+``Sink.answer_wait_now``): the event loop is held up by a read for at most this plus one
+wait."""
 TCP_RECV_BUFFER = 65536
 """Bytes read from a TCP connection at a time."""
+DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
+"""``MSG_DONTWAIT`` where the platform has it (Linux, the BSDs, macOS), else 0."""
+
+
+def _timeval(seconds: float) -> bytes:
+    """``seconds`` as a ``struct timeval`` for ``SO_RCVTIMEO`` (at least 1 µs: 0 is none)."""
+    usec = max(1, round(seconds * 1e6))
+    return struct.pack("@ll", usec // 1_000_000, usec % 1_000_000)
 
 
 class LinkOpenError(OSError):
@@ -149,19 +160,26 @@ def _resolve_bind(endpoint: Endpoint) -> tuple[str, int]:
 
 
 class _UdpBase(Transport):
-    """A non-blocking UDP socket read from the event loop with ``add_reader``.
+    """A UDP socket read from the event loop with ``add_reader``.
 
     asyncio's own datagram transport receives into a fresh 256 KiB buffer for every datagram,
     which costs tens of microseconds per packet; a mission transfer is one round trip per
     item, so this reads into one preallocated buffer instead (the datagrams pending when the
     socket becomes readable, at most ``MAX_DATAGRAMS_PER_READ`` at a time so other work is not
-    starved) and sends with plain non-blocking ``sendto``.
+    starved) and sends with plain ``sendto``. Every read and send but the answer wait below
+    passes ``MSG_DONTWAIT``, so none of them ever blocks.
 
     After a datagram whose handling sent a reply, the reader either returns to the event loop
-    or, while ``sink.answer_wait_now()`` is positive, waits that long in ``poll`` for the
-    peer's answer and handles it at once, for at most :data:`MAX_ANSWER_WAITS_S` per read: a
-    round trip then costs no turn of the event loop (about a third of a Python client's CPU
-    per mission item)."""
+    or, while ``sink.answer_wait_now()`` is positive, reads the socket once more *blocking*,
+    for at most that long (the socket's ``SO_RCVTIMEO``), and handles the peer's answer at
+    once; it starts no new wait after :data:`MAX_ANSWER_WAITS_S` per read. A round trip then
+    costs no turn of the event loop (about a third of a Python client's CPU per mission item)
+    and one system call fewer than waiting in ``poll`` first (measured under "Benchmark:
+    mission upload" in docs/companion.md). The kernel counts that timeout in timer ticks
+    (4 ms at ``HZ=250``), so a blocking read may end early, and then ``poll`` waits out the
+    rest: a wait lasts at least the sink's wait and at most the larger of it and one tick, and
+    one read holds the event loop up for at most :data:`MAX_ANSWER_WAITS_S` plus one wait.
+    Without ``MSG_DONTWAIT`` (not POSIX) the socket is non-blocking and never waits."""
 
     _sock: socket.socket | None = None
     _loop: asyncio.AbstractEventLoop | None = None
@@ -177,7 +195,8 @@ class _UdpBase(Transport):
         except OSError as exc:
             raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
         try:
-            sock.setblocking(False)
+            # blocking at the descriptor, for the answer wait; everything else says DONTWAIT
+            sock.setblocking(bool(DONTWAIT))
             if bind:
                 sock.bind(address)
             else:
@@ -186,6 +205,8 @@ class _UdpBase(Transport):
             sock.close()
             raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
         self._sock, self._loop = sock, loop
+        self._timeout_s = 0.0
+        """The socket's receive timeout (``SO_RCVTIMEO``) as last set; 0: none (blocks)."""
         self._poller = select.poll()
         self._poller.register(sock.fileno(), select.POLLIN)
         self._buffer = bytearray(UDP_RECV_BUFFER)
@@ -198,35 +219,54 @@ class _UdpBase(Transport):
             return
         stats = self.stats
         until = 0.0
+        waiting = False  # a wait for an answer is on (for ``answers_in_wait``)
+        block = False  # the next read blocks, for at most SO_RCVTIMEO
+        wait_end = 0.0
         for _ in range(MAX_DATAGRAMS_PER_READ):
             sent = stats.packets_out
             try:
-                n, addr = sock.recvfrom_into(self._buffer)
+                n, addr = sock.recvfrom_into(self._buffer, 0, 0 if block else DONTWAIT)
             except (BlockingIOError, InterruptedError):
-                return
+                if not block:
+                    return  # nothing pending
+                # The kernel counts the receive timeout in timer ticks, so it may have ended
+                # before wait_end: wait out the rest in poll (rare: an answer takes ~0.1 ms).
+                block = False
+                left = wait_end - time.monotonic()
+                if left <= 0 or not self._poller.poll(left * 1e3):
+                    return
+                continue
             except OSError as exc:
                 # ICMP port unreachable and the like: the peer is not there (yet); keep going.
                 stats.send_errors += 1
                 stats.last_error = str(exc)
+                waiting = block = False
                 continue
+            block = False
+            if waiting:
+                stats.answers_in_wait += 1
+                waiting = False
             self._received(bytes(self._view[:n]), addr)
             if stats.packets_out != sent:
                 # A reply went out: the peer's next datagram is most likely its answer, a
                 # round trip away, so reading again now would only fail (a system call and
-                # an exception per request of a transfer). Either wait for it here, or return:
-                # the selector is level-triggered, datagrams already waiting call this again.
+                # an exception per request of a transfer). Either wait for it in the next
+                # read, or return: the selector is level-triggered, datagrams already waiting
+                # call this again.
                 wait_s = self.sink.answer_wait_now()
-                if wait_s <= 0 or self._sock is None:
+                if wait_s <= 0 or not DONTWAIT or self._sock is None:
                     return
                 now = time.monotonic()
                 if not until:
                     until = now + MAX_ANSWER_WAITS_S
                 elif now >= until:
                     return
+                if wait_s != self._timeout_s:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
+                    self._timeout_s = wait_s
                 stats.answer_waits += 1
-                if not self._poller.poll(min(wait_s, until - now) * 1e3):
-                    return
-                stats.answers_in_wait += 1
+                waiting = block = True
+                wait_end = now + wait_s
 
     def _received(self, data: bytes, addr: tuple) -> None:
         """One datagram from ``addr``, for the sink."""
@@ -239,9 +279,9 @@ class _UdpBase(Transport):
             return
         try:
             if addr is None:
-                sock.send(data)
+                sock.send(data, DONTWAIT)
             else:
-                sock.sendto(data, addr)
+                sock.sendto(data, DONTWAIT, addr)
         except (BlockingIOError, InterruptedError):
             self.stats.send_dropped += 1  # the socket's send buffer is full: drop, never wait
             return
