@@ -39,8 +39,8 @@ from companion.framing import (
     Packed,
     checked_payload,
     decode_frame,
+    frame_key,
     parse_frames,
-    single_frame,
 )
 from companion.protocols.base import Addressing, Machine
 from companion.streams import MessageStream, StreamClosed
@@ -183,9 +183,10 @@ class MavlinkConnection:
         self._drivers: list[_MachineDriver[Any]] = []
         self.answer_wait_s = answer_wait_s
         self._answer_wait_now = 0.0
-        self._fast: dict[int, _MachineDriver[Any]] = {}
-        """Drivers whose machine takes raw payloads, by ``sysid << 24 | msgid``: the only
-        driver running for that vehicle, for each id in its machine's ``frame_ids``."""
+        self._fast: dict[int, Callable[[Transport, PeerKey, bytes, bool], bool]] = {}
+        """Raw takers (:attr:`_MachineDriver.takers`) by ``sysid << 24 | msgid``
+        (:func:`~companion.framing.frame_key`): those of the only driver running for that
+        vehicle, for each id in its machine's ``frame_ids``."""
         self._event_streams: list[MessageStream[LinkEvent]] = []
         self._tlogs: dict[int, TlogWriter] = {}
         self._tasks: list[asyncio.Task] = []
@@ -256,12 +257,9 @@ class MavlinkConnection:
             # The raw path of a transfer's round trips: ``data`` is exactly one unsigned
             # MAVLink 2 frame of a message id that the only machine running for its vehicle
             # takes undecoded (Machine.frame_ids).
-            header = single_frame(data)
-            if header is not None:
-                sysid, _, msgid = header
-                driver = fast.get(sysid << 24 | msgid)
-                if driver is not None and driver.take_raw(transport, peer, data, msgid, datagram):
-                    return
+            take = fast.get(frame_key(data))
+            if take is not None and take(transport, peer, data, datagram):
+                return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -571,10 +569,10 @@ class MavlinkConnection:
         for driver in self._drivers:
             by_sysid.setdefault(driver.sysid, []).append(driver)
         self._fast = {
-            sysid << 24 | msgid: drivers[0]
+            sysid << 24 | msgid: take
             for sysid, drivers in by_sysid.items()
             if len(drivers) == 1
-            for msgid in drivers[0].machine.frame_ids
+            for msgid, take in drivers[0].takers.items()
         }
 
 
@@ -589,12 +587,8 @@ class _MachineDriver(Generic[T]):
         self._wake = asyncio.Event()
         self._sleeping_until = math.inf
         self._error: BaseException | None = None
-        self.specs: dict[int, tuple[bytes, int, str]] = {}
-        """Per id of ``machine.frame_ids``: its ``crc_extra`` byte, payload size, type name."""
-        for msgid in machine.frame_ids:
-            cls = mavlink.mavlink_map[msgid]
-            self.specs[msgid] = (bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
-        self.take_raw = self._raw_taker()
+        self.takers = {msgid: self._raw_taker(msgid) for msgid in machine.frame_ids}
+        """Per id of ``machine.frame_ids``: the raw path's taker (see :meth:`_raw_taker`)."""
 
     def feed(self, msg: Message, now: float) -> None:
         """A message from the vehicle received at ``now`` (connection clock), in the receive
@@ -611,33 +605,33 @@ class _MachineDriver(Generic[T]):
             self._error = exc
         self._woken()
 
-    def _raw_taker(self) -> Callable[[Transport, PeerKey, bytes, int, bool], bool]:
-        """The driver's :attr:`take_raw`: a closure over everything a round trip reads, so
-        that the path touches as few objects as it can (a transfer runs it once per item,
-        and between two items the vehicle's own work has mostly evicted ours from the
-        caches: the same steps cost 3-4 times as much live as in a hot loop)."""
+    def _raw_taker(self, msgid: int) -> Callable[[Transport, PeerKey, bytes, bool], bool]:
+        """The raw path for message ``msgid`` (in ``machine.frame_ids``): a closure over
+        everything a round trip reads, so that it touches as few objects as it can (a
+        transfer runs it once per item, and between two items the vehicle's own work has
+        mostly evicted ours from the caches: the same steps cost 3-4 times as much live as in
+        a hot loop)."""
         conn, machine, vehicle, sysid = self.conn, self.machine, self.vehicle, self.sysid
         own_system, own_component = conn.source_system, conn.source_component
         stats, parsers, tlogs, frame = conn.stats, conn._parsers, conn._tlogs, conn._packer.frame
-        handle, clock, specs = machine.handle_payload, conn.clock, self.specs
+        handle, clock = machine.handle_payload, conn.clock
+        cls = mavlink.mavlink_map[msgid]
+        crc_extra, size, kind = bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname
 
-        def take_raw(
-            transport: Transport, peer: PeerKey, data: bytes, msgid: int, datagram: bool
-        ) -> bool:
-            """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` (in
-            ``machine.frame_ids``) from the vehicle, for the machine's
-            :meth:`~Machine.handle_payload`, in the receive callback. When the checksum is
-            right and the machine takes it, its answer is sent back where the frame came
-            from and the frame is accounted for like any other (statistics, route, tlog, a
-            decoded copy for every stream that wants it; only ``Vehicle.latest`` does not
-            get it). False: nothing was done, and the bytes take the normal path."""
+        def take_raw(transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> bool:
+            """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` from the vehicle,
+            for the machine's :meth:`~Machine.handle_payload`, in the receive callback. When
+            the checksum is right and the machine takes it, its answer is sent back where
+            the frame came from and the frame is accounted for like any other (statistics,
+            route, tlog, a decoded copy for every stream that wants it; only
+            ``Vehicle.latest`` does not get it). False: nothing was done, and the bytes take
+            the normal path."""
             if data[5] == own_system and data[6] == own_component:
                 return False  # our own echo
             if not datagram:
                 codec = parsers.get((id(transport), peer))
                 if codec is not None and codec.buf_len():
                     return False  # these bytes continue a partial frame
-            crc_extra, size, kind = specs[msgid]
             payload = checked_payload(data, crc_extra, size)
             if payload is None or machine.done or self._error is not None:
                 return False

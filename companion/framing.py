@@ -193,18 +193,25 @@ def parse_frames(codec: mavlink.MAVLink, data: bytes | bytearray) -> list[Messag
     return msgs
 
 
-def single_frame(data: bytes) -> tuple[int, int, int] | None:
-    """``(system id, component id, message id)`` when ``data`` is exactly one unsigned
-    MAVLink 2 frame by its header (the checksum is not checked: see :func:`checksum_ok`),
-    else ``None``. The common datagram of a request/answer link, looked at without decoding."""
+def frame_key(data: bytes) -> int:
+    """``system id << 24 | message id`` when ``data`` is exactly one unsigned MAVLink 2 frame
+    by its header (the checksum is not checked: see :func:`checked_payload`), else -1. The
+    common datagram of a request/answer link, looked at without decoding."""
     n = len(data)
     if n < OVERHEAD_V2 or data[0] != MARKER_V2 or data[2] or data[1] + OVERHEAD_V2 != n:
-        return None
-    return data[5], data[6], data[7] | data[8] << 8 | data[9] << 16
+        return -1
+    return data[5] << 24 | data[7] | data[8] << 8 | data[9] << 16
+
+
+def single_frame(data: bytes) -> tuple[int, int, int] | None:
+    """``(system id, component id, message id)`` when ``data`` is exactly one unsigned
+    MAVLink 2 frame by its header (see :func:`frame_key`), else ``None``."""
+    key = frame_key(data)
+    return None if key < 0 else (key >> 24, data[6], key & 0xFFFFFF)
 
 
 def checked_payload(data: bytes, crc_extra: bytes, size: int) -> bytes | None:
-    """The payload of the single unsigned MAVLink 2 frame ``data`` (see :func:`single_frame`)
+    """The payload of the single unsigned MAVLink 2 frame ``data`` (see :func:`frame_key`)
     at its full length ``size`` (the trailing zero bytes MAVLink 2 drops put back, extra bytes
     cut, as pymavlink does), or ``None`` when its checksum is wrong for a message with
     ``crc_extra`` (one byte)."""

@@ -228,6 +228,10 @@ class MissionUpload(_MissionMachine):
         self._packed = self._pack_items()
         """Every item as the MISSION_ITEM_INT :meth:`handle_payload` answers with, encoded
         once (the bytes of :meth:`_item`)."""
+        own = (0, addr.own_system), (0, addr.own_component)
+        self._to_us = frozenset(bytes((ts, tc, mission_type)) for ts in own[0] for tc in own[1])
+        """The ends of a request's payload (target system and component, mission type) that
+        :meth:`_ours_raw` accepts."""
         self.requested: set[int] = set()
         """Sequence numbers the vehicle has asked for so far."""
         self._last_sent: int | None = None
@@ -315,10 +319,10 @@ class MissionUpload(_MissionMachine):
         self, msgid: int, src_system: int, payload: bytes, now: float
     ) -> list[Message | Packed] | None:
         """A MISSION_REQUEST_INT or MISSION_REQUEST as its payload (see :meth:`handle`)."""
-        seq, target_system, target_component, mission_type = _REQUEST_WIRE.unpack(payload)
-        if self.done or not self._ours_raw(src_system, target_system, target_component,
-                                           mission_type):  # fmt: skip
+        # the payload's last three bytes: target_system, target_component, mission_type
+        if self.done or src_system != self.addr.target_system or payload[2:] not in self._to_us:
             return None  # handle() ignores it
+        seq = payload[0] | payload[1] << 8
         if not self._requested(seq, now):
             return []
         self._last_sent = seq
@@ -572,7 +576,7 @@ class VerifiedUpload(Machine[int]):
     def handle_payload(
         self, msgid: int, src_system: int, payload: bytes, now: float
     ) -> list[Message | Packed] | None:
-        cur = self._current()
+        cur = self.upload if self.download is None else self.download  # _current()
         if self.done or msgid not in cur.frame_ids:
             return None
         out = cur.handle_payload(msgid, src_system, payload, now)

@@ -14,6 +14,7 @@ from companion.framing import (
     FramePacker,
     checked_payload,
     decode_frame,
+    frame_key,
     frame_length,
     packed,
     parse_frames,
@@ -105,6 +106,7 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(zero_fraction):
             assert_same_message(decoded, decoder.decode(bytearray(ref)))
             # the raw path: header fields, checked full-length payload, Packed framing
             assert single_frame(mine) == (245, 191, cls.id)
+            assert frame_key(mine) == 245 << 24 | cls.id
             full = payload_of(msg)
             assert checked_payload(mine, bytes((cls.crc_extra,)), len(full)) == full
             assert checked_payload(mine, bytes((cls.crc_extra ^ 1,)), len(full)) is None
@@ -131,7 +133,9 @@ def test_frames_the_short_path_leaves_to_pymavlink():
         assert decode_frame(bytearray(frame)) is None
     for frame in (frame_v1, signed, good[:-1], good + good, b"\xfd" + good):
         assert single_frame(bytes(frame)) is None  # only exactly one unsigned v2 frame
+        assert frame_key(bytes(frame)) == -1
     assert single_frame(bytes(unknown)) == (1, 1, 12345)  # ids are read, not judged
+    assert frame_key(bytes(unknown)) == 1 << 24 | 12345
     assert frame_length(frame_v1) == len(frame_v1)
     assert frame_length(signed) == len(signed)
     assert frame_length(b"\xfd\x09\x02") == 0  # unknown incompat flag
