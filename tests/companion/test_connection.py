@@ -8,6 +8,8 @@ import os
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -527,6 +529,101 @@ def test_udp_reader_waits_for_answers_only_while_one_machine_runs(wait_s):
         assert alone[:2] == (0, 0)
     assert alone[2] == 30  # every request took the raw path
     assert together == alone  # no waits, no raw path while two machines ran
+
+
+class _SilentVehicle(threading.Thread):
+    """A PX4-like vehicle on its own socket that answers an upload's items at once, but
+    ignores the first copy of item ``silent_at`` (the companion resends it after its
+    timeout), so the companion's answer wait after that item gets nothing."""
+
+    def __init__(self, companion: tuple[str, int] | None, silent_at: int) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.companion = companion  # None: learnt from the first datagram (udpout)
+        self.silent_at = silent_at
+        self.ignored = 0
+        self.stop = threading.Event()
+        self.codec = mav2.MAVLink(None, 1, 1)
+
+    def send(self, msg) -> None:
+        if self.companion is not None:
+            self.sock.sendto(msg.pack(self.codec), self.companion)
+
+    def run(self) -> None:
+        parser = mav2.MAVLink(None)
+        count = 0
+        beat = 0.0
+        while not self.stop.is_set():
+            if time.monotonic() - beat > 1.0:  # rarely: a heartbeat is an answer to a wait too
+                self.send(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+                beat = time.monotonic()
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            if self.companion is None:
+                self.companion, beat = addr, 0.0
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "MISSION_COUNT":
+                    count = m.count
+                    self.send(mav2.MAVLink_mission_request_int_message(245, 191, 0, 0))
+                elif m.get_type() == "MISSION_ITEM_INT":
+                    if m.seq == self.silent_at and not self.ignored:
+                        self.ignored += 1
+                        continue
+                    if m.seq + 1 < count:
+                        self.send(mav2.MAVLink_mission_request_int_message(245, 191, m.seq + 1, 0))
+                    else:
+                        self.send(mav2.MAVLink_mission_ack_message(245, 191, 0, 0))
+
+
+@pytest.mark.parametrize("kind", ["udpin", "udpout"])
+def test_answer_waits_end_when_the_vehicle_is_silent_and_never_stall_the_loop(kind):
+    """The UDP reader's answer wait (a blocking read with a receive timeout; every other read
+    and send does not block) gets its answer when the vehicle answers at once, and ends when
+    it does not: while the vehicle ignores an item for 0.3 s, other tasks keep running
+    (a ticker's longest gap stays far below that; the design bound is 5 ms plus one wait),
+    the upload resends the item after its timeout and completes."""
+    rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    mission = [MissionItem(16, rel, 0, 0, 0, 0.0, 473977420, 85455940 + k, 9.0) for k in range(8)]
+
+    async def main():
+        vehicle = _SilentVehicle(None, silent_at=4)
+        url = LOCAL if kind == "udpin" else f"udpout://127.0.0.1:{vehicle.sock.getsockname()[1]}"
+        async with MavlinkConnection(url, heartbeat_period_s=0.05) as conn:
+            if kind == "udpin":
+                vehicle.companion = ("127.0.0.1", conn.local_address()[1])
+            vehicle.start()
+            try:
+                v = await conn.wait_vehicle(timeout_s=5)
+                gaps: list[float] = []
+                loop = asyncio.get_running_loop()
+
+                async def ticker() -> None:
+                    while True:
+                        t = loop.time()
+                        await asyncio.sleep(0.002)
+                        gaps.append(loop.time() - t)
+
+                tick = asyncio.ensure_future(ticker())
+                up = MissionUpload(mission, conn.addressing(v), timeout_s=0.3)
+                assert await conn.run(up, v) == 8
+                tick.cancel()
+                stats = conn.transports[0].stats
+                return up.resends, stats, max(gaps), vehicle.ignored
+            finally:
+                vehicle.stop.set()
+                vehicle.join(2.0)
+                vehicle.sock.close()
+
+    resends, stats, longest_gap_s, ignored = run(main())
+    assert ignored == 1 and resends == 1  # the silence happened, and the item went again
+    assert stats.answers_in_wait > 0  # answers came within waits
+    assert stats.answer_waits > stats.answers_in_wait  # and the wait after item 4 ended empty
+    assert longest_gap_s < 0.1  # the loop ran on through the 0.3 s of silence
+    assert stats.send_dropped == stats.send_errors == 0
 
 
 def test_bad_urls_and_busy_ports_fail_clearly():
