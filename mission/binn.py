@@ -246,6 +246,25 @@ class StaticWorld:
         object.__setattr__(self, "_threat_radii", radii)
         size = None if self.space is None else np.asarray(self.space.size, dtype=float)
         object.__setattr__(self, "_size", size)
+        object.__setattr__(self, "_kernel_tables", self._tables_for_kernel())
+
+    def _tables_for_kernel(self) -> tuple | None:
+        """The world as :func:`mission._numba_flight.binn_step` takes it: ``(True, wd, peaks,
+        centres, radii)``; None when its terrain is a heightmap (the compiled step has only
+        the peaks)."""
+        peaks = np.zeros((0, 5))
+        has_terrain = self.terrain is not None
+        base = 0.0
+        if has_terrain:
+            table = self.terrain.peak_table()
+            if table is None:
+                return None
+            base, peaks = table
+        size = (0.0, 0.0, 0.0) if self._size is None else tuple(self._size.tolist())
+        wd = np.array(
+            [float(has_terrain), base, self.min_clearance, float(self._size is not None), *size]
+        )
+        return True, wd, peaks, self._threat_centres.copy(), self._threat_radii.copy()
 
     @property
     def threat_centres(self) -> np.ndarray:
@@ -584,6 +603,52 @@ def _static_times(period: float, horizon: float) -> np.ndarray:
     return times
 
 
+_NO_WORLD = (False, np.zeros(7), np.zeros((0, 5)), np.zeros((0, 3)), np.zeros(0))
+"""The world tables of the compiled step for no static world."""
+_NO_PATH = np.zeros((0, 3))
+
+
+@lru_cache(maxsize=8)
+def _kernel_tables(params: BinnParams) -> tuple[np.ndarray, ...]:
+    """The parameters and cached tables as :func:`mission._numba_flight.binn_step` takes
+    them (writable contiguous copies: one compiled version for all)."""
+    sc = np.array(
+        [
+            params.period_s,
+            params.A,
+            params.B,
+            params.D,
+            params.E,
+            params.path_gain,
+            params.safety_margin,
+            params.reference_horizon_s,
+            params.depth_scale,
+            params.reference_floor,
+            params.threat_margin,
+            params.emergency_clearance,
+            params.settle_s,
+            float(params.substeps),
+        ]
+    )
+    return (
+        sc,
+        _static_times(params.period_s, params.static_horizon_s).copy(),
+        _later_factors(params).copy(),
+        _BACK_FRACTIONS.copy(),
+        lateral_weights(params).copy(),
+        _UNIT_DIRECTIONS.copy(),
+    )
+
+
+def step_kernels(kernel: str | None = None):
+    """The compiled BINN step's module (:mod:`mission._numba_flight`) when ``kernel`` (or
+    ``$MISSION_KERNEL``, see :mod:`mission.kernels`) selects numba and it is usable, else
+    None (numpy); pass it to :func:`binn_next_position` as ``nb``."""
+    from mission import kernels
+
+    return kernels.numba_flight_kernels(kernel)
+
+
 @lru_cache(maxsize=8)
 def _later_factors(params: BinnParams) -> np.ndarray:
     """:func:`_time_factor` of the continuation's check times after the step (2T on)."""
@@ -604,6 +669,7 @@ def binn_step(
     min_clearance: float = 0.0,
     threats: Sequence[Threat] = (),
     space: Space | None = None,
+    kernel: str | None = None,
 ) -> BinnStep:
     """One BINN update: choose the next step of the UAV among the 17 candidates.
 
@@ -613,10 +679,20 @@ def binn_step(
     ``min_clearance``, ``threats`` and ``space``; cells that break it count as obstacles, for the
     step (its end point) and for the reference neuron (its continuation, checked every period).
     Obstacles are all treated as seen (filter by range with :func:`visible` first).
+    ``kernel``: ``"auto"``, ``"numba"`` or ``"numpy"`` (default ``$MISSION_KERNEL``, see
+    :mod:`mission.kernels`); both give the same bits.
     """
     static = _world_arrays(world, terrain, min_clearance, threats, space)
+    if path_points is not None:
+        path_points = np.ascontiguousarray(path_points, dtype=float).reshape(-1, 3)
     chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap = _step(
-        state, obstacles, params, np.asarray(target, dtype=float), path_points, static
+        state,
+        obstacles,
+        params,
+        np.ascontiguousarray(target, dtype=float),
+        path_points,
+        static,
+        step_kernels(kernel),
     )
     return BinnStep(
         next_position=cand[chosen],
@@ -641,13 +717,15 @@ def binn_next_position(
     target: np.ndarray,
     path_points: np.ndarray | None,
     world: StaticWorld | None,
+    nb=None,
 ) -> np.ndarray:
     """``binn_step(...).next_position`` without the diagnostics, for callers that only need
     the step (the flight simulation). Duck-typed and not validated: ``state`` needs
     ``position`` and ``velocity`` (3,) float arrays and ``speed``, ``obstacles`` the
     ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
-    a (3,) float array. Same result as :func:`binn_step`, bit for bit."""
-    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world)
+    a (3,) float array, all contiguous; ``nb`` the compiled step of :func:`step_kernels` (None:
+    numpy). Same result as :func:`binn_step`, bit for bit."""
+    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world, nb)
     return cand[chosen]
 
 
@@ -658,15 +736,33 @@ def _step(
     tgt: np.ndarray,
     path_points: np.ndarray | None,
     static: StaticWorld | None,
+    nb=None,
 ) -> tuple[
     int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray
 ]:
     """The update of :func:`binn_step`: ``(chosen, candidates, directions, activities, inputs,
-    reference_inputs, occupied, blocked, gaps)``."""
+    reference_inputs, occupied, blocked, gaps)``; by the compiled step ``nb``
+    (:mod:`mission._numba_flight`) when given and it covers the case (no ``target_way``, no
+    heightmap terrain), which gives the same bits."""
     p = state.position
     speed = state.speed
     step = speed * params.period_s
     frame = grid_frame(state.velocity, tgt - p)
+    if nb is not None and not params.target_way:
+        world = _NO_WORLD if static is None else static._kernel_tables
+        if world is not None:
+            return nb.binn_step(
+                p,
+                frame,
+                float(speed),
+                tgt,
+                obstacles.positions,
+                obstacles.velocities,
+                obstacles.radii,
+                _NO_PATH if path_points is None else path_points,
+                *_kernel_tables(params),
+                *world,
+            )
     dirs = _UNIT_DIRECTIONS @ frame
     if static is not None:
         # Row 0: the candidates (one step, at T); then the straight continuation from 2T on.

@@ -38,6 +38,7 @@ from mission.binn import (
     StaticWorld,
     binn_next_position,
     closest_approach,
+    step_kernels,
 )
 from mission.obstacles import obstacle_states
 from mission.polyline import Polyline, closest_on_stretch
@@ -156,16 +157,16 @@ LocalPlanner = Callable[..., np.ndarray]
 """``planner(state, obstacles, *, target, path_points, world) -> next_position``."""
 
 
-def _binn_planner(params: BinnParams) -> LocalPlanner:
+def _binn_planner(params: BinnParams, nb: Any = None) -> LocalPlanner:
     def plan(state, obstacles, *, target, path_points, world):
         return binn_next_position(
-            state, obstacles, params, target=target, path_points=path_points, world=world
+            state, obstacles, params, target=target, path_points=path_points, world=world, nb=nb
         )
 
     return plan
 
 
-def _potential_planner(params: BinnParams) -> LocalPlanner:
+def _potential_planner(params: BinnParams, nb: Any = None) -> LocalPlanner:
     pf = PotentialParams(
         period_s=params.period_s,
         safety_margin=params.safety_margin,
@@ -361,11 +362,16 @@ def simulate(
     space: Space,
     world: StaticWorld | None,
     config: FlightConfig,
+    *,
+    kernel: str | None = None,
 ) -> Flight:
     """Fly every UAV along its global path with the configured avoidance; see the module doc.
 
     ``obstacles`` move by :func:`mission.obstacles.obstacle_states` in ``space``; ``world`` (the
     terrain with its clearance, threat zones and the space) constrains local steps.
+    ``kernel``: the BINN step and the threat test compiled with numba or in numpy (``"auto"``,
+    ``"numba"``, ``"numpy"``; default ``$MISSION_KERNEL``, :mod:`mission.kernels`): the same
+    flights to the bit.
     """
     if not paths:
         raise ValueError("simulate needs at least one global path")
@@ -382,7 +388,8 @@ def simulate(
         Avoidance.POTENTIAL: _potential_planner,
         Avoidance.NONE: None,
     }[config.avoidance]
-    local = planner(params) if planner is not None else None
+    nb = step_kernels(kernel) if planner is not None else None
+    local = planner(params, nb) if planner is not None else None
     uavs = [_Uav(p, period) for p in paths]
     limit = config.time_limit_s
     if limit is None:
@@ -424,7 +431,7 @@ def simulate(
                 continue
             if not u.airborne():
                 continue
-            decision = _decide(u, t, tick, local, config, lookahead, step)
+            decision = _decide(u, t, tick, local, config, lookahead, step, nb)
             if decision is None:
                 u.follow(t, t_next, speed)
             else:
@@ -491,11 +498,16 @@ def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
 
 
 def _threats(
-    u: _Uav, tick: _Tick, params: BinnParams, speed: float, seen: np.ndarray | None = None
+    u: _Uav,
+    tick: _Tick,
+    params: BinnParams,
+    speed: float,
+    seen: np.ndarray | None = None,
+    nb: Any = None,
 ) -> np.ndarray:
     """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
     tick but its own (False there); the same arithmetic, row by row. ``seen``: the UAV's
-    :func:`_visible` rows when known."""
+    :func:`_visible` rows when known; ``nb`` the compiled kernels (None: numpy)."""
     seen = _visible(u, tick, params) if seen is None else seen
     if not seen.any():
         return seen
@@ -509,10 +521,25 @@ def _threats(
         moving = _Seen(tick.positions, tick.velocities, tick.radii)
         d, _ = closest_approach(pts, np.zeros((1, 3)), 0.0, horizon, moving)
         return seen & (d[0] < reach)
+    if nb is not None:
+        return nb.threats(times, pts, tick.positions, tick.velocities, reach, seen)
+    return _threats_numpy(times, pts, tick.positions, tick.velocities, reach, seen)
+
+
+def _threats_numpy(
+    times: np.ndarray,
+    pts: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    reach: np.ndarray,
+    seen: np.ndarray,
+) -> np.ndarray:
+    """The threat test of :func:`_threats` for a future of at least two rows ``times`` (M,)
+    and ``pts`` (M, 3) against the rows ``pos``, ``vel`` (K, 3) and ``reach`` (K,) of a tick,
+    and-ed with ``seen`` (K,) (what :func:`mission._numba_flight.threats` computes)."""
     t0 = times[:-1]
     dt = np.maximum(times[1:] - t0, 1e-12)
     seg_v = (pts[1:] - pts[:-1]) / dt[:, None]
-    pos, vel = tick.positions, tick.velocities
     rel0 = pts[:-1, None, :] - (pos + vel * t0[:, None, None])
     rel_v = seg_v[:, None, :] - vel
     vv = np.einsum("nkc,nkc->nk", rel_v, rel_v)
@@ -532,15 +559,16 @@ def _decide(
     config: FlightConfig,
     lookahead: float,
     step: float,
+    nb: Any = None,
 ) -> tuple[_Seen, np.ndarray, np.ndarray] | None:
     """Mode switching at tick ``t``: None to follow the path, else the local planner's inputs
-    ``(visible obstacles, target, path points)``."""
+    ``(visible obstacles, target, path points)``; ``nb`` the compiled kernels or None."""
     if local is None:
         return None
     params = config.binn
     seen = None  # the rows the UAV sees, once computed
     if u.mode is _Mode.FOLLOW:
-        threat = _threats(u, tick, params, config.speed)
+        threat = _threats(u, tick, params, config.speed, nb=nb)
         if not threat.any():
             return None
         u.mode = _Mode.LOCAL
@@ -552,7 +580,7 @@ def _decide(
         s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
         u.s = max(u.s, s_proj)
         seen = _visible(u, tick, params)
-        if off <= step and not _threats(u, tick, params, config.speed, seen).any():
+        if off <= step and not _threats(u, tick, params, config.speed, seen, nb).any():
             u.finish_episode(t, rejoined=True)
             return None
         if t - u.episode_start >= config.max_episode_s:

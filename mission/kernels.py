@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import threading
 import warnings
+from collections.abc import Callable
 from types import ModuleType
 
 KERNEL_ENV = "MISSION_KERNEL"
@@ -58,17 +59,58 @@ def numba_kernels(kernel: str | None = None) -> ModuleType | None:
     Raises:
         RuntimeError: ``numba`` was asked for explicitly and is not available.
     """
+    return _chosen(kernel, _load, _failure, "kernels")
+
+
+def _chosen(
+    kernel: str | None, load: Callable[[], ModuleType | None], failure: list[str], what: str
+) -> ModuleType | None:
+    """``load()`` unless ``kernel`` selects numpy; RuntimeError naming the first ``failure``
+    when numba was asked for and ``load()`` gives None."""
     choice = requested(kernel)
     if choice == "numpy":
         return None
-    module = _load()
+    module = load()
     if module is None and choice == "numba":
-        why = _failure[0] if _failure else "numba is not installed"
+        why = failure[0] if failure else "numba is not installed"
         raise RuntimeError(
-            f"the numba kernels were asked for ({KERNEL_ENV}=numba or kernel='numba') but are "
+            f"the numba {what} were asked for ({KERNEL_ENV}=numba or kernel='numba') but are "
             f"not available: {why} (pip install 'binn-hho-planner[fast]')"
         )
     return module
+
+
+def numba_flight_kernels(kernel: str | None = None) -> ModuleType | None:
+    """The compiled BINN step and threat test (:mod:`mission._numba_flight`) if ``kernel``
+    selects numba and they are usable, else ``None`` (numpy), as :func:`numba_kernels`. Usable
+    also means that they passed their check against the numpy code
+    (:func:`mission._numba_flight.self_check`): they must give the same bits, and do so only
+    with numpy's own evaluation order.
+
+    Raises:
+        RuntimeError: ``numba`` was asked for explicitly and the kernels are not available.
+    """
+    return _chosen(kernel, _load_flight, _flight_failure, "flight kernels")
+
+
+_flight_failure: list[str] = []
+
+
+def _load_flight() -> ModuleType | None:
+    """Import, warm up and check the compiled flight kernels once per process."""
+
+    def load() -> tuple[ModuleType | None, str]:
+        from mission import _numba_flight
+
+        return _numba_flight, _numba_flight.self_check()
+
+    return _load_once(
+        "flight",
+        _flight_failure,
+        load,
+        "numba is installed but the compiled flight kernels are not used ({}); "
+        "using the numpy code",
+    )
 
 
 def active(kernel: str | None = None) -> str:
@@ -78,29 +120,48 @@ def active(kernel: str | None = None) -> str:
 
 def _load() -> ModuleType | None:
     """Import and warm up the compiled kernels once per process (``None`` when unusable)."""
-    if "module" in _loaded:
-        return _loaded["module"]
+
+    def load() -> tuple[ModuleType | None, str]:
+        from mission import _numba_kernels
+
+        _numba_kernels.warm_up()
+        return _numba_kernels, ""
+
+    return _load_once(
+        "module",
+        _failure,
+        load,
+        "numba is installed but its kernels failed to compile ({}); using the numpy kernels",
+    )
+
+
+def _load_once(
+    key: str,
+    failure: list[str],
+    load: Callable[[], tuple[ModuleType | None, str]],
+    warning: str,
+) -> ModuleType | None:
+    """``load()`` (the module and what is wrong with it, ``""`` for nothing) once per process
+    under ``key``; ``None`` when numba is missing, the load raises or reports a problem (then
+    recorded in ``failure`` and warned about with ``warning``, ``{}`` the problem)."""
+    if key in _loaded:
+        return _loaded[key]
     with _lock:
-        if "module" in _loaded:
-            return _loaded["module"]
+        if key in _loaded:
+            return _loaded[key]
         module: ModuleType | None = None
         try:
             import numba  # noqa: F401
         except ImportError:
-            _failure.append("numba is not installed")
+            failure.append("numba is not installed")
         else:
             try:
-                from mission import _numba_kernels as module
-
-                module.warm_up()
-            except Exception as exc:  # a numba that cannot compile these kernels
+                module, problem = load()
+            except Exception as exc:  # a numba that cannot compile or run these kernels
+                module, problem = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+            if problem:
                 module = None
-                _failure.append(f"{type(exc).__name__}: {exc}".splitlines()[0])
-                warnings.warn(
-                    f"numba is installed but its kernels failed to compile ({_failure[0]}); "
-                    "using the numpy kernels",
-                    RuntimeWarning,
-                    stacklevel=3,
-                )
-        _loaded["module"] = module
+                failure.append(problem)
+                warnings.warn(warning.format(problem), RuntimeWarning, stacklevel=4)
+        _loaded[key] = module
         return module

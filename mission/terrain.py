@@ -100,6 +100,17 @@ class Terrain:
             z = z + np.sum(self._ph * np.exp(-(dx * dx) - dy * dy), axis=-1)
         return z
 
+    def peak_table(self) -> tuple[float, np.ndarray] | None:
+        """``(base, table)`` of a peaks terrain, ``table`` (Q, 5) rows ``x, y, height, 1/sx,
+        1/sy`` (the factors :meth:`height` uses); None for a heightmap."""
+        if self._grid is not None:
+            return None
+        if not self._peaks:
+            return self.base, np.zeros((0, 5))
+        return self.base, np.column_stack(
+            [self._px, self._py, self._ph, self._inv_sx, self._inv_sy]
+        )
+
     def sample_grid(
         self, size_x: float, size_y: float, cell: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,622 @@
+"""numba-compiled BINN step and threat test of the flight simulation (optional; see
+:mod:`mission.kernels`).
+
+Each kernel computes exactly what the numpy code it replaces computes, to the bit, not only to
+rounding: the flights of the benchmark (``docs/experiments.md``) must not change with the
+kernel. That takes reproducing numpy's own evaluation order where it is not the plain one, as
+measured on numpy 1.26 with OpenBLAS on x86-64 (AVX2 + FMA):
+
+* a sum along a last axis of length 3 or 7 (``a.sum(-1)`` of a 2-D or 3-D array) adds from the
+  first element on, ``(x0 + x1) + x2``;
+* ``numpy.einsum("nkc,nkc->nk")`` with c = 3 adds the products as ``(p0 + p2) + p1`` (its SIMD
+  loop sums a 4-lane vector with a zero in the last lane);
+* a matrix product with an inner dimension of 3 and more than one column (OpenBLAS ``dgemm``)
+  is the fused chain ``fma(a2, b2, fma(a1, b1, a0 * b0))``;
+* a matrix-vector product (OpenBLAS ``dgemv``, e.g. the 17 x 17 lateral weights) and a dot
+  product of two vectors (``ddot``) have kernel-specific orders: they call the very BLAS
+  functions numpy calls (the ones numpy's own extension resolves, registered with LLVM by
+  name so that the compiled code can be cached), with numpy's arguments;
+* ``exp`` and ``sqrt`` are the C library's (numpy's float64 ``exp`` is the C library's without
+  AVX-512; ``sqrt`` is correctly rounded everywhere); no fast-math.
+
+:func:`self_check` runs every kernel against the numpy code on seeded random inputs; the loader
+(:func:`mission.kernels.numba_flight_kernels`) uses the kernels only when it passes, so a numpy
+or BLAS with another order falls back to numpy instead of flying differently.
+
+Only :mod:`mission.kernels` imports this module (it imports numba).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import llvmlite.binding as llvm
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+def _blas_symbol(*names: str) -> str:
+    """Register the first of ``names`` that numpy's extension module resolves (it searches
+    the BLAS numpy links) with LLVM under its own name, and return the name.
+
+    Raises:
+        RuntimeError: none resolves (numpy without an ILP64 OpenBLAS).
+    """
+    from numpy.core import _multiarray_umath
+
+    lib = ctypes.CDLL(_multiarray_umath.__file__)
+    for name in names:
+        try:
+            address = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+        except AttributeError:
+            continue
+        llvm.add_symbol(name, address)
+        return name
+    raise RuntimeError(f"numpy's BLAS has none of {', '.join(names)}")
+
+
+_DGEMV = _blas_symbol("cblas_dgemv64_", "scipy_cblas_dgemv64_")
+_DDOT = _blas_symbol("cblas_ddot64_", "scipy_cblas_ddot64_")
+_COL_MAJOR = 102
+_TRANS = 112
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma``)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@intrinsic
+def _gemv_call(typingctx, m, n, a, x, y):
+    """``y = a @ x`` for a C-contiguous (m, n) ``a`` as numpy's matmul asks OpenBLAS for it:
+    ``cblas_dgemv(ColMajor, Trans, n, m, 1, a, n, x, 1, 0, y, 1)``."""
+    sig = types.void(types.int64, types.int64, a, x, y)
+
+    def codegen(context, builder, signature, args):
+        i32, i64, d = ir.IntType(32), ir.IntType(64), ir.DoubleType()
+        ptr = d.as_pointer()
+        fnty = ir.FunctionType(
+            ir.VoidType(), [i32, i32, i64, i64, d, ptr, i64, ptr, i64, d, ptr, i64]
+        )
+        fn = cgutils.get_or_insert_function(builder.module, fnty, _DGEMV)
+        mm, nn, aa, xx, yy = args
+        data = [
+            cgutils.create_struct_proxy(t)(context, builder, value=v).data
+            for t, v in zip(signature.args[2:], (aa, xx, yy), strict=True)
+        ]
+        one, zero = ir.Constant(d, 1.0), ir.Constant(d, 0.0)
+        inc = ir.Constant(i64, 1)
+        builder.call(
+            fn,
+            [
+                ir.Constant(i32, _COL_MAJOR),
+                ir.Constant(i32, _TRANS),
+                nn,
+                mm,
+                one,
+                data[0],
+                nn,
+                data[1],
+                inc,
+                zero,
+                data[2],
+                inc,
+            ],
+        )
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _ddot_call(typingctx, n, x, y):
+    """``x @ y`` of two contiguous vectors as numpy asks OpenBLAS for it:
+    ``cblas_ddot(n, x, 1, y, 1)``."""
+    sig = types.float64(types.int64, x, y)
+
+    def codegen(context, builder, signature, args):
+        i64, d = ir.IntType(64), ir.DoubleType()
+        ptr = d.as_pointer()
+        fnty = ir.FunctionType(d, [i64, ptr, i64, ptr, i64])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, _DDOT)
+        nn, xx, yy = args
+        xd = cgutils.create_struct_proxy(signature.args[1])(context, builder, value=xx).data
+        yd = cgutils.create_struct_proxy(signature.args[2])(context, builder, value=yy).data
+        inc = ir.Constant(i64, 1)
+        return builder.call(fn, [nn, xd, inc, yd, inc])
+
+    return sig, codegen
+
+
+@njit(**_JIT)
+def gemv(a, x):
+    """``a @ x`` (numpy's bits) for a C-contiguous (m, n) ``a`` and a contiguous (n,) ``x``."""
+    m, n = a.shape
+    y = np.empty(m)
+    _gemv_call(m, n, a, x, y)
+    return y
+
+
+@njit(**_JIT)
+def ddot(x, y):
+    """``x @ y`` (numpy's bits) of two contiguous vectors of the same length."""
+    return _ddot_call(x.shape[0], x, y)
+
+
+@njit(**_JIT)
+def _ein3(a0, a1, a2, b0, b1, b2):
+    """One element of ``einsum("nkc,nkc->nk")`` with c = 3 (module doc)."""
+    return (a0 * b0 + a2 * b2) + a1 * b1
+
+
+# ---------------------------------------------------------------------------------------------
+# The threat test of mission.flight._threats
+
+
+@njit(**_JIT)
+def threats(times, pts, positions, velocities, reach, seen):
+    """``seen & (closest approach < reach)`` of :func:`mission.flight._threats` for a planned
+    future of at least two rows: ``times`` (M,) s from now, ``pts`` (M, 3), the tick's
+    ``positions``/``velocities`` (K, 3) and ``reach`` (K,); ``seen`` (K,) the rows seen (left
+    alone: the result is a new array)."""
+    m = times.shape[0]
+    k = positions.shape[0]
+    out = np.zeros(k, dtype=np.bool_)
+    for j in range(k):
+        if not seen[j]:
+            continue
+        px, py, pz = positions[j, 0], positions[j, 1], positions[j, 2]
+        vx, vy, vz = velocities[j, 0], velocities[j, 1], velocities[j, 2]
+        best = np.inf
+        for i in range(m - 1):
+            t0 = times[i]
+            dt = max(times[i + 1] - t0, 1e-12)
+            sx = (pts[i + 1, 0] - pts[i, 0]) / dt
+            sy = (pts[i + 1, 1] - pts[i, 1]) / dt
+            sz = (pts[i + 1, 2] - pts[i, 2]) / dt
+            r0x = pts[i, 0] - (px + vx * t0)
+            r0y = pts[i, 1] - (py + vy * t0)
+            r0z = pts[i, 2] - (pz + vz * t0)
+            rvx, rvy, rvz = sx - vx, sy - vy, sz - vz
+            vv = _ein3(rvx, rvy, rvz, rvx, rvy, rvz)
+            rv = _ein3(r0x, r0y, r0z, rvx, rvy, rvz)
+            tau = min(max(-rv / max(vv, 1e-12), 0.0), dt)
+            cx = r0x + rvx * tau
+            cy = r0y + rvy * tau
+            cz = r0z + rvz * tau
+            d = math.sqrt(_ein3(cx, cy, cz, cx, cy, cz))
+            if d < best:
+                best = d
+        out[j] = best < reach[j]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The BINN step of mission.binn._step
+
+# Rows of the scalar table ``sc`` of :func:`binn_step` (see ``mission.binn._kernel_tables``).
+(
+    P_PERIOD,
+    P_A,
+    P_B,
+    P_D,
+    P_E,
+    P_PATH_GAIN,
+    P_SAFETY,
+    P_HORIZON,
+    P_DEPTH,
+    P_FLOOR,
+    P_THREAT_MARGIN,
+    P_EMERGENCY,
+    P_SETTLE,
+    P_SUBSTEPS,
+) = range(14)
+N_PARAMS = 14
+
+# Rows of the world table ``wd`` (see ``mission.binn._kernel_world``).
+(W_HAS_TERRAIN, W_BASE, W_CLEARANCE, W_HAS_SIZE, W_SX, W_SY, W_SZ) = range(7)
+N_WORLD = 7
+
+
+@njit(**_JIT)
+def _time_factor(start, period, end, floor):
+    share = min(max((end - start) / (end - period), 0.0), 1.0)
+    return floor + (1.0 - floor) * share
+
+
+@njit(**_JIT)
+def _margins(pts, wd, peaks, centres, radii, threat_margin, clearance, out):
+    """:meth:`mission.binn.StaticWorld.margins` of the (N, 3) ``pts`` (peaks terrain or none)
+    into ``out`` (N,)."""
+    n = pts.shape[0]
+    npk = peaks.shape[0]
+    nt = radii.shape[0]
+    has_terrain = wd[W_HAS_TERRAIN] != 0.0
+    has_size = wd[W_HAS_SIZE] != 0.0
+    for i in range(n):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        m = np.inf
+        first = True
+        if has_terrain:
+            s = 0.0
+            for q in range(npk):
+                dx = (x - peaks[q, 0]) * peaks[q, 3]
+                dy = (y - peaks[q, 1]) * peaks[q, 4]
+                term = peaks[q, 2] * math.exp(-(dx * dx) - dy * dy)
+                s = term if q == 0 else s + term
+            ground = wd[W_BASE] + s if npk else wd[W_BASE]
+            m = z - ground - clearance
+            first = False
+        if nt:
+            nearest = np.inf
+            for q in range(nt):
+                ox = x - centres[q, 0]
+                oy = y - centres[q, 1]
+                oz = z - centres[q, 2]
+                d = math.sqrt((ox * ox + oy * oy) + oz * oz) - radii[q] - threat_margin
+                if d < nearest or q == 0:
+                    nearest = d
+            m = nearest if first else min(m, nearest)
+            first = False
+        if has_size:
+            inside = min(min(min(x, wd[W_SX] - x), min(y, wd[W_SY] - y)), min(z, wd[W_SZ] - z))
+            m = inside if first else min(m, inside)
+        out[i] = m
+
+
+@njit(**_JIT)
+def binn_step(
+    p,
+    frame,
+    speed,
+    tgt,
+    obs_pos,
+    obs_vel,
+    obs_radii,
+    path_pts,
+    sc,
+    static_times,
+    later_factors,
+    back_fractions,
+    weights,
+    unit,
+    has_world,
+    wd,
+    peaks,
+    centres,
+    radii,
+):
+    """:func:`mission.binn._step` without ``target_way``, for a static world of a peaks
+    terrain (or none), threats and a space (``has_world`` False: no world at all).
+
+    ``p``, ``tgt`` (3,), ``frame`` (3, 3) the grid frame, ``obs_*`` the obstacles, ``path_pts``
+    (P, 3) the path points (P = 0: none), ``sc`` the parameters (rows ``P_*``), the cached
+    tables of :mod:`mission.binn` (``unit`` the candidates' unit directions in grid axes) and
+    the world (``wd`` rows ``W_*``, ``peaks`` (Q, 5) rows
+    ``x, y, height, 1/sx, 1/sy``, threat ``centres`` and ``radii``). Returns ``(chosen,
+    candidates, directions, activities, inputs, reference_inputs, occupied, blocked, gaps)``.
+    """
+    nc = 17
+    period = sc[P_PERIOD]
+    e = sc[P_E]
+    step = speed * period
+    # The unit directions: _UNIT_DIRECTIONS @ frame, OpenBLAS dgemm's fused chain.
+    dirs = np.empty((nc, 3))
+    for i in range(nc):
+        for j in range(3):
+            acc = unit[i, 0] * frame[0, j]
+            acc = _fma(unit[i, 1], frame[1, j], acc)
+            dirs[i, j] = _fma(unit[i, 2], frame[2, j], acc)
+    ns = static_times.shape[0]
+    along = np.empty((ns, nc, 3))
+    for s in range(ns):
+        st = speed * static_times[s]
+        for i in range(nc):
+            for c in range(3):
+                along[s, i, c] = p[c] + st * dirs[i, c]
+    if has_world:
+        cand = along[0].copy()
+    else:
+        cand = np.empty((nc, 3))
+        for i in range(nc):
+            for c in range(3):
+                cand[i, c] = p[c] + step * dirs[i, c]
+
+    k = obs_radii.shape[0]
+    gap = np.full(nc, np.inf)
+    severity = np.zeros(nc)
+    escape = np.full(nc, np.inf)
+    if k:
+        end = 2.0 * period + sc[P_HORIZON]
+        floor = sc[P_FLOOR]
+        depth_scale = sc[P_DEPTH]
+        vel = np.empty((nc, 3))
+        for i in range(nc):
+            for c in range(3):
+                vel[i, c] = dirs[i, c] * speed
+        rel0 = np.empty((k, 3))
+        for j in range(k):
+            for c in range(3):
+                rel0[j, c] = p[c] - obs_pos[j, c]
+        vo = np.empty(nc * k).reshape(nc, k)
+        vr = np.empty(nc * k).reshape(nc, k)
+        if k == 1:
+            # (17, 3) @ (3, 1): numpy takes dgemv.
+            vo[:, 0] = gemv(vel, obs_vel[0].copy())
+            vr[:, 0] = gemv(vel, rel0[0].copy())
+        else:
+            for i in range(nc):
+                for j in range(k):
+                    acc = vel[i, 0] * obs_vel[j, 0]
+                    acc = _fma(vel[i, 1], obs_vel[j, 1], acc)
+                    vo[i, j] = _fma(vel[i, 2], obs_vel[j, 2], acc)
+                    acc = vel[i, 0] * rel0[j, 0]
+                    acc = _fma(vel[i, 1], rel0[j, 1], acc)
+                    vr[i, j] = _fma(vel[i, 2], rel0[j, 2], acc)
+        for i in range(nc):
+            vv = (vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]) + vel[i, 2] * vel[i, 2]
+            g = np.inf
+            sev = 0.0
+            esc = np.inf
+            for j in range(k):
+                ovx, ovy, ovz = obs_vel[j, 0], obs_vel[j, 1], obs_vel[j, 2]
+                r0x, r0y, r0z = rel0[j, 0], rel0[j, 1], rel0[j, 2]
+                ovsq = (ovx * ovx + ovy * ovy) + ovz * ovz
+                a = max(vv - 2.0 * vo[i, j] + ovsq, 1e-12)
+                b = vr[i, j] - ((ovx * r0x + ovy * r0y) + ovz * r0z)
+                d0 = (r0x * r0x + r0y * r0y) + r0z * r0z
+                reach = obs_radii[j] + sc[P_SAFETY]
+                minus_b = -b
+                t_cpa = minus_b / a
+                two_b = 2.0 * b
+                t = min(max(t_cpa, 0.0), period)
+                d_step = math.sqrt(max(d0 + t * (two_b + a * t), 0.0))
+                t = min(max(t_cpa, period), end)
+                closest = math.sqrt(max(d0 + t * (two_b + a * t), 0.0))
+                t = min(max(t_cpa, 0.0), 2.0 * period)
+                d_esc = math.sqrt(max(d0 + t * (two_b + a * t), 0.0))
+                gj = d_step - reach
+                if gj < g or j == 0:
+                    g = gj
+                depth = min(max((reach - closest) / depth_scale, 0.0), 1.0)
+                disc = max(b * b - a * (d0 - reach * reach), 0.0)
+                t_in = max((minus_b - math.sqrt(disc)) / a, period)
+                sj = depth * _time_factor(t_in, period, end, floor)
+                if sj > sev or j == 0:
+                    sev = sj
+                ej = d_esc - obs_radii[j]
+                if ej < esc or j == 0:
+                    esc = ej
+            gap[i] = g
+            severity[i] = sev
+            escape[i] = esc
+
+    to_target = np.empty(3)
+    for c in range(3):
+        to_target[c] = tgt[c] - p[c]
+    target_index = 0
+    if ddot(to_target, to_target) > 1e-18:
+        target_index = int(np.argmax(gemv(dirs, to_target)))
+
+    if has_world:
+        ti = target_index
+        nb = back_fractions.shape[0]
+        back = np.empty(3)
+        for c in range(3):
+            back[c] = tgt[c] - cand[ti, c]
+        for r in range(min(nb, ns - 1)):
+            f = back_fractions[r]
+            for c in range(3):
+                along[1 + r, ti, c] = cand[ti, c] + f * back[c]
+        margin = np.empty(ns * nc)
+        _margins(
+            along.reshape(ns * nc, 3),
+            wd,
+            peaks,
+            centres,
+            radii,
+            sc[P_THREAT_MARGIN],
+            wd[W_CLEARANCE],
+            margin,
+        )
+        margin = margin.reshape(ns, nc)
+        for i in range(nc):
+            gap[i] = min(gap[i], margin[0, i])
+        any_broken = False
+        for s in range(1, ns):
+            for i in range(nc):
+                if margin[s, i] < 0:
+                    any_broken = True
+        if any_broken:
+            end = 2.0 * period + sc[P_HORIZON]
+            floor = sc[P_FLOOR]
+            for i in range(nc):
+                first = -1
+                limit = ns - 1 if i != ti else min(nb, ns - 1)
+                for s in range(limit):
+                    if margin[1 + s, i] < 0:
+                        first = s
+                        break
+                if first < 0:
+                    continue
+                if i == ti:
+                    back_len = math.sqrt(ddot(back, back))
+                    start = period + back_fractions[first] * back_len / speed
+                    factor = _time_factor(start, period, end, floor)
+                else:
+                    factor = later_factors[first]
+                severity[i] = max(severity[i], factor)
+    occupied = np.empty(nc, dtype=np.bool_)
+    for i in range(nc):
+        occupied[i] = gap[i] < 0
+
+    inputs = np.empty(nc)
+    npath = path_pts.shape[0]
+    if npath:
+        gain = sc[P_PATH_GAIN] * e
+        step2 = step * step
+        for i in range(nc):
+            near2 = np.inf
+            for q in range(npath):
+                ox = cand[i, 0] - path_pts[q, 0]
+                oy = cand[i, 1] - path_pts[q, 1]
+                oz = cand[i, 2] - path_pts[q, 2]
+                d2 = (ox * ox + oy * oy) + oz * oz
+                if d2 < near2 or q == 0:
+                    near2 = d2
+            inputs[i] = e + gain * math.exp(-near2 / step2)
+    else:
+        inputs[:] = e
+    inputs[target_index] = 2.0 * e
+    for i in range(nc):
+        if occupied[i]:
+            inputs[i] = -2.0 * e
+    reference = np.empty(nc)
+    for i in range(nc):
+        reference[i] = -2.0 * e * severity[i]
+    if severity[target_index] == 0:
+        reference[target_index] = 2.0 * e
+
+    activities = _settle(inputs, reference, sc, weights)
+    blocked = True
+    for i in range(nc):
+        if not occupied[i]:
+            blocked = False
+    if blocked:
+        hard = escape.copy()
+        if has_world:
+            two = np.empty(2 * nc)
+            _margins(
+                along[:2].copy().reshape(2 * nc, 3),
+                wd,
+                peaks,
+                centres,
+                radii,
+                0.0,
+                sc[P_EMERGENCY],
+                two,
+            )
+            for i in range(nc):
+                hard[i] = min(hard[i], min(two[i], two[nc + i]))
+        chosen = int(np.argmax(hard))
+    else:
+        chosen = int(np.argmax(activities))
+    return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
+
+
+@njit(**_JIT)
+def _settle(inputs, reference, sc, weights):
+    """:func:`mission.binn._settle`."""
+    n = inputs.shape[0]
+    steps = int(sc[P_SUBSTEPS])
+    h = sc[P_SETTLE] / steps
+    a_rate, b, d = sc[P_A], sc[P_B], sc[P_D]
+    base_rate = np.empty(n)
+    base_drive = np.empty(n)
+    x = np.empty(n)
+    for i in range(n):
+        inh = max(-inputs[i], 0.0) + max(-reference[i], 0.0)
+        exc = max(inputs[i], 0.0) + max(reference[i], 0.0)
+        base_rate[i] = a_rate + exc + inh
+        base_drive[i] = b * exc - d * inh
+        target = base_drive[i] / base_rate[i]
+        x[i] = target - target * math.exp(-h * base_rate[i])
+    pos = np.empty(n)
+    for _ in range(steps - 1):
+        for i in range(n):
+            pos[i] = x[i] if x[i] > 0.0 else 0.0
+        lateral = gemv(weights, pos)
+        for i in range(n):
+            rate = base_rate[i] + lateral[i]
+            target = (base_drive[i] + b * lateral[i]) / rate
+            x[i] = target + (x[i] - target) * math.exp(-h * rate)
+    return x
+
+
+# ---------------------------------------------------------------------------------------------
+# The check against the numpy code
+
+
+def self_check(cases: int = 60) -> str:
+    """Run both kernels against the numpy code they replace on seeded random inputs (around a
+    world of hills, threat zones and a box, with 0-6 obstacles and other UAVs, with and
+    without path points and heading); ``""`` when every output is the same to the bit, else
+    what differs. Compiles (or loads from the cache) the kernels on the way."""
+    from mission.binn import BinnParams, Obstacles, StaticWorld, UavState, _step
+    from mission.flight import _threats_numpy
+    from mission.scenario import Space, Threat
+    from mission.terrain import Peak, Terrain
+
+    rng = np.random.default_rng(20261216)
+    terrain = Terrain.peaks(
+        0.5, [Peak(*rng.uniform([0, 0, 2, 5, 5], [150, 100, 12, 14, 14])) for _ in range(7)]
+    )
+    threats_ = tuple(
+        Threat(tuple(rng.uniform([0, 0, 0], [150, 100, 0]).tolist()), float(rng.uniform(5, 14)))
+        for _ in range(3)
+    )
+    space = Space((150.0, 100.0, 20.0))
+    worlds = (StaticWorld(terrain, 5.0, threats_, space), StaticWorld(space=space), None)
+    names = (
+        "chosen",
+        "candidates",
+        "directions",
+        "activities",
+        "inputs",
+        "reference_inputs",
+        "occupied",
+        "blocked",
+        "gaps",
+    )
+    for i in range(cases):
+        params = BinnParams() if i % 4 else BinnParams(period_s=0.5, static_horizon_s=2.0)
+        position = rng.uniform([5.0, 5.0, 2.0], [145.0, 95.0, 18.0])
+        velocity = rng.normal(size=3) * 1.7 if i % 11 else np.zeros(3)
+        k = int(rng.integers(0, 7))
+        state = UavState(position, velocity, float(rng.uniform(0.5, 3.0)))
+        obstacles = Obstacles(
+            position + rng.normal(size=(k, 3)) * rng.uniform(2.0, 15.0),
+            rng.normal(size=(k, 3)) * 2.0,
+            rng.choice([1.0, 3.0, 8.0], size=k),
+        )
+        target = position + rng.normal(size=3) * 5.0
+        path = np.linspace(position + rng.normal(size=3), target, int(rng.integers(1, 9)))
+        path = path if i % 5 else None
+        world = worlds[i % 3]
+        want = _step(state, obstacles, params, target, path, world)
+        got = _step(state, obstacles, params, target, path, world, nb=_Module)
+        for name, a, b in zip(names, got, want, strict=True):
+            if not np.array_equal(a, b):
+                return f"the compiled BINN step differs from numpy's in {name} (case {i})"
+        m = int(rng.integers(2, 9))
+        times = np.sort(rng.uniform(0.0, 12.0, size=m))
+        times[0] = 0.0
+        pts = position + np.cumsum(rng.normal(size=(m, 3)), axis=0)
+        reach = obstacles.radii + 1.5
+        seen = rng.random(k) < 0.8
+        want = _threats_numpy(times, pts, obstacles.positions, obstacles.velocities, reach, seen)
+        got = threats(times, pts, obstacles.positions, obstacles.velocities, reach, seen)
+        if not np.array_equal(got, want):
+            return f"the compiled threat test differs from numpy's (case {i})"
+    return ""
+
+
+class _Module:
+    """This module's kernels as :func:`mission.binn._step` takes them (``nb``)."""
+
+    binn_step = binn_step
+    threats = threats
