@@ -206,6 +206,142 @@ def threats(times, pts, positions, velocities, reach, seen):
 
 
 # ---------------------------------------------------------------------------------------------
+# A global path's arc-length queries (mission.flight._Route) and the threat test before it
+
+
+@njit(**_JIT)
+def _pymax(a, b):
+    """Python's ``max(a, b)`` (``a`` unless ``b > a``: the same zero's sign)."""
+    return b if b > a else a
+
+
+@njit(**_JIT)
+def _pymin(a, b):
+    """Python's ``min(a, b)``."""
+    return b if b < a else a
+
+
+@njit(**_JIT)
+def route_at(arc, pts, s, out):
+    """:meth:`mission.flight._Route.at` into ``out`` (3,): the position at arc length ``s``."""
+    n = arc.shape[0]
+    s = _pymin(_pymax(s, 0.0), arc[n - 1])
+    j = np.searchsorted(arc, s, side="right") - 1
+    if j >= n - 1:
+        out[:] = pts[n - 1]
+        return
+    s0 = arc[j]
+    if s0 == s:
+        out[:] = pts[j]
+        return
+    ds = arc[j + 1] - s0
+    off = s - s0
+    for c in range(3):
+        a = pts[j, c]
+        out[c] = (pts[j + 1, c] - a) / ds * off + a
+
+
+@njit(**_JIT)
+def route_stretch(arc, pts, s0, s1, lead):
+    """:meth:`mission.flight._Route.stretch`: arc lengths (n,) and points (n, 3) of [s0, s1]
+    after ``lead`` rows (their points left for the caller)."""
+    length = arc[arc.shape[0] - 1]
+    s0 = _pymin(_pymax(s0, 0.0), length)
+    s1 = _pymin(_pymax(s1, s0), length)
+    i0 = np.searchsorted(arc, s0, side="right")
+    i1 = max(np.searchsorted(arc, s1, side="left"), i0)
+    n = lead + i1 - i0 + 2
+    arcs = np.empty(n)
+    out = np.empty((n, 3))
+    for r in range(i1 - i0):
+        arcs[lead + 1 + r] = arc[i0 + r]
+        out[lead + 1 + r] = pts[i0 + r]
+    for r in range(lead + 1):
+        arcs[r] = s0
+    arcs[n - 1] = s1
+    route_at(arc, pts, s0, out[lead])
+    route_at(arc, pts, s1, out[n - 1])
+    return arcs, out
+
+
+@njit(**_JIT)
+def project(arc, pts, s_from, s_to, point):
+    """:meth:`mission.flight._Route.project` (``closest_on_stretch`` of the stretch): the arc
+    length of the closest point of [s_from, s_to] to ``point`` and its distance."""
+    arcs, spts = route_stretch(arc, pts, s_from, s_to, 0)
+    n = arcs.shape[0]
+    if n < 2 or arcs[n - 1] - arcs[0] < 1e-12:
+        off = np.empty(3)
+        for c in range(3):
+            off[c] = spts[0, c] - point[c]
+        return arcs[0], math.sqrt(ddot(off, off))
+    best = np.inf
+    best_arc = 0.0
+    for i in range(n - 1):
+        ax, ay, az = spts[i, 0], spts[i, 1], spts[i, 2]
+        abx, aby, abz = spts[i + 1, 0] - ax, spts[i + 1, 1] - ay, spts[i + 1, 2] - az
+        ab2 = max(_ein3(abx, aby, abz, abx, aby, abz), 1e-18)
+        u = _ein3(point[0] - ax, point[1] - ay, point[2] - az, abx, aby, abz) / ab2
+        u = min(max(u, 0.0), 1.0)
+        cx = ax + abx * u - point[0]
+        cy = ay + aby * u - point[1]
+        cz = az + abz * u - point[2]
+        d = math.sqrt((cx * cx + cy * cy) + cz * cz)
+        if d < best or i == 0:
+            best = d
+            best_arc = arcs[i] + u * (arcs[i + 1] - arcs[i])
+    return best_arc, best
+
+
+@njit(**_JIT)
+def visible(positions, radii, own, position, sensor_range):
+    """:func:`mission.flight._visible`: the rows (K,) whose surface is within
+    ``sensor_range`` of ``position``, but row ``own`` (-1: none)."""
+    k = positions.shape[0]
+    seen = np.empty(k, dtype=np.bool_)
+    for j in range(k):
+        ox = positions[j, 0] - position[0]
+        oy = positions[j, 1] - position[1]
+        oz = positions[j, 2] - position[2]
+        seen[j] = math.sqrt((ox * ox + oy * oy) + oz * oz) - radii[j] <= sensor_range
+    if own >= 0:
+        seen[own] = False
+    return seen
+
+
+@njit(**_JIT)
+def future_threats(
+    arc, pts, s, off_path, period, speed, horizon, position, positions, velocities, reach, seen
+):
+    """:func:`mission.flight._threats` from the seen rows on: the planned future of
+    :meth:`mission.flight._Uav.future` (the route ``arc``/``pts``, arc length ``s``, back from
+    an episode when ``off_path``), cut at ``horizon``, then :func:`threats`. Returns ``(True,
+    threat)``, or ``(False, seen)`` when the future has fewer than two rows (the caller's
+    case)."""
+    s0 = s + (speed * period if off_path else 0.0)
+    lead = 1 if off_path else 0
+    arcs, fpts = route_stretch(arc, pts, s0, s + speed * horizon, lead)
+    n = arcs.shape[0]
+    times = np.empty(n)
+    for i in range(n):
+        times[i] = (arcs[i] - s) / speed
+    times[0] = 0.0
+    fpts[0] = position
+    if n > 1 and times[n - 1] > horizon + 1e-9:
+        m = 0
+        for i in range(n):
+            if times[i] <= horizon + 1e-9:
+                times[m] = times[i]
+                fpts[m] = fpts[i]
+                m += 1
+        times = times[:m]
+        fpts = fpts[:m]
+    if times.shape[0] < 2:
+        return False, seen
+    return True, threats(times, fpts, positions, velocities, reach, seen)
+
+
+# ---------------------------------------------------------------------------------------------
 # The BINN step of mission.binn._step
 
 # Rows of the scalar table ``sc`` of :func:`binn_step` (see ``mission.binn._kernel_tables``).
@@ -612,6 +748,50 @@ def self_check(cases: int = 60) -> str:
         got = threats(times, pts, obstacles.positions, obstacles.velocities, reach, seen)
         if not np.array_equal(got, want):
             return f"the compiled threat test differs from numpy's (case {i})"
+    return _check_routes(rng, cases)
+
+
+def _check_routes(rng: np.random.Generator, cases: int) -> str:
+    """:func:`self_check` of the route queries, the visibility and the whole threat test of
+    :mod:`mission.flight` (the UAV back from an episode or not, near its path's ends)."""
+    from mission.binn import BinnParams
+    from mission.flight import GlobalPath, _threats, _Tick, _Uav, _visible
+
+    params = BinnParams()
+    for i in range(cases):
+        m = int(rng.integers(3, 12))
+        points = np.cumsum(rng.normal(size=(m, 3)) * rng.uniform(0.2, 6.0), axis=0)
+        if i % 6 == 0:
+            points[1] = points[0]  # a duplicate vertex, dropped by Polyline.through
+        uav = _Uav(GlobalPath(i, points + 50.0), float(rng.choice([0.5, 1.0])))
+        route = uav.route
+        length = route.length
+        s0, s1 = np.sort(rng.uniform(-0.2 * length, 1.2 * length, size=2)).tolist()
+        if i % 5 == 0:
+            s0 = float(route.arc[int(rng.integers(0, len(route.arc)))])  # on a vertex
+        for lead in (0, 1):
+            want_a, want_p = route.stretch(s0, s1, lead)
+            got_a, got_p = route_stretch(route.arc, route.points, s0, s1, lead)
+            if not (np.array_equal(got_a, want_a) and np.array_equal(got_p[lead:], want_p[lead:])):
+                return f"the compiled route stretch differs from numpy's (case {i})"
+        point = route.at(s0) + rng.normal(size=3) * 2.0
+        if route.project(point, s0, s1) != project(route.arc, route.points, s0, s1, point):
+            return f"the compiled route projection differs from numpy's (case {i})"
+        k = int(rng.integers(0, 8))
+        uav.s = float(rng.uniform(0.0, length))
+        uav.off_path = bool(i % 2)
+        uav.position = np.array(route.at(uav.s)) + rng.normal(size=3) * (2.0 if i % 2 else 0.0)
+        uav.velocity = rng.normal(size=3)
+        positions = uav.position + rng.normal(size=(k, 3)) * rng.uniform(3.0, 40.0)
+        radii = rng.choice([1.0, 3.0, 8.0], size=k)
+        rows = {i: k - 1} if k and i % 3 else {}
+        tick = _Tick(positions, rng.normal(size=(k, 3)) * 2.0, radii, rows, [], radii + 1.5)
+        if not np.array_equal(_visible(uav, tick, params, _Module), _visible(uav, tick, params)):
+            return f"the compiled visibility differs from numpy's (case {i})"
+        speed = float(rng.uniform(0.5, 3.0))
+        want = _threats(uav, tick, params, speed)
+        if not np.array_equal(_threats(uav, tick, params, speed, nb=_Module), want):
+            return f"the compiled threat test of the planned future differs (case {i})"
     return ""
 
 
@@ -620,3 +800,6 @@ class _Module:
 
     binn_step = binn_step
     threats = threats
+    future_threats = future_threats
+    project = project
+    visible = visible

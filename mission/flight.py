@@ -247,8 +247,13 @@ class _Route:
         pts[n - 1] = self.at(s1)
         return arcs, pts
 
-    def project(self, point: np.ndarray, s_from: float, s_to: float) -> tuple[float, float]:
-        """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``."""
+    def project(
+        self, point: np.ndarray, s_from: float, s_to: float, nb: Any = None
+    ) -> tuple[float, float]:
+        """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``
+        (by the compiled kernels ``nb`` when given)."""
+        if nb is not None:
+            return nb.project(self.arc, self.points, float(s_from), float(s_to), point)
         return closest_on_stretch(*self.stretch(s_from, s_to), point)
 
 
@@ -485,9 +490,12 @@ class _Seen:
         return len(self.radii)
 
 
-def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
+def _visible(u: _Uav, tick: _Tick, params: BinnParams, nb: Any = None) -> np.ndarray:
     """:func:`mission.binn.visible` for every row of the tick but the UAV's own (the distance
     computed as ``numpy.linalg.norm`` does)."""
+    if nb is not None:
+        own = tick.rows.get(u.id, -1)
+        return nb.visible(tick.positions, tick.radii, own, u.position, float(params.sensor_range))
     off = tick.positions - u.position
     d = np.sqrt(np.add.reduce(off * off, axis=1))
     seen = d - tick.radii <= params.sensor_range
@@ -508,10 +516,27 @@ def _threats(
     """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
     tick but its own (False there); the same arithmetic, row by row. ``seen``: the UAV's
     :func:`_visible` rows when known; ``nb`` the compiled kernels (None: numpy)."""
-    seen = _visible(u, tick, params) if seen is None else seen
+    seen = _visible(u, tick, params, nb) if seen is None else seen
     if not seen.any():
         return seen
     horizon = params.threat_horizon_s
+    if nb is not None:
+        enough, threat = nb.future_threats(
+            u.route.arc,
+            u.route.points,
+            u.s,
+            u.off_path,
+            float(u.period),
+            float(speed),
+            float(horizon),
+            u.position,
+            tick.positions,
+            tick.velocities,
+            tick.reach,
+            seen,
+        )
+        if enough:
+            return threat
     times, pts = u.future(speed, horizon)
     if len(times) > 1 and times[-1] > horizon + 1e-9:  # times grow: only the last can be late
         keep = times <= horizon + 1e-9
@@ -577,9 +602,9 @@ def _decide(
         u.episode_steps = 0
         u.episode_reason = tick.label(int(threat.argmax()))
     else:
-        s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
+        s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step, nb)
         u.s = max(u.s, s_proj)
-        seen = _visible(u, tick, params)
+        seen = _visible(u, tick, params, nb)
         if off <= step and not _threats(u, tick, params, config.speed, seen, nb).any():
             u.finish_episode(t, rejoined=True)
             return None
@@ -588,7 +613,7 @@ def _decide(
             return None
     s_target = min(u.s + lookahead, u.route.length)
     _, path_points = u.route.stretch(u.s, s_target)
-    mask = _visible(u, tick, params) if seen is None else seen
+    mask = _visible(u, tick, params, nb) if seen is None else seen
     nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
     return nearby, np.array(u.route.at(s_target)), path_points
 
