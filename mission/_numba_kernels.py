@@ -632,20 +632,9 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     moved = np.empty((2 * n, 3))
     divers = np.empty(n, dtype=np.intp)
-    count = hho_moves(
-        hx, np.full((9, n, 1), 0.25), np.full((n, 1), 0.5), lo, lo, hi, hi - lo, moved, divers
-    )
-    hho_dives(
-        moved,
-        divers[:count],
-        np.zeros((count, 3)),
-        np.ones((2, count, 3)),
-        0.01,
-        1.5,
-        lo,
-        hi,
-        moved[n : n + count],
-    )
+    count = hho_moves(hx, np.full((9, n, 1), 0.25), np.full((n, 1), 0.5), lo, lo, hi, hi - lo, moved, divers)
+    hho_dives(moved, divers[:count], np.zeros((count, 3)), np.ones((2, count, 3)), 0.01, 1.5,
+              lo, hi, moved[n:n + count])
     failed = np.empty(n, dtype=np.intp)
     k = hho_failed(divers, count, fx, fx, failed)
     hho_settle(hx, fx, moved, fx, failed, k, moved[n:], fx, True, divers, count, True)
