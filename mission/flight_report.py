@@ -128,9 +128,16 @@ def _min_or_inf(values: np.ndarray) -> float:
 
 
 def uav_report(
-    uav: UavFlight, flight: Flight, scenario: Scenario, separation: float
+    uav: UavFlight,
+    flight: Flight,
+    scenario: Scenario,
+    separation: float,
+    pairs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> dict[str, Any]:
-    """The report entry of one UAV (see the module doc for every field)."""
+    """The report entry of one UAV (see the module doc for every field). ``pairs``: the
+    :func:`pair_distances` of UAV pairs already computed, by ``(id, other id)``, shared by the
+    entries of one flight (the distances of a pair are the same, to the bit, both ways round);
+    this entry adds its own."""
     track = uav.track
     collisions: list[dict[str, Any]] = []
     per_obstacle: dict[str, float] = {}
@@ -144,7 +151,13 @@ def uav_report(
     for other in flight.uavs:
         if other.uav_id == uav.uav_id:
             continue
-        times, dist = pair_distances(track, other.track)
+        key = (uav.uav_id, other.uav_id)
+        if pairs is not None and key[::-1] in pairs:
+            times, dist = pairs[key[::-1]]
+        else:
+            times, dist = pair_distances(track, other.track)
+            if pairs is not None:
+                pairs[key] = times, dist
         per_uav[str(other.uav_id)] = _min_or_inf(dist)
         for start_t, end_t, worst in _spells(times, dist, dist < separation):
             collisions.append(_event("uav", other.uav_id, start_t, end_t, worst))
@@ -201,13 +214,14 @@ def flight_report(
     meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The whole report: ``meta`` (how it was flown), ``uavs`` and ``obstacles``."""
+    pairs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     return {
         "version": REPORT_VERSION,
         **(meta or {}),
         "scenario": scenario.name,
         "separation": separation,
         "end_t": flight.end_t,
-        "uavs": [uav_report(u, flight, scenario, separation) for u in flight.uavs],
+        "uavs": [uav_report(u, flight, scenario, separation, pairs) for u in flight.uavs],
         "obstacles": [
             {"id": o.obstacle_id, "radius": o.radius, "track": o.track.tolist()}
             for o in flight.obstacles
