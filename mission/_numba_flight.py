@@ -655,6 +655,54 @@ def binn_step(
 
 
 @njit(**_JIT)
+def binn_next(
+    p,
+    frame,
+    speed,
+    tgt,
+    obs_pos,
+    obs_vel,
+    obs_radii,
+    path_pts,
+    sc,
+    static_times,
+    later_factors,
+    back_fractions,
+    weights,
+    unit,
+    has_world,
+    wd,
+    peaks,
+    centres,
+    radii,
+):
+    """:func:`binn_step`'s next position only (3,): the flight simulation's step, which
+    returns one array instead of seven (each returned array costs a conversion)."""
+    out = binn_step(
+        p,
+        frame,
+        speed,
+        tgt,
+        obs_pos,
+        obs_vel,
+        obs_radii,
+        path_pts,
+        sc,
+        static_times,
+        later_factors,
+        back_fractions,
+        weights,
+        unit,
+        has_world,
+        wd,
+        peaks,
+        centres,
+        radii,
+    )
+    return out[1][out[0]].copy()
+
+
+@njit(**_JIT)
 def _settle(inputs, reference, sc, weights):
     """:func:`mission.binn._settle`."""
     n = inputs.shape[0]
@@ -692,7 +740,7 @@ def self_check(cases: int = 60) -> str:
     world of hills, threat zones and a box, with 0-6 obstacles and other UAVs, with and
     without path points and heading); ``""`` when every output is the same to the bit, else
     what differs. Compiles (or loads from the cache) the kernels on the way."""
-    from mission.binn import BinnParams, Obstacles, StaticWorld, UavState, _step
+    from mission.binn import BinnParams, Obstacles, StaticWorld, UavState, _step, binn_next_position
     from mission.flight import _threats_numpy
     from mission.scenario import Space, Threat
     from mission.terrain import Peak, Terrain
@@ -738,6 +786,11 @@ def self_check(cases: int = 60) -> str:
         for name, a, b in zip(names, got, want, strict=True):
             if not np.array_equal(a, b):
                 return f"the compiled BINN step differs from numpy's in {name} (case {i})"
+        nxt = binn_next_position(
+            state, obstacles, params, target=target, path_points=path, world=world, nb=_Module
+        )
+        if not np.array_equal(nxt, want[1][want[0]]):
+            return f"the compiled BINN step's next position differs from numpy's (case {i})"
         m = int(rng.integers(2, 9))
         times = np.sort(rng.uniform(0.0, 12.0, size=m))
         times[0] = 0.0
@@ -799,6 +852,7 @@ class _Module:
     """This module's kernels as :func:`mission.binn._step` takes them (``nb``)."""
 
     binn_step = binn_step
+    binn_next = binn_next
     threats = threats
     future_threats = future_threats
     project = project

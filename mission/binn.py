@@ -640,6 +640,20 @@ def _kernel_tables(params: BinnParams) -> tuple[np.ndarray, ...]:
     )
 
 
+_TABLES: dict[int, tuple[BinnParams, tuple[np.ndarray, ...]]] = {}
+
+
+def _params_tables(params: BinnParams) -> tuple[np.ndarray, ...]:
+    """:func:`_kernel_tables` by the identity of ``params`` (a step's parameters are the same
+    object step after step; hashing the dataclass costs more than the compiled step's call)."""
+    entry = _TABLES.get(id(params))
+    if entry is None or entry[0] is not params:
+        if len(_TABLES) > 64:
+            _TABLES.clear()
+        entry = _TABLES[id(params)] = (params, _kernel_tables(params))
+    return entry[1]
+
+
 def step_kernels(kernel: str | None = None):
     """The compiled BINN step's module (:mod:`mission._numba_flight`) when ``kernel`` (or
     ``$MISSION_KERNEL``, see :mod:`mission.kernels`) selects numba and it is usable, else
@@ -725,7 +739,22 @@ def binn_next_position(
     ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
     a (3,) float array, all contiguous; ``nb`` the compiled step of :func:`step_kernels` (None:
     numpy). Same result as :func:`binn_step`, bit for bit."""
-    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world, nb)
+    if nb is not None and not params.target_way:
+        tables = world._kernel_tables if world is not None else _NO_WORLD
+        if tables is not None:
+            return nb.binn_next(
+                state.position,
+                grid_frame(state.velocity, target - state.position),
+                float(state.speed),
+                target,
+                obstacles.positions,
+                obstacles.velocities,
+                obstacles.radii,
+                _NO_PATH if path_points is None else path_points,
+                *_params_tables(params),
+                *tables,
+            )
+    chosen, cand, *_ = _step(state, obstacles, params, target, path_points, world)
     return cand[chosen]
 
 
@@ -749,8 +778,8 @@ def _step(
     step = speed * params.period_s
     frame = grid_frame(state.velocity, tgt - p)
     if nb is not None and not params.target_way:
-        world = _NO_WORLD if static is None else static._kernel_tables
-        if world is not None:
+        tables = _NO_WORLD if static is None else static._kernel_tables
+        if tables is not None:
             return nb.binn_step(
                 p,
                 frame,
@@ -760,8 +789,8 @@ def _step(
                 obstacles.velocities,
                 obstacles.radii,
                 _NO_PATH if path_points is None else path_points,
-                *_kernel_tables(params),
-                *world,
+                *_params_tables(params),
+                *tables,
             )
     dirs = _UNIT_DIRECTIONS @ frame
     if static is not None:
