@@ -857,3 +857,4 @@ class _Module:
     future_threats = future_threats
     project = project
     visible = visible
+    route_stretch = route_stretch

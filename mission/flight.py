@@ -612,10 +612,14 @@ def _decide(
             u.finish_episode(t, rejoined=False)
             return None
     s_target = min(u.s + lookahead, u.route.length)
-    _, path_points = u.route.stretch(u.s, s_target)
+    if nb is not None:
+        _, path_points = nb.route_stretch(u.route.arc, u.route.points, u.s, s_target, 0)
+    else:
+        _, path_points = u.route.stretch(u.s, s_target)
     mask = _visible(u, tick, params, nb) if seen is None else seen
     nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
-    return nearby, np.array(u.route.at(s_target)), path_points
+    # The stretch ends at route.at(s_target): s_target lies in [s, length].
+    return nearby, path_points[-1].copy(), path_points
 
 
 def obstacle_tracks(
