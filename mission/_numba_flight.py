@@ -342,6 +342,128 @@ def future_threats(
 
 
 # ---------------------------------------------------------------------------------------------
+# The flight report's distances between two tracks (mission.flight_report.pair_distances)
+
+
+@njit(**_JIT)
+def _interp_into(times, xp, fp, out):
+    """``numpy.interp(times, xp, fp)`` into ``out``, numpy's formula and special cases (no
+    NaN times): the end values outside, the vertex value on a vertex, else
+    ``slope * (x - xp[j]) + fp[j]`` (from the other end when that is NaN)."""
+    n = xp.shape[0]
+    for i in range(times.shape[0]):
+        x = times[i]
+        j = np.searchsorted(xp, x, side="right") - 1
+        if j < 0:
+            out[i] = fp[0]
+        elif j >= n - 1:
+            out[i] = fp[n - 1]
+        elif xp[j] == x:
+            out[i] = fp[j]
+        else:
+            slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+            r = slope * (x - xp[j]) + fp[j]
+            if np.isnan(r):
+                r = slope * (x - xp[j + 1]) + fp[j + 1]
+                if np.isnan(r) and fp[j] == fp[j + 1]:
+                    r = fp[j]
+            out[i] = r
+
+
+@njit(**_JIT)
+def pair_distances(a, b):
+    """:func:`mission.flight_report.pair_distances` of the tracks ``a`` and ``b`` (rows ``[t,
+    x, y, z]``): the merged times of their overlap and the smallest distance per stretch."""
+    na, nb_ = a.shape[0], b.shape[0]
+    t0 = max(a[0, 0], b[0, 0])
+    t1 = min(a[na - 1, 0], b[nb_ - 1, 0])
+    if t1 < t0:
+        return np.zeros(0), np.zeros(0)
+    merged = np.unique(np.concatenate((a[:, 0], b[:, 0])))
+    inner = merged[(merged > t0) & (merged < t1)]
+    times = np.unique(np.concatenate((inner, np.array([t0, t1]))))
+    m = times.shape[0]
+    ra = np.empty((3, m))
+    rb = np.empty((3, m))
+    for c in range(3):
+        _interp_into(times, np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1 + c]), ra[c])
+        _interp_into(times, np.ascontiguousarray(b[:, 0]), np.ascontiguousarray(b[:, 1 + c]), rb[c])
+    rel = ra - rb
+    if m == 1:
+        out = np.empty(1)
+        out[0] = math.sqrt((rel[0, 0] * rel[0, 0] + rel[1, 0] * rel[1, 0]) + rel[2, 0] * rel[2, 0])
+        return times, out
+    out = np.empty(m - 1)
+    for i in range(m - 1):
+        d0x, d0y, d0z = rel[0, i], rel[1, i], rel[2, i]
+        dvx, dvy, dvz = rel[0, i + 1] - d0x, rel[1, i + 1] - d0y, rel[2, i + 1] - d0z
+        vv = max(_ein3(dvx, dvy, dvz, dvx, dvy, dvz), 1e-18)
+        u = min(max(-_ein3(d0x, d0y, d0z, dvx, dvy, dvz) / vv, 0.0), 1.0)
+        cx, cy, cz = d0x + dvx * u, d0y + dvy * u, d0z + dvz * u
+        out[i] = math.sqrt((cx * cx + cy * cy) + cz * cz)
+    return times, out
+
+
+@njit(**_JIT)
+def terrain_clearance(track, sample, base, peaks):
+    """:func:`mission.flight_report.terrain_clearance` over a peaks terrain (``base``,
+    ``peaks`` rows ``x, y, height, 1/sx, 1/sy``): the times and heights above the ground of
+    the samples every ``sample`` units along the track (at least one per row)."""
+    n = track.shape[0]
+    if n < 2:
+        times = np.empty(1)
+        heights = np.empty(1)
+        times[0] = track[0, 0]
+        heights[0] = track[0, 3] - _ground(track[0, 1], track[0, 2], base, peaks)
+        return times, heights
+    counts = np.empty(n - 1, dtype=np.int64)
+    total = 0
+    for i in range(n - 1):
+        dx = track[i + 1, 1] - track[i, 1]
+        dy = track[i + 1, 2] - track[i, 2]
+        dz = track[i + 1, 3] - track[i, 3]
+        seg = math.sqrt((dx * dx + dy * dy) + dz * dz)
+        c = max(math.ceil(seg / sample), 1)
+        counts[i] = c
+        total += c
+    times = np.empty(total + 1)
+    heights = np.empty(total + 1)
+    r = 0
+    for i in range(n - 1):
+        c = counts[i]
+        for k in range(c):
+            frac = k / c
+            times[r] = track[i, 0] + (track[i + 1, 0] - track[i, 0]) * frac
+            x = track[i, 1] + (track[i + 1, 1] - track[i, 1]) * frac
+            y = track[i, 2] + (track[i + 1, 2] - track[i, 2]) * frac
+            z = track[i, 3] + (track[i + 1, 3] - track[i, 3]) * frac
+            heights[r] = z - _ground(x, y, base, peaks)
+            r += 1
+    i = n - 2
+    times[r] = track[i, 0] + (track[i + 1, 0] - track[i, 0]) * 1.0
+    x = track[i, 1] + (track[i + 1, 1] - track[i, 1]) * 1.0
+    y = track[i, 2] + (track[i + 1, 2] - track[i, 2]) * 1.0
+    z = track[i, 3] + (track[i + 1, 3] - track[i, 3]) * 1.0
+    heights[r] = z - _ground(x, y, base, peaks)
+    return times, heights
+
+
+@njit(**_JIT)
+def _ground(x, y, base, peaks):
+    """:meth:`mission.terrain.Terrain.height` of a peaks terrain at one point."""
+    npk = peaks.shape[0]
+    if npk == 0:
+        return base
+    s = 0.0
+    for q in range(npk):
+        dx = (x - peaks[q, 0]) * peaks[q, 3]
+        dy = (y - peaks[q, 1]) * peaks[q, 4]
+        term = peaks[q, 2] * math.exp(-(dx * dx) - dy * dy)
+        s = term if q == 0 else s + term
+    return base + s
+
+
+# ---------------------------------------------------------------------------------------------
 # The BINN step of mission.binn._step
 
 # Rows of the scalar table ``sc`` of :func:`binn_step` (see ``mission.binn._kernel_tables``).
@@ -845,6 +967,37 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
         want = _threats(uav, tick, params, speed)
         if not np.array_equal(_threats(uav, tick, params, speed, nb=_Module), want):
             return f"the compiled threat test of the planned future differs (case {i})"
+    return _check_report(rng, cases)
+
+
+def _check_report(rng: np.random.Generator, cases: int) -> str:
+    """:func:`self_check` of the flight report's track distances and terrain clearances."""
+    from mission.flight_report import TERRAIN_SAMPLE
+    from mission.flight_report import pair_distances as pair_numpy
+    from mission.flight_report import terrain_clearance as clearance_numpy
+    from mission.scenario import load_scenario
+
+    scenario = load_scenario("paper:dynamic-1")
+    base, peaks = scenario.terrain_model().peak_table()
+    for i in range(cases):
+        tracks = []
+        for _ in range(2):
+            n = int(rng.integers(1, 30))
+            times = np.sort(rng.uniform(0.0, 50.0, n)) + rng.uniform(-10.0, 10.0)
+            if i % 4 == 0 and tracks:
+                times = np.sort(np.concatenate([times, tracks[0][: n // 2, 0]]))[:n]
+            steps = rng.normal(size=(n, 3)) * rng.uniform(0.01, 3.0)
+            tracks.append(
+                np.column_stack([times, np.cumsum(steps, axis=0) + np.array([50.0, 50.0, 8.0])])
+            )
+        want, got = pair_numpy(*tracks), pair_distances(*tracks)
+        if not (np.array_equal(want[0], got[0]) and np.array_equal(want[1], got[1])):
+            return f"the compiled track distances differ from numpy's (case {i})"
+        track = tracks[0]
+        times, heights = clearance_numpy(track, scenario)
+        got = terrain_clearance(track, TERRAIN_SAMPLE, base, peaks)
+        if not (np.array_equal(got[0], times) and np.array_equal(got[1], heights)):
+            return f"the compiled terrain clearance differs from numpy's (case {i})"
     return ""
 
 
@@ -858,3 +1011,5 @@ class _Module:
     project = project
     visible = visible
     route_stretch = route_stretch
+    pair_distances = pair_distances
+    terrain_clearance = terrain_clearance

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from mission.binn import step_kernels
 from mission.flight import Flight, UavFlight
 from mission.scenario import Scenario
 
@@ -45,13 +46,16 @@ def _interp(track: np.ndarray, times: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(times, track[:, 0], track[:, c]) for c in (1, 2, 3)], axis=-1)
 
 
-def pair_distances(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pair_distances(a: np.ndarray, b: np.ndarray, nb: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Closest centre distance of two tracks per stretch of their common time.
 
     Returns ``(times, minima)``: ``times`` (S + 1,) the merged row times within the overlap and
     ``minima`` (S,) the exact smallest distance over each stretch between them (both move
-    linearly there). Empty arrays when the tracks do not overlap in time.
+    linearly there). Empty arrays when the tracks do not overlap in time. ``nb``: the compiled
+    kernels of :func:`mission.binn.step_kernels` (the same bits), None for numpy.
     """
+    if nb is not None:
+        return nb.pair_distances(np.ascontiguousarray(a), np.ascontiguousarray(b))
     t0 = max(a[0, 0], b[0, 0])
     t1 = min(a[-1, 0], b[-1, 0])
     if t1 < t0:
@@ -69,8 +73,14 @@ def pair_distances(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return times, np.linalg.norm(closest, axis=1)
 
 
-def terrain_clearance(track: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """``(times, clearance)`` sampled along the track every :data:`TERRAIN_SAMPLE` units."""
+def terrain_clearance(
+    track: np.ndarray, scenario: Scenario, nb: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(times, clearance)`` sampled along the track every :data:`TERRAIN_SAMPLE` units
+    (``nb``: see :func:`pair_distances`; a heightmap terrain takes numpy)."""
+    table = scenario.terrain_model().peak_table() if nb is not None else None
+    if table is not None:
+        return nb.terrain_clearance(np.ascontiguousarray(track), TERRAIN_SAMPLE, *table)
     pts = track[:, 1:4]
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     counts = np.maximum(np.ceil(seg / TERRAIN_SAMPLE).astype(int), 1)
@@ -133,16 +143,17 @@ def uav_report(
     scenario: Scenario,
     separation: float,
     pairs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] | None = None,
+    nb: Any = None,
 ) -> dict[str, Any]:
     """The report entry of one UAV (see the module doc for every field). ``pairs``: the
     :func:`pair_distances` of UAV pairs already computed, by ``(id, other id)``, shared by the
     entries of one flight (the distances of a pair are the same, to the bit, both ways round);
-    this entry adds its own."""
+    this entry adds its own. ``nb``: see :func:`pair_distances`."""
     track = uav.track
     collisions: list[dict[str, Any]] = []
     per_obstacle: dict[str, float] = {}
     for ob in flight.obstacles:
-        times, dist = pair_distances(track, ob.track)
+        times, dist = pair_distances(track, ob.track, nb)
         surface = dist - ob.radius
         per_obstacle[str(ob.obstacle_id)] = _min_or_inf(surface)
         for start_t, end_t, worst in _spells(times, surface, surface < 0):
@@ -155,13 +166,13 @@ def uav_report(
         if pairs is not None and key[::-1] in pairs:
             times, dist = pairs[key[::-1]]
         else:
-            times, dist = pair_distances(track, other.track)
+            times, dist = pair_distances(track, other.track, nb)
             if pairs is not None:
                 pairs[key] = times, dist
         per_uav[str(other.uav_id)] = _min_or_inf(dist)
         for start_t, end_t, worst in _spells(times, dist, dist < separation):
             collisions.append(_event("uav", other.uav_id, start_t, end_t, worst))
-    t_ground, clearance = terrain_clearance(track, scenario)
+    t_ground, clearance = terrain_clearance(track, scenario, nb)
     for start_t, end_t, worst in _spells(t_ground, clearance, clearance < 0):
         collisions.append(_event("terrain", None, start_t, end_t, worst))
     margins = threat_margins(track, scenario)
@@ -215,13 +226,14 @@ def flight_report(
 ) -> dict[str, Any]:
     """The whole report: ``meta`` (how it was flown), ``uavs`` and ``obstacles``."""
     pairs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    nb = step_kernels()
     return {
         "version": REPORT_VERSION,
         **(meta or {}),
         "scenario": scenario.name,
         "separation": separation,
         "end_t": flight.end_t,
-        "uavs": [uav_report(u, flight, scenario, separation, pairs) for u in flight.uavs],
+        "uavs": [uav_report(u, flight, scenario, separation, pairs, nb) for u in flight.uavs],
         "obstacles": [
             {"id": o.obstacle_id, "radius": o.radius, "track": o.track.tolist()}
             for o in flight.obstacles
