@@ -501,7 +501,6 @@ def _margins(pts, wd, peaks, centres, radii, threat_margin, clearance, out):
     """:meth:`mission.binn.StaticWorld.margins` of the (N, 3) ``pts`` (peaks terrain or none)
     into ``out`` (N,)."""
     n = pts.shape[0]
-    npk = peaks.shape[0]
     nt = radii.shape[0]
     has_terrain = wd[W_HAS_TERRAIN] != 0.0
     has_size = wd[W_HAS_SIZE] != 0.0
@@ -510,14 +509,7 @@ def _margins(pts, wd, peaks, centres, radii, threat_margin, clearance, out):
         m = np.inf
         first = True
         if has_terrain:
-            s = 0.0
-            for q in range(npk):
-                dx = (x - peaks[q, 0]) * peaks[q, 3]
-                dy = (y - peaks[q, 1]) * peaks[q, 4]
-                term = peaks[q, 2] * math.exp(-(dx * dx) - dy * dy)
-                s = term if q == 0 else s + term
-            ground = wd[W_BASE] + s if npk else wd[W_BASE]
-            m = z - ground - clearance
+            m = z - _ground(x, y, wd[W_BASE], peaks) - clearance
             first = False
         if nt:
             nearest = np.inf
