@@ -5,8 +5,11 @@ The full protocol flies 1600 plans (2 dynamic scenarios x 4 algorithms x 50 runs
 simulation with BINN avoidance and its flight report). This benchmark plans ``--runs`` runs per
 (scenario, fleet size, algorithm) of the paper's protocol with the protocol's own seeds (so
 the flights are a sample of the protocol's), then times the same flights with two trees of the
-code: this one and ``--baseline`` (a git revision, by default ``1420db7``, the last one before
-the flight speed-up), each in its own process, alternately, ``--repeats`` times.
+code: this one and ``--baseline`` (a git revision, by default ``db45a7e``, main before the
+compiled flight kernels; ``1420db7`` is the last one before the first flight speed-up), each
+in its own process, alternately, ``--repeats`` times. Each process flies the first flight
+once untimed before the timed ones (imports; the compiled kernels' load and self-check, paid
+once per process: timed on its own with ``--load-time``).
 
 Printed per tree, in wall time and in CPU time (of the flying process): the median time per
 flight for one and six UAVs (median over the flights of each flight's fastest repeat), the mean,
@@ -17,7 +20,7 @@ and after; CPU time is the steadier figure under load, and the ratio of two tree
 alternately is the one to trust.
 
 Run from the repository root: ``PYTHONPATH=. python bench/bench_flights.py [--runs 2]
-[--repeats 3] [--baseline 1420db7 | --no-baseline]``.
+[--repeats 3] [--baseline db45a7e | --no-baseline] [--load-time]``.
 """
 
 from __future__ import annotations
@@ -93,7 +96,7 @@ def worker(flights_file: str, out_file: str) -> None:
     scenarios = {}
     times, cpus, outcomes = [], [], []
     cpu0 = time.process_time()
-    for f in flights:
+    for n, f in enumerate(flights):
         key = (f["scenario"], f["uavs"])
         if key not in scenarios:
             scenarios[key] = load_scenario(f["scenario"]).with_uav_count(f["uavs"])
@@ -104,6 +107,9 @@ def worker(flights_file: str, out_file: str) -> None:
                 for i, t, d in zip(f["ids"], f["trajectories"], f["departures"], strict=True)
             ]
         )
+        if n == 0:
+            fly_plan(scenario, plan)  # untimed: the imports and any compiled kernels' load
+            cpu0 = time.process_time()
         t0, c0 = time.perf_counter(), time.process_time()
         summary = fly_plan(scenario, plan)
         times.append(time.perf_counter() - t0)
@@ -182,8 +188,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=2, help="runs per scenario, fleet, algorithm")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--baseline", default="1420db7", help="git revision to compare with")
+    ap.add_argument("--baseline", default="db45a7e", help="git revision to compare with")
     ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument(
+        "--load-time",
+        action="store_true",
+        help="also time a fresh process's first use of the compiled flight kernels",
+    )
     ap.add_argument("--worker", nargs=2, metavar=("FLIGHTS", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -239,6 +250,41 @@ def main() -> None:
             f"  same flights: outcomes and episodes {'identical' if same else 'DIFFER'}, "
             f"largest track difference {worst:.3g} units"
         )
+    if args.load_time:
+        print_load_time(args.repeats)
+
+
+LOAD_SCRIPT = """
+import time
+w0, c0 = time.perf_counter(), time.process_time()
+from mission.binn import step_kernels
+nb = step_kernels()
+print(time.perf_counter() - w0, time.process_time() - c0, nb is not None)
+"""
+
+
+def print_load_time(repeats: int) -> None:
+    """Time ``repeats`` fresh processes' first :func:`mission.binn.step_kernels` (import of
+    numba, load of the cached compiled kernels, their self-check against numpy)."""
+    walls, cpus, used = [], [], set()
+    for _ in range(repeats):
+        out = subprocess.run(
+            [sys.executable, "-c", LOAD_SCRIPT],
+            check=True,
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            cwd=ROOT,
+        ).stdout.split()
+        walls.append(float(out[0]))
+        cpus.append(float(out[1]))
+        used.add(out[2])
+    print(
+        f"  compiled flight kernels' first use in a fresh process (numba import, cached load, "
+        f"self-check; {'used' if used == {'True'} else 'NOT used'}): median "
+        f"{statistics.median(walls):.2f} s wall, {statistics.median(cpus):.2f} s CPU "
+        f"over {repeats} processes"
+    )
 
 
 if __name__ == "__main__":
