@@ -107,6 +107,14 @@ assert flight.uavs[0].reached_goal and flight.uavs[0].episodes
 """
 
 
+REFUSED = """
+try:
+    kernels.numba_flight_kernels("numba")
+except RuntimeError as exc:
+    print(exc)
+"""
+
+
 def test_without_numba_the_flights_use_numpy_and_numba_is_refused():
     script = "\n".join(
         [
@@ -116,10 +124,7 @@ def test_without_numba_the_flights_use_numpy_and_numba_is_refused():
             "from mission.binn import step_kernels",
             "assert step_kernels() is None",
             FLY,
-            "try:",
-            "    kernels.numba_flight_kernels('numba')",
-            "except RuntimeError as exc:",
-            "    print(exc)",
+            REFUSED,
         ]
     )
     out = _run(script)
@@ -140,10 +145,7 @@ def test_a_failed_self_check_falls_back_to_numpy_with_a_warning():
             "    assert kernels.numba_flight_kernels() is None",
             "print([str(w.message) for w in caught])",
             FLY,
-            "try:",
-            "    kernels.numba_flight_kernels('numba')",
-            "except RuntimeError as exc:",
-            "    print(exc)",
+            REFUSED,
         ]
     )
     out = _run(script)
