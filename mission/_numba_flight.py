@@ -294,6 +294,53 @@ def project(arc, pts, s_from, s_to, point):
 
 
 @njit(**_JIT)
+def follow(arc, pts, s, off_path, position, t0, t1, speed):
+    """:meth:`mission.flight._Uav.follow` from arc length ``s`` at ``position`` over the tick
+    [t0, t1]: the new track rows (n, 4) ``[t, x, y, z]``, the end position (3,), the velocity
+    flown (3,) and the end's arc length."""
+    n_arc = arc.shape[0]
+    length = arc[n_arc - 1]
+    s_new = s + speed * (t1 - t0)
+    if off_path:
+        end_s = _pymin(s_new, length)
+        arcs = np.empty(2)
+        fpts = np.empty((2, 3))
+        arcs[0] = s
+        arcs[1] = end_s
+        fpts[0] = position
+        route_at(arc, pts, end_s, fpts[1])
+    else:
+        s0 = _pymin(_pymax(s, 0.0), length)
+        s1 = _pymin(_pymax(s_new, s0), length)
+        i0 = np.searchsorted(arc, s0, side="right")
+        i1 = max(np.searchsorted(arc, s1, side="left"), i0)
+        n = i1 - i0 + 2
+        arcs = np.empty(n)
+        fpts = np.empty((n, 3))
+        arcs[0] = s0
+        arcs[n - 1] = s1
+        for r in range(i1 - i0):
+            arcs[1 + r] = arc[i0 + r]
+            fpts[1 + r] = pts[i0 + r]
+        route_at(arc, pts, s0, fpts[0])
+        route_at(arc, pts, s1, fpts[n - 1])
+    n = arcs.shape[0]
+    rows = np.empty((n - 1, 4))
+    t_end = t0
+    for r in range(1, n):
+        t = t0 + (arcs[r] - s) / speed
+        rows[r - 1, 0] = t
+        rows[r - 1, 1:] = fpts[r]
+        t_end = t
+    span = max(t_end - t0, 1e-12)
+    end = fpts[n - 1].copy()
+    velocity = np.empty(3)
+    for c in range(3):
+        velocity[c] = (end[c] - position[c]) / span
+    return rows, end, velocity, arcs[n - 1]
+
+
+@njit(**_JIT)
 def visible(positions, radii, own, position, sensor_range):
     """:func:`mission.flight._visible`: the rows (K,) whose surface is within
     ``sensor_range`` of ``position``, but row ``own`` (-1: none)."""
@@ -959,6 +1006,23 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
         want = _threats(uav, tick, params, speed)
         if not np.array_equal(_threats(uav, tick, params, speed, nb=_Module), want):
             return f"the compiled threat test of the planned future differs (case {i})"
+        twin = _Uav(GlobalPath(i, points + 50.0), uav.period)
+        for name in ("s", "off_path", "position", "velocity"):
+            setattr(twin, name, getattr(uav, name))
+        t0 = float(rng.uniform(0.0, 100.0))
+        t1 = t0 + uav.period * float(rng.choice([1.0, 0.5, 3.0]))
+        uav.follow(t0, t1, speed)
+        twin.follow(t0, t1, speed, _Module)
+        same = (uav.track, uav.s, uav.mode, uav.off_path) == (
+            twin.track,
+            twin.s,
+            twin.mode,
+            twin.off_path,
+        )
+        for name in ("position", "velocity"):
+            same = same and np.array_equal(getattr(uav, name), getattr(twin, name))
+        if not same:
+            return f"the compiled path following differs from numpy's (case {i})"
     return _check_report(rng, cases)
 
 
@@ -1003,5 +1067,6 @@ class _Module:
     project = project
     visible = visible
     route_stretch = route_stretch
+    follow = follow
     pair_distances = pair_distances
     terrain_clearance = terrain_clearance

@@ -295,8 +295,27 @@ class _Uav:
         pts[0] = self.position
         return times, pts
 
-    def follow(self, t0: float, t1: float, speed: float) -> None:
-        """Fly the global path from time ``t0`` to ``t1`` (or until the goal)."""
+    def follow(self, t0: float, t1: float, speed: float, nb: Any = None) -> None:
+        """Fly the global path from time ``t0`` to ``t1`` (or until the goal); ``nb``: the
+        compiled kernels (the same bits) or None."""
+        if nb is not None:
+            rows, self.position, self.velocity, s_end = nb.follow(
+                self.route.arc,
+                self.route.points,
+                self.s,
+                self.off_path,
+                self.position,
+                float(t0),
+                float(t1),
+                float(speed),
+            )
+            self.off_path = False
+            self.track.extend(rows.tolist())
+            self.s = s_end
+            if s_end >= self.route.length - 1e-9:
+                self.mode = _Mode.DONE
+                self.reached = True
+            return
         s = self.s
         s_new = s + speed * (t1 - t0)
         if self.off_path:
@@ -393,7 +412,7 @@ def simulate(
         Avoidance.POTENTIAL: _potential_planner,
         Avoidance.NONE: None,
     }[config.avoidance]
-    nb = step_kernels(kernel) if planner is not None else None
+    nb = step_kernels(kernel)
     local = planner(params, nb) if planner is not None else None
     uavs = [_Uav(p, period) for p in paths]
     limit = config.time_limit_s
@@ -432,13 +451,13 @@ def simulate(
                     continue
                 u.mode = _Mode.FOLLOW
                 u.track.append([u.departure, *u.position.tolist()])
-                u.follow(u.departure, t_next, speed)
+                u.follow(u.departure, t_next, speed, nb)
                 continue
             if not u.airborne():
                 continue
             decision = _decide(u, t, tick, local, config, lookahead, step, nb)
             if decision is None:
-                u.follow(t, t_next, speed)
+                u.follow(t, t_next, speed, nb)
             else:
                 started = time.perf_counter()
                 nxt = local(
