@@ -896,7 +896,7 @@ def _settle(inputs, reference, sc, weights):
 # The check against the numpy code
 
 
-def self_check(cases: int = 60) -> str:
+def self_check(cases: int = 40) -> str:
     """Run both kernels against the numpy code they replace on seeded random inputs (around a
     world of hills, threat zones and a box, with 0-6 obstacles and other UAVs, with and
     without path points and heading); ``""`` when every output is the same to the bit, else

@@ -251,10 +251,14 @@ def _children_cpu_s() -> float:
 
 def _warm_worker() -> None:
     """Worker initializer: ignore Ctrl-C (see :func:`ignore_sigint`) and import the planner
-    before the first task, so that no run's clock includes the imports."""
+    and load the compiled flight kernels (:func:`mission.binn.step_kernels`, when numba is
+    there) before the first task, so that no run's clock includes the imports."""
     ignore_sigint()
     import mission.optim
     import mission.planning  # noqa: F401
+    from mission.binn import step_kernels
+
+    step_kernels()
 
 
 class LocalBackend:
