@@ -388,6 +388,44 @@ def future_threats(
     return True, threats(times, fpts, positions, velocities, reach, seen)
 
 
+@njit(**_JIT)
+def first_threat(
+    arc,
+    pts,
+    s,
+    off_path,
+    period,
+    speed,
+    horizon,
+    position,
+    positions,
+    velocities,
+    radii,
+    reach,
+    own,
+    sensor_range,
+    seen,
+    have_seen,
+):
+    """The first threatening row of :func:`mission.flight._threats` (``argmax`` of its
+    mask), -1 when none, -2 when the planned future has fewer than two rows (the caller's
+    case). ``seen`` the visible rows when ``have_seen``, else computed here (:func:`visible`
+    with ``radii``, ``own`` and ``sensor_range``)."""
+    if not have_seen:
+        seen = visible(positions, radii, own, position, sensor_range)
+    if not seen.any():
+        return -1
+    enough, threat = future_threats(
+        arc, pts, s, off_path, period, speed, horizon, position, positions, velocities, reach, seen
+    )
+    if not enough:
+        return -2
+    for j in range(threat.shape[0]):
+        if threat[j]:
+            return j
+    return -1
+
+
 # ---------------------------------------------------------------------------------------------
 # The flight report's distances between two tracks (mission.flight_report.pair_distances)
 
@@ -969,7 +1007,7 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
     """:func:`self_check` of the route queries, the visibility and the whole threat test of
     :mod:`mission.flight` (the UAV back from an episode or not, near its path's ends)."""
     from mission.binn import BinnParams
-    from mission.flight import GlobalPath, _threats, _Tick, _Uav, _visible
+    from mission.flight import GlobalPath, _first_threat, _threats, _Tick, _Uav, _visible
 
     params = BinnParams()
     for i in range(cases):
@@ -1006,6 +1044,11 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
         want = _threats(uav, tick, params, speed)
         if not np.array_equal(_threats(uav, tick, params, speed, nb=_Module), want):
             return f"the compiled threat test of the planned future differs (case {i})"
+        seen = _visible(uav, tick, params) if i % 2 else None
+        if _first_threat(uav, tick, params, speed, seen, _Module) != _first_threat(
+            uav, tick, params, speed, seen, None
+        ):
+            return f"the compiled first threat differs from numpy's (case {i})"
         twin = _Uav(GlobalPath(i, points + 50.0), uav.period)
         for name in ("s", "off_path", "position", "velocity"):
             setattr(twin, name, getattr(uav, name))
@@ -1064,6 +1107,7 @@ class _Module:
     binn_next = binn_next
     threats = threats
     future_threats = future_threats
+    first_threat = first_threat
     project = project
     visible = visible
     route_stretch = route_stretch

@@ -570,6 +570,44 @@ def _threats(
     return _threats_numpy(times, pts, tick.positions, tick.velocities, reach, seen)
 
 
+def _first_threat(
+    u: _Uav,
+    tick: _Tick,
+    params: BinnParams,
+    speed: float,
+    seen: np.ndarray | None,
+    nb: Any,
+) -> int:
+    """The first row of the tick that threatens the UAV (:func:`_threats`), -1 for none;
+    in one call of the compiled kernels ``nb`` when given."""
+    if nb is not None:
+        first = nb.first_threat(
+            u.route.arc,
+            u.route.points,
+            u.s,
+            u.off_path,
+            float(u.period),
+            float(speed),
+            float(params.threat_horizon_s),
+            u.position,
+            tick.positions,
+            tick.velocities,
+            tick.radii,
+            tick.reach,
+            tick.rows.get(u.id, -1),
+            float(params.sensor_range),
+            _NONE_SEEN if seen is None else seen,
+            seen is not None,
+        )
+        if first != -2:
+            return first
+    threat = _threats(u, tick, params, speed, seen)
+    return int(threat.argmax()) if threat.any() else -1
+
+
+_NONE_SEEN = np.zeros(0, dtype=bool)
+
+
 def _threats_numpy(
     times: np.ndarray,
     pts: np.ndarray,
@@ -612,19 +650,19 @@ def _decide(
     params = config.binn
     seen = None  # the rows the UAV sees, once computed
     if u.mode is _Mode.FOLLOW:
-        threat = _threats(u, tick, params, config.speed, nb=nb)
-        if not threat.any():
+        first = _first_threat(u, tick, params, config.speed, None, nb)
+        if first < 0:
             return None
         u.mode = _Mode.LOCAL
         u.off_path = True
         u.episode_start = t
         u.episode_steps = 0
-        u.episode_reason = tick.label(int(threat.argmax()))
+        u.episode_reason = tick.label(first)
     else:
         s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step, nb)
         u.s = max(u.s, s_proj)
         seen = _visible(u, tick, params, nb)
-        if off <= step and not _threats(u, tick, params, config.speed, seen, nb).any():
+        if off <= step and _first_threat(u, tick, params, config.speed, seen, nb) < 0:
             u.finish_episode(t, rejoined=True)
             return None
         if t - u.episode_start >= config.max_episode_s:
