@@ -1007,7 +1007,7 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
     """:func:`self_check` of the route queries, the visibility and the whole threat test of
     :mod:`mission.flight` (the UAV back from an episode or not, near its path's ends)."""
     from mission.binn import BinnParams
-    from mission.flight import GlobalPath, _first_threat, _threats, _Tick, _Uav, _visible
+    from mission.flight import GlobalPath, _first_threat, _Tick, _Uav, _visible
 
     params = BinnParams()
     for i in range(cases):
@@ -1041,9 +1041,6 @@ def _check_routes(rng: np.random.Generator, cases: int) -> str:
         if not np.array_equal(_visible(uav, tick, params, _Module), _visible(uav, tick, params)):
             return f"the compiled visibility differs from numpy's (case {i})"
         speed = float(rng.uniform(0.5, 3.0))
-        want = _threats(uav, tick, params, speed)
-        if not np.array_equal(_threats(uav, tick, params, speed, nb=_Module), want):
-            return f"the compiled threat test of the planned future differs (case {i})"
         seen = _visible(uav, tick, params) if i % 2 else None
         if _first_threat(uav, tick, params, speed, seen, _Module) != _first_threat(
             uav, tick, params, speed, seen, None
@@ -1106,7 +1103,6 @@ class _Module:
     binn_step = binn_step
     binn_next = binn_next
     threats = threats
-    future_threats = future_threats
     first_threat = first_threat
     project = project
     visible = visible

@@ -530,32 +530,14 @@ def _threats(
     params: BinnParams,
     speed: float,
     seen: np.ndarray | None = None,
-    nb: Any = None,
 ) -> np.ndarray:
     """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
     tick but its own (False there); the same arithmetic, row by row. ``seen``: the UAV's
-    :func:`_visible` rows when known; ``nb`` the compiled kernels (None: numpy)."""
-    seen = _visible(u, tick, params, nb) if seen is None else seen
+    :func:`_visible` rows when known. (:func:`_first_threat` has the compiled twin.)"""
+    seen = _visible(u, tick, params) if seen is None else seen
     if not seen.any():
         return seen
     horizon = params.threat_horizon_s
-    if nb is not None:
-        enough, threat = nb.future_threats(
-            u.route.arc,
-            u.route.points,
-            u.s,
-            u.off_path,
-            float(u.period),
-            float(speed),
-            float(horizon),
-            u.position,
-            tick.positions,
-            tick.velocities,
-            tick.reach,
-            seen,
-        )
-        if enough:
-            return threat
     times, pts = u.future(speed, horizon)
     if len(times) > 1 and times[-1] > horizon + 1e-9:  # times grow: only the last can be late
         keep = times <= horizon + 1e-9
@@ -565,8 +547,6 @@ def _threats(
         moving = _Seen(tick.positions, tick.velocities, tick.radii)
         d, _ = closest_approach(pts, np.zeros((1, 3)), 0.0, horizon, moving)
         return seen & (d[0] < reach)
-    if nb is not None:
-        return nb.threats(times, pts, tick.positions, tick.velocities, reach, seen)
     return _threats_numpy(times, pts, tick.positions, tick.velocities, reach, seen)
 
 
