@@ -29,7 +29,7 @@ from bisect import bisect_left, bisect_right
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -430,20 +430,25 @@ def simulate(
     names = [f"obstacle {i + 1}" for i in range(len(obstacles))]
     moving = _obstacle_ticks(obstacles, space, period)
     active = (_Mode.WAITING, _Mode.FOLLOW, _Mode.LOCAL)
+    # The tick's radii and reaches by the number of airborne UAVs (read only, shared).
+    tick_radii: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     k = 0
     t = 0.0
     while t < limit and any(u.mode in active for u in uavs):
         t_next = (k + 1) * period
         obs_pos, obs_vel = next(moving)
-        air = [u for u in uavs if u.airborne()]
-        tick_radii = np.concatenate([radii, np.full(len(air), uav_radius)])
+        air = [u for u in uavs if u.mode is _Mode.FOLLOW or u.mode is _Mode.LOCAL]
+        if len(air) not in tick_radii:
+            r = np.concatenate([radii, np.full(len(air), uav_radius)])
+            tick_radii[len(air)] = r, r + params.safety_margin
+        these_radii, reach = tick_radii[len(air)]
         tick = _Tick(
             np.concatenate([obs_pos, *(u.position[None] for u in air)]),
             np.concatenate([obs_vel, *(u.velocity[None] for u in air)]),
-            tick_radii,
+            these_radii,
             {u.id: len(names) + i for i, u in enumerate(air)},
             names,
-            tick_radii + params.safety_margin,
+            reach,
         )
         for u in uavs:
             if u.mode is _Mode.WAITING:
@@ -488,8 +493,7 @@ def simulate(
     return Flight(tuple(flights), tuple(obstacle_tracks(obstacles, space, end_t, period)), end_t)
 
 
-@dataclass(frozen=True)
-class _State:
+class _State(NamedTuple):
     """:class:`UavState` without the validation: the simulation's own, already valid, state."""
 
     position: np.ndarray
