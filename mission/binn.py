@@ -683,7 +683,7 @@ def binn_step(
     min_clearance: float = 0.0,
     threats: Sequence[Threat] = (),
     space: Space | None = None,
-    kernel: str | None = None,
+    kernel: str | None = "numpy",
 ) -> BinnStep:
     """One BINN update: choose the next step of the UAV among the 17 candidates.
 
@@ -693,8 +693,11 @@ def binn_step(
     ``min_clearance``, ``threats`` and ``space``; cells that break it count as obstacles, for the
     step (its end point) and for the reference neuron (its continuation, checked every period).
     Obstacles are all treated as seen (filter by range with :func:`visible` first).
-    ``kernel``: ``"auto"``, ``"numba"`` or ``"numpy"`` (default ``$MISSION_KERNEL``, see
-    :mod:`mission.kernels`); both give the same bits.
+    ``kernel``: ``"numpy"`` (the default), ``"auto"``, ``"numba"`` or None for
+    ``$MISSION_KERNEL`` (see :mod:`mission.kernels`); both give the same bits. numpy by
+    default because the companion calls this in its control loop, where the first use of the
+    compiled kernels (loading numba and them, about 1 s, or compiling them) would delay a
+    step; the offline flights ask for them once per flight (:func:`step_kernels`).
     """
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if path_points is not None:
