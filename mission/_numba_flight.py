@@ -1,5 +1,6 @@
-"""numba-compiled BINN step and threat test of the flight simulation (optional; see
-:mod:`mission.kernels`).
+"""numba-compiled kernels of the flight simulation and its report (optional; see
+:mod:`mission.kernels`): the BINN step, the visibility and threat test, the route's stretch,
+projection and path following, the report's track distances and terrain clearances.
 
 Each kernel computes exactly what the numpy code it replaces computes, to the bit, not only to
 rounding: the flights of the benchmark (``docs/experiments.md``) must not change with the
@@ -8,8 +9,9 @@ measured on numpy 1.26 with OpenBLAS on x86-64 (AVX2 + FMA):
 
 * a sum along a last axis of length 3 or 7 (``a.sum(-1)`` of a 2-D or 3-D array) adds from the
   first element on, ``(x0 + x1) + x2``;
-* ``numpy.einsum("nkc,nkc->nk")`` with c = 3 adds the products as ``(p0 + p2) + p1`` (its SIMD
-  loop sums a 4-lane vector with a zero in the last lane);
+* ``numpy.einsum("nkc,nkc->nk")`` and ``einsum("ij,ij->i")`` with 3 terms add the products
+  as ``(p0 + p2) + p1`` (its SIMD loop sums a 4-lane vector with a zero in the last lane);
+* ``numpy.interp`` is its C loop's formula with its special cases;
 * a matrix product with an inner dimension of 3 and more than one column (OpenBLAS ``dgemm``)
   is the fused chain ``fma(a2, b2, fma(a1, b1, a0 * b0))``;
 * a matrix-vector product (OpenBLAS ``dgemv``, e.g. the 17 x 17 lateral weights) and a dot
@@ -48,7 +50,10 @@ def _blas_symbol(*names: str) -> str:
     Raises:
         RuntimeError: none resolves (numpy without an ILP64 OpenBLAS).
     """
-    from numpy.core import _multiarray_umath
+    try:  # numpy 2
+        from numpy._core import _multiarray_umath
+    except ImportError:  # numpy 1
+        from numpy.core import _multiarray_umath
 
     lib = ctypes.CDLL(_multiarray_umath.__file__)
     for name in names:
