@@ -19,7 +19,10 @@ The per-tick work is a few numpy calls on small arrays, so their fixed cost is t
 one table per tick of what the UAVs see (:class:`_Tick`), arc-length queries in plain floats
 (:class:`_Route`), the threat test written out. Each element is computed with the same operations
 as the plain formulation (``mission.binn.threat_mask``, ``Polyline``), so the flights are the
-same to the bit (``tests/mission/test_flight_pins.py``, ``docs/experiments.md``).
+same to the bit (``tests/mission/test_flight_pins.py``, ``docs/experiments.md``). With numba
+(the ``fast`` extra) the BINN step, the visibility and threat test, the route queries and the
+path following run as compiled twins (:mod:`mission._numba_flight`) that give the same bits
+as this numpy code; they are used only after passing a check against it.
 """
 
 from __future__ import annotations
@@ -393,9 +396,9 @@ def simulate(
 
     ``obstacles`` move by :func:`mission.obstacles.obstacle_states` in ``space``; ``world`` (the
     terrain with its clearance, threat zones and the space) constrains local steps.
-    ``kernel``: the BINN step and the threat test compiled with numba or in numpy (``"auto"``,
-    ``"numba"``, ``"numpy"``; default ``$MISSION_KERNEL``, :mod:`mission.kernels`): the same
-    flights to the bit.
+    ``kernel``: the BINN step, the threat test, the route queries and the path following
+    compiled with numba or in numpy (``"auto"``, ``"numba"``, ``"numpy"``; default
+    ``$MISSION_KERNEL``, :mod:`mission.kernels`): the same flights to the bit.
     """
     if not paths:
         raise ValueError("simulate needs at least one global path")
