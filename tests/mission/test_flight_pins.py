@@ -7,8 +7,9 @@ flew with the per-tick implementation before the speed-up of ``docs/experiments.
 whether it reached its goal, the last obstacle's track and the collision spells of the flight
 report; and the full output of ``binn_step`` (the companion's avoidance step) on seeded random
 inputs, with the default parameters and with ``target_way`` (the companion's). The current code
-must give the same to 1e-9 (it gives the same bits on this machine) and the same discrete
-outcomes.
+must give the same to 1e-9 (it gives the same bits on this machine, with the numpy code and
+with the compiled flight kernels alike: ``test_flight_kernels.py`` flies them both ways and
+compares to the bit) and the same discrete outcomes.
 
 Regenerate only for an intended change of behaviour, with the implementation to pin on the path:
 ``PYTHONPATH=<tree> python tests/mission/test_flight_pins.py --write`` (plans the runs with
