@@ -31,30 +31,57 @@ Only :mod:`mission.kernels` imports this module (it imports numba).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
+import os
 
 import llvmlite.binding as llvm
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
 from numba.core import cgutils
+from numba.core.caching import CompileResultCacheImpl, FunctionCache
 from numba.extending import intrinsic
 
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+try:  # numpy 2
+    from numpy._core import _multiarray_umath
+except ImportError:  # numpy 1
+    from numpy.core import _multiarray_umath
 
 
-def _blas_symbol(*names: str) -> str:
+class _DlInfo(ctypes.Structure):
+    _fields_ = [  # noqa: RUF012 (ctypes' own declaration)
+        ("dli_fname", ctypes.c_char_p),
+        ("dli_fbase", ctypes.c_void_p),
+        ("dli_sname", ctypes.c_char_p),
+        ("dli_saddr", ctypes.c_void_p),
+    ]
+
+
+def _library_of(address: int) -> str:
+    """The shared library that holds ``address`` (``dladdr``; ``"?"`` where unknown)."""
+    try:
+        dladdr = ctypes.CDLL(None).dladdr
+    except (AttributeError, OSError):
+        return "?"
+    dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(_DlInfo)]
+    info = _DlInfo()
+    if not dladdr(address, ctypes.byref(info)) or not info.dli_fname:
+        return "?"
+    return os.path.realpath(os.fsdecode(info.dli_fname))
+
+
+def _blas_symbol(*names: str) -> tuple[str, str]:
     """Register the first of ``names`` that numpy's extension module resolves (it searches
-    the BLAS numpy links) with LLVM under its own name, and return the name.
+    the BLAS numpy links) with LLVM under its own name; the name and the library it is in.
+
+    The compiled code refers to the function by that name only (a relocation resolved when the
+    code is loaded, from the cache too), never by its address, which changes from process to
+    process.
 
     Raises:
         RuntimeError: none resolves (numpy without an ILP64 OpenBLAS).
     """
-    try:  # numpy 2
-        from numpy._core import _multiarray_umath
-    except ImportError:  # numpy 1
-        from numpy.core import _multiarray_umath
-
     lib = ctypes.CDLL(_multiarray_umath.__file__)
     for name in names:
         try:
@@ -62,12 +89,62 @@ def _blas_symbol(*names: str) -> str:
         except AttributeError:
             continue
         llvm.add_symbol(name, address)
-        return name
+        return name, _library_of(address)
     raise RuntimeError(f"numpy's BLAS has none of {', '.join(names)}")
 
 
-_DGEMV = _blas_symbol("cblas_dgemv64_", "scipy_cblas_dgemv64_")
-_DDOT = _blas_symbol("cblas_ddot64_", "scipy_cblas_ddot64_")
+(_DGEMV, _DGEMV_LIB) = _blas_symbol("cblas_dgemv64_", "scipy_cblas_dgemv64_")
+(_DDOT, _DDOT_LIB) = _blas_symbol("cblas_ddot64_", "scipy_cblas_ddot64_")
+
+
+def blas_binding() -> tuple[str, ...]:
+    """What the compiled code is bound to besides numba's own: numpy's version and extension
+    module, the BLAS functions' names (the compiled calls' targets) and their libraries."""
+    return (
+        np.__version__,
+        os.path.realpath(_multiarray_umath.__file__),
+        _DGEMV,
+        _DGEMV_LIB,
+        _DDOT,
+        _DDOT_LIB,
+    )
+
+
+#: A short hash of :func:`blas_binding`, part of every cache entry's file name and index key.
+BLAS_FINGERPRINT = hashlib.sha256(repr(blas_binding()).encode()).hexdigest()[:16]
+
+
+class _BlasCacheImpl(CompileResultCacheImpl):
+    """numba's cache files of a function, named after the BLAS binding too."""
+
+    def get_filename_base(self, fullname: str, abiflags: str) -> str:
+        return super().get_filename_base(f"{fullname}.blas{BLAS_FINGERPRINT}", abiflags)
+
+
+class _BlasCache(FunctionCache):
+    """numba's on-disk cache of a function (``cache=True``), keyed by the BLAS binding too.
+
+    numba's own key (the source file's hash, numba's version, the signature, the CPU, the
+    bytecode) does not change with numpy: without this, code compiled under one numpy calls
+    that numpy's BLAS symbol names under another (for numpy 1.26's ``cblas_dgemv64_`` under
+    numpy 2's ``scipy_cblas_dgemv64_``: unresolved, a call to address 0, a segmentation
+    fault). Each binding has its own files (no shared index to race on) and its fingerprint in
+    the index key (a file copied from another binding is a miss, not a load).
+    """
+
+    _impl_class = _BlasCacheImpl
+
+    def _index_key(self, sig, codegen):
+        return (*super()._index_key(sig, codegen), BLAS_FINGERPRINT)
+
+
+def _jit(fn):
+    """``njit(cache=True)`` with :class:`_BlasCache` in place of numba's cache: what
+    ``Dispatcher.enable_caching`` does, with the subclass."""
+    dispatcher = njit(error_model="numpy", nogil=True)(fn)
+    dispatcher._cache = _BlasCache(dispatcher.py_func)
+    return dispatcher
+
 _COL_MAJOR = 102
 _TRANS = 112
 
@@ -147,7 +224,7 @@ def _ddot_call(typingctx, n, x, y):
     return sig, codegen
 
 
-@njit(**_JIT)
+@_jit
 def gemv(a, x):
     """``a @ x`` (numpy's bits) for a C-contiguous (m, n) ``a`` and a contiguous (n,) ``x``."""
     m, n = a.shape
@@ -156,13 +233,13 @@ def gemv(a, x):
     return y
 
 
-@njit(**_JIT)
+@_jit
 def ddot(x, y):
     """``x @ y`` (numpy's bits) of two contiguous vectors of the same length."""
     return _ddot_call(x.shape[0], x, y)
 
 
-@njit(**_JIT)
+@_jit
 def _ein3(a0, a1, a2, b0, b1, b2):
     """One element of ``einsum("nkc,nkc->nk")`` with c = 3 (module doc)."""
     return (a0 * b0 + a2 * b2) + a1 * b1
@@ -172,7 +249,7 @@ def _ein3(a0, a1, a2, b0, b1, b2):
 # The threat test of mission.flight._threats
 
 
-@njit(**_JIT)
+@_jit
 def threats(times, pts, positions, velocities, reach, seen):
     """``seen & (closest approach < reach)`` of :func:`mission.flight._threats` for a planned
     future of at least two rows: ``times`` (M,) s from now, ``pts`` (M, 3), the tick's
@@ -214,19 +291,19 @@ def threats(times, pts, positions, velocities, reach, seen):
 # A global path's arc-length queries (mission.flight._Route) and the threat test before it
 
 
-@njit(**_JIT)
+@_jit
 def _pymax(a, b):
     """Python's ``max(a, b)`` (``a`` unless ``b > a``: the same zero's sign)."""
     return b if b > a else a
 
 
-@njit(**_JIT)
+@_jit
 def _pymin(a, b):
     """Python's ``min(a, b)``."""
     return b if b < a else a
 
 
-@njit(**_JIT)
+@_jit
 def route_at(arc, pts, s, out):
     """:meth:`mission.flight._Route.at` into ``out`` (3,): the position at arc length ``s``."""
     n = arc.shape[0]
@@ -246,7 +323,7 @@ def route_at(arc, pts, s, out):
         out[c] = (pts[j + 1, c] - a) / ds * off + a
 
 
-@njit(**_JIT)
+@_jit
 def route_stretch(arc, pts, s0, s1, lead):
     """:meth:`mission.flight._Route.stretch`: arc lengths (n,) and points (n, 3) of [s0, s1]
     after ``lead`` rows (their points left for the caller)."""
@@ -269,7 +346,7 @@ def route_stretch(arc, pts, s0, s1, lead):
     return arcs, out
 
 
-@njit(**_JIT)
+@_jit
 def project(arc, pts, s_from, s_to, point):
     """:meth:`mission.flight._Route.project` (``closest_on_stretch`` of the stretch): the arc
     length of the closest point of [s_from, s_to] to ``point`` and its distance."""
@@ -298,7 +375,7 @@ def project(arc, pts, s_from, s_to, point):
     return best_arc, best
 
 
-@njit(**_JIT)
+@_jit
 def follow(arc, pts, s, off_path, position, t0, t1, speed):
     """:meth:`mission.flight._Uav.follow` from arc length ``s`` at ``position`` over the tick
     [t0, t1]: the new track rows (n, 4) ``[t, x, y, z]``, the end position (3,), the velocity
@@ -345,7 +422,7 @@ def follow(arc, pts, s, off_path, position, t0, t1, speed):
     return rows, end, velocity, arcs[n - 1]
 
 
-@njit(**_JIT)
+@_jit
 def visible(positions, radii, own, position, sensor_range):
     """:func:`mission.flight._visible`: the rows (K,) whose surface is within
     ``sensor_range`` of ``position``, but row ``own`` (-1: none)."""
@@ -361,7 +438,7 @@ def visible(positions, radii, own, position, sensor_range):
     return seen
 
 
-@njit(**_JIT)
+@_jit
 def future_threats(
     arc, pts, s, off_path, period, speed, horizon, position, positions, velocities, reach, seen
 ):
@@ -393,7 +470,7 @@ def future_threats(
     return True, threats(times, fpts, positions, velocities, reach, seen)
 
 
-@njit(**_JIT)
+@_jit
 def first_threat(
     arc,
     pts,
@@ -435,7 +512,7 @@ def first_threat(
 # The flight report's distances between two tracks (mission.flight_report.pair_distances)
 
 
-@njit(**_JIT)
+@_jit
 def _interp_into(times, xp, fp, out):
     """``numpy.interp(times, xp, fp)`` into ``out``, numpy's formula and special cases (no
     NaN times): the end values outside, the vertex value on a vertex, else
@@ -460,7 +537,7 @@ def _interp_into(times, xp, fp, out):
             out[i] = r
 
 
-@njit(**_JIT)
+@_jit
 def pair_distances(a, b):
     """:func:`mission.flight_report.pair_distances` of the tracks ``a`` and ``b`` (rows ``[t,
     x, y, z]``): the merged times of their overlap and the smallest distance per stretch."""
@@ -494,7 +571,7 @@ def pair_distances(a, b):
     return times, out
 
 
-@njit(**_JIT)
+@_jit
 def terrain_clearance(track, sample, base, peaks):
     """:func:`mission.flight_report.terrain_clearance` over a peaks terrain (``base``,
     ``peaks`` rows ``x, y, height, 1/sx, 1/sy``): the times and heights above the ground of
@@ -538,7 +615,7 @@ def terrain_clearance(track, sample, base, peaks):
     return times, heights
 
 
-@njit(**_JIT)
+@_jit
 def _ground(x, y, base, peaks):
     """:meth:`mission.terrain.Terrain.height` of a peaks terrain at one point."""
     npk = peaks.shape[0]
@@ -580,13 +657,13 @@ N_PARAMS = 14
 N_WORLD = 7
 
 
-@njit(**_JIT)
+@_jit
 def _time_factor(start, period, end, floor):
     share = min(max((end - start) / (end - period), 0.0), 1.0)
     return floor + (1.0 - floor) * share
 
 
-@njit(**_JIT)
+@_jit
 def _margins(pts, wd, peaks, centres, radii, threat_margin, clearance, out):
     """:meth:`mission.binn.StaticWorld.margins` of the (N, 3) ``pts`` (peaks terrain or none)
     into ``out`` (N,)."""
@@ -618,7 +695,7 @@ def _margins(pts, wd, peaks, centres, radii, threat_margin, clearance, out):
         out[i] = m
 
 
-@njit(**_JIT)
+@_jit
 def binn_step(
     p,
     frame,
@@ -858,7 +935,7 @@ def binn_step(
     return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
 
 
-@njit(**_JIT)
+@_jit
 def binn_next(
     p,
     frame,
@@ -906,7 +983,7 @@ def binn_next(
     return out[1][out[0]].copy()
 
 
-@njit(**_JIT)
+@_jit
 def _settle(inputs, reference, sc, weights):
     """:func:`mission.binn._settle`."""
     n = inputs.shape[0]

@@ -3,13 +3,16 @@
 The BINN step, the threat test, the route queries and the flight report's distances have a
 numba-compiled twin that must give the same bits as the numpy code (the benchmark's flights
 may not change with the kernel): the self-check on seeded random inputs, the pinned protocol
-flights flown both ways and compared to the bit, ``binn_step`` with either kernel, and the
-fallback to numpy when numba is missing or the self-check fails.
+flights flown both ways and compared to the bit, ``binn_step`` with either kernel, the
+fallback to numpy when numba is missing or the self-check fails, and the on-disk cache keyed by
+numpy's BLAS binding (code compiled against another numpy's BLAS symbols is never loaded).
 """
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -88,11 +91,11 @@ def test_binn_step_is_the_same_with_either_kernel():
                     assert np.array_equal(getattr(a, name), getattr(b, name)), (i, name)
 
 
-def _run(script: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+def _run(script: str, *args: str, **env_vars: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **env_vars)
     env.pop(kernels.KERNEL_ENV, None)
     return subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=180
+        [sys.executable, "-c", script, *args], env=env, capture_output=True, text=True, timeout=180
     )
 
 
@@ -152,3 +155,77 @@ def test_a_failed_self_check_falls_back_to_numpy_with_a_warning():
     assert out.returncode == 0, out.stderr
     assert "compiled flight kernels are not used" in out.stdout
     assert out.stdout.count("the compiled BINN step differs (case 3)") == 2
+
+
+def test_every_flight_kernel_caches_under_the_blas_binding():
+    from numba.core.registry import CPUDispatcher
+
+    from mission import _numba_flight as nf
+
+    dispatchers = [v for v in vars(nf).values() if isinstance(v, CPUDispatcher)]
+    assert len(dispatchers) >= 20
+    assert all(isinstance(d._cache, nf._BlasCache) for d in dispatchers)
+    binding = nf.blas_binding()
+    assert binding[0] == np.__version__
+    assert binding[2] in ("cblas_dgemv64_", "scipy_cblas_dgemv64_")
+    assert len(nf.BLAS_FINGERPRINT) == 16
+
+
+# A fresh interpreter that calls the BLAS kernels with the cache in $NUMBA_CACHE_DIR and prints
+# its fingerprint and cache hits and misses. With the argument "other" it stands for another
+# numpy build: another version (so another fingerprint) and other BLAS symbol names in the code
+# it compiles (aliases of the real functions, which no other process registers: loaded there,
+# that code would call address 0, as numpy 1.26's code did under numpy 2).
+CACHE_PROBE = """
+import json, sys
+import numba  # checks numpy's version before it is faked
+import numpy as np
+other = sys.argv[1] == "other"
+if other:
+    np.__version__ += "rc1"  # numba parses it
+import llvmlite.binding as llvm
+from mission import _numba_flight as nf
+if other:
+    for name in ("_DGEMV", "_DDOT"):
+        real = getattr(nf, name)
+        llvm.add_symbol("other_" + real, llvm.address_of_symbol(real))
+        setattr(nf, name, "other_" + real)
+rng = np.random.default_rng(7)
+a, x = rng.normal(size=(17, 17)), rng.normal(size=17)
+assert np.array_equal(nf.gemv(a, x), a @ x) and nf.ddot(x, a[0]) == x @ a[0]
+stats = [d.stats for d in (nf.gemv, nf.ddot)]
+print(json.dumps({
+    "fingerprint": nf.BLAS_FINGERPRINT,
+    "symbol": nf._DGEMV,
+    "hits": sum(sum(s.cache_hits.values()) for s in stats),
+    "misses": sum(sum(s.cache_misses.values()) for s in stats),
+}))
+"""
+
+
+def _probe(cache: Path, binding: str) -> dict:
+    out = _run(CACHE_PROBE, binding, NUMBA_CACHE_DIR=str(cache))
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def test_a_cache_written_under_another_blas_binding_is_not_loaded(tmp_path):
+    """The cache of another numpy build is a miss (then compiled and cached anew), even when its
+    files are found under this binding's names; this binding's own cache is a hit; both
+    coexist in one cache directory."""
+    other = _probe(tmp_path, "other")
+    assert (other["hits"], other["misses"]) == (0, 2)
+    files = sorted(tmp_path.rglob("*.nb[ic]"))
+    assert len(files) == 4 and all(other["fingerprint"] in p.name for p in files)
+    assert any(other["symbol"].encode() in p.read_bytes() for p in files)
+    from mission import _numba_flight as nf
+
+    mine = nf.BLAS_FINGERPRINT
+    assert other["fingerprint"] != mine
+    for p in files:  # as if the file names did not tell the bindings apart
+        shutil.copy(p, p.with_name(p.name.replace(other["fingerprint"], mine)))
+    first = _probe(tmp_path, "this")
+    assert (first["fingerprint"], first["hits"], first["misses"]) == (mine, 0, 2)
+    assert _probe(tmp_path, "this")["hits"] == 2
+    back = _probe(tmp_path, "other")
+    assert (back["fingerprint"], back["hits"], back["misses"]) == (other["fingerprint"], 2, 0)
