@@ -50,7 +50,7 @@ except ImportError:  # numpy 1
 
 
 class _DlInfo(ctypes.Structure):
-    _fields_ = [  # noqa: RUF012 (ctypes' own declaration)
+    _fields_ = [
         ("dli_fname", ctypes.c_char_p),
         ("dli_fbase", ctypes.c_void_p),
         ("dli_sname", ctypes.c_char_p),
@@ -144,6 +144,7 @@ def _jit(fn):
     dispatcher = njit(error_model="numpy", nogil=True)(fn)
     dispatcher._cache = _BlasCache(dispatcher.py_func)
     return dispatcher
+
 
 _COL_MAJOR = 102
 _TRANS = 112
