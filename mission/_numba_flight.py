@@ -17,7 +17,10 @@ measured on numpy 1.26 with OpenBLAS on x86-64 (AVX2 + FMA):
 * a matrix-vector product (OpenBLAS ``dgemv``, e.g. the 17 x 17 lateral weights) and a dot
   product of two vectors (``ddot``) have kernel-specific orders: they call the very BLAS
   functions numpy calls (the ones numpy's own extension resolves, registered with LLVM by
-  name so that the compiled code can be cached), with numpy's arguments;
+  name so that the compiled code can be cached: it holds the name, not the address), with
+  numpy's arguments; the cache is keyed by that binding (:data:`BLAS_FINGERPRINT`: numpy's
+  version, extension, the functions' names and libraries), so that code compiled under
+  another numpy, which names them differently, is never loaded (it would call address 0);
 * ``exp`` and ``sqrt`` are the C library's (numpy's float64 ``exp`` is the C library's without
   AVX-512; ``sqrt`` is correctly rounded everywhere); no fast-math.
 
@@ -31,17 +34,17 @@ Only :mod:`mission.kernels` imports this module (it imports numba).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
 
 import llvmlite.binding as llvm
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.core import cgutils
-from numba.core.caching import CompileResultCacheImpl, FunctionCache
 from numba.extending import intrinsic
+
+from mission._numba_cache import fingerprint, keyed_njit
 
 try:  # numpy 2
     from numpy._core import _multiarray_umath
@@ -110,40 +113,10 @@ def blas_binding() -> tuple[str, ...]:
     )
 
 
-#: A short hash of :func:`blas_binding`, part of every cache entry's file name and index key.
-BLAS_FINGERPRINT = hashlib.sha256(repr(blas_binding()).encode()).hexdigest()[:16]
-
-
-class _BlasCacheImpl(CompileResultCacheImpl):
-    """numba's cache files of a function, named after the BLAS binding too."""
-
-    def get_filename_base(self, fullname: str, abiflags: str) -> str:
-        return super().get_filename_base(f"{fullname}.blas{BLAS_FINGERPRINT}", abiflags)
-
-
-class _BlasCache(FunctionCache):
-    """numba's on-disk cache of a function (``cache=True``), keyed by the BLAS binding too.
-
-    numba's own key (the source file's hash, numba's version, the signature, the CPU, the
-    bytecode) does not change with numpy: without this, code compiled under one numpy calls
-    that numpy's BLAS symbol names under another (for numpy 1.26's ``cblas_dgemv64_`` under
-    numpy 2's ``scipy_cblas_dgemv64_``: unresolved, a call to address 0, a segmentation
-    fault). Each binding has its own files (no shared index to race on) and its fingerprint in
-    the index key (a file copied from another binding is a miss, not a load).
-    """
-
-    _impl_class = _BlasCacheImpl
-
-    def _index_key(self, sig, codegen):
-        return (*super()._index_key(sig, codegen), BLAS_FINGERPRINT)
-
-
-def _jit(fn):
-    """``njit(cache=True)`` with :class:`_BlasCache` in place of numba's cache: what
-    ``Dispatcher.enable_caching`` does, with the subclass."""
-    dispatcher = njit(error_model="numpy", nogil=True)(fn)
-    dispatcher._cache = _BlasCache(dispatcher.py_func)
-    return dispatcher
+#: A short hash of :func:`blas_binding`, in every cache entry's file name and index key
+#: (:mod:`mission._numba_cache`): code compiled against another numpy's BLAS is never loaded.
+BLAS_FINGERPRINT = "blas" + fingerprint(*blas_binding())
+_jit = keyed_njit(BLAS_FINGERPRINT, error_model="numpy", nogil=True)
 
 
 _COL_MAJOR = 102

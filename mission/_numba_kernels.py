@@ -5,7 +5,8 @@ it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mission.optim.hho`
 operations in the same order where numpy works elementwise, so that the results agree to
 rounding (sums over legs may be added in another order; ``atan2`` may differ in the last bit).
 Compiled with ``error_model="numpy"`` (a division by zero gives ``inf``/``nan`` as in numpy,
-no exception) and without fast-math (no reassociation, so the rounding is IEEE's).
+no exception) and without fast-math (no reassociation, so the rounding is IEEE's); cached on
+disk per numpy version (:data:`NUMPY_KEY`).
 
 Only :mod:`mission.kernels` imports this module (it imports numba).
 """
@@ -15,9 +16,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+from mission._numba_cache import keyed_njit
+
+#: The cache key beside numba's own (:mod:`mission._numba_cache`): these kernels call no
+#: library outside numba (no symbol that another numpy names differently), but numba lowers a
+#: few numpy functions by numpy's version, so each numpy version has its own cache entries.
+NUMPY_KEY = "numpy" + "".join(c if c.isalnum() or c == "." else "_" for c in np.__version__)
+_jit = keyed_njit(NUMPY_KEY, error_model="numpy", nogil=True)
 
 # Rows of the scalar table ``sc`` of :func:`path_costs` (see ``PathCost._kernel_scalars``).
 (
@@ -64,7 +70,7 @@ N_SCALARS = 22
 N_OUT = 12
 
 
-@njit(**_JIT)
+@_jit
 def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, room_right, size, out):
     """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
     ``(3, P, K + 2)`` vertex coordinates (units); ``centres`` ``(2, K)`` slot centres,
@@ -91,7 +97,7 @@ def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, roo
             out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
 
 
-@njit(**_JIT)
+@_jit
 def _block_sum(a, lo, n):
     """numpy's pairwise summation of ``a[lo:lo + n]`` for ``n <= 128``: plain below 8 terms,
     else 8 running sums combined as a tree, then the rest one by one."""
@@ -126,7 +132,7 @@ def _block_sum(a, lo, n):
     return res
 
 
-@njit(**_JIT)
+@_jit
 def _pairwise_sum(a, lo, n):
     """``a[lo:lo + n].sum()`` added in numpy's order, so that the result is numpy's to the bit:
     blocks of at most 128 terms (:func:`_block_sum`), longer runs split in two halves (the first
@@ -176,7 +182,7 @@ def _pairwise_sum(a, lo, n):
         top += 1
 
 
-@njit(**_JIT)
+@_jit
 def _inverse_fourth(foot, ell, h2, d0, d1, series_ratio2):
     """One value of :func:`mission.cost.inverse_fourth_integral` (closed form or series)."""
     if h2 < series_ratio2 * min(d0, d1) + 1e-300:
@@ -220,7 +226,7 @@ def floor_tops(nodes: np.ndarray) -> np.ndarray:
     )
 
 
-@njit(**_JIT)
+@_jit
 def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
     """Whether leg j is certainly above the floor everywhere: its lower end clears (by more
     than rounding) the highest node of every block its samples' cells can fall in (its
@@ -239,7 +245,7 @@ def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
     return zmin - top > 1e-9 * (1.0 + abs(zmin) + abs(top))
 
 
-@njit(**_JIT)
+@_jit
 def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_verts, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
@@ -485,7 +491,7 @@ def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_ve
 _E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
 
 
-@njit(**_JIT)
+@_jit
 def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
     """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
     exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
@@ -537,7 +543,7 @@ def hho_moves(x, r, energies, prey, lower, upper, span, moved, divers):
     return count
 
 
-@njit(**_JIT)
+@_jit
 def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
     """Z = Y + S * LF (Eq. 19-22) for the hawks ``rows`` of ``y``, clipped, into ``z``
     ``(len(rows), D)``; ``uniform`` ``(k, D)`` is S and ``normal`` ``(2, k, D)`` Levy's u, v;
@@ -555,7 +561,7 @@ def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
             z[i, j] = min(q, upper[j])
 
 
-@njit(**_JIT)
+@_jit
 def hho_failed(divers, count, f_moved, fx, failed):
     """The divers (first ``count`` of ``divers``) whose Y did not beat their cost, into
     ``failed``; returns their count."""
@@ -568,7 +574,7 @@ def hho_failed(divers, count, f_moved, fx, failed):
     return k
 
 
-@njit(**_JIT)
+@_jit
 def hho_settle(x, fx, moved, f_moved, hawks, count, z, f_z, check_y, divers, n_divers, greedy):
     """Acceptance of one HHO iteration, in place on ``moved``/``f_moved``: each of the first
     ``count`` ``hawks`` (with ``check_y``: only those whose Y failed) takes its Z row if

@@ -18,7 +18,9 @@ variable. numba is imported only when a kernel is first asked for, so ``import m
 as quick as before. Compiled code is cached on disk (``cache=True``: numba's ``__pycache__``
 next to the module, else its user-wide cache directory, or ``$NUMBA_CACHE_DIR``), so only the
 first process ever pays the compilation (a few seconds); later ones load it (a fraction of a
-second, see ``bench/bench_plan.py``).
+second, see ``bench/bench_plan.py``). The cache is keyed by numpy too (by its version; the
+flight kernels by its BLAS binding: :mod:`mission._numba_cache`), so interpreters with
+different numpy builds on one checkout each compile and keep their own entries.
 """
 
 from __future__ import annotations

@@ -157,18 +157,24 @@ def test_a_failed_self_check_falls_back_to_numpy_with_a_warning():
     assert out.stdout.count("the compiled BINN step differs (case 3)") == 2
 
 
-def test_every_flight_kernel_caches_under_the_blas_binding():
+def test_every_compiled_kernel_caches_under_numpy_s_binding():
+    """Every kernel of both modules has the cache keyed by numpy (the flight kernels by the
+    BLAS functions they call, the planning kernels by numpy's version)."""
     from numba.core.registry import CPUDispatcher
 
     from mission import _numba_flight as nf
+    from mission import _numba_kernels as nk
+    from mission._numba_cache import cache_key
 
-    dispatchers = [v for v in vars(nf).values() if isinstance(v, CPUDispatcher)]
-    assert len(dispatchers) >= 20
-    assert all(isinstance(d._cache, nf._BlasCache) for d in dispatchers)
     binding = nf.blas_binding()
     assert binding[0] == np.__version__
     assert binding[2] in ("cblas_dgemv64_", "scipy_cblas_dgemv64_")
-    assert len(nf.BLAS_FINGERPRINT) == 16
+    assert binding[3] != "?" and Path(binding[3]).is_file()
+    for module, key in ((nf, nf.BLAS_FINGERPRINT), (nk, nk.NUMPY_KEY)):
+        dispatchers = [v for v in vars(module).values() if isinstance(v, CPUDispatcher)]
+        assert len(dispatchers) >= 8
+        assert {cache_key(d) for d in dispatchers} == {key}
+    assert nk.NUMPY_KEY.startswith("numpy" + np.__version__.split("+")[0])
 
 
 # A fresh interpreter that calls the BLAS kernels with the cache in $NUMBA_CACHE_DIR and prints
@@ -216,7 +222,7 @@ def test_a_cache_written_under_another_blas_binding_is_not_loaded(tmp_path):
     other = _probe(tmp_path, "other")
     assert (other["hits"], other["misses"]) == (0, 2)
     files = sorted(tmp_path.rglob("*.nb[ic]"))
-    assert len(files) == 4 and all(other["fingerprint"] in p.name for p in files)
+    assert len(files) == 4 and all(f".{other['fingerprint']}-" in p.name for p in files)
     assert any(other["symbol"].encode() in p.read_bytes() for p in files)
     from mission import _numba_flight as nf
 
