@@ -65,7 +65,7 @@ def _library_of(address: int) -> str:
     """The shared library that holds ``address`` (``dladdr``; ``"?"`` where unknown)."""
     try:
         dladdr = ctypes.CDLL(None).dladdr
-    except (AttributeError, OSError):
+    except (AttributeError, OSError, TypeError):  # no dladdr (Windows)
         return "?"
     dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(_DlInfo)]
     info = _DlInfo()
