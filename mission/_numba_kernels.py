@@ -6,7 +6,8 @@ the numpy code it replaces (:mod:`mission.cost`, :mod:`mission.paths`, :mod:`mis
 operations in the same order where numpy works elementwise, so that the results agree to
 rounding (sums over legs may be added in another order; ``atan2`` may differ in the last bit).
 Compiled with ``error_model="numpy"`` (a division by zero gives ``inf``/``nan`` as in numpy,
-no exception) and without fast-math (no reassociation, so the rounding is IEEE's).
+no exception) and without fast-math (no reassociation, so the rounding is IEEE's); cached on
+disk per numpy version (:data:`NUMPY_KEY`).
 
 Only :mod:`mission.kernels` imports this module (it imports numba).
 """
@@ -16,9 +17,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+from mission._numba_cache import keyed_njit
+
+#: The cache key beside numba's own (:mod:`mission._numba_cache`): these kernels call no
+#: library outside numba (no symbol that another numpy names differently), but numba lowers a
+#: few numpy functions by numpy's version, so each numpy version has its own cache entries.
+NUMPY_KEY = "numpy" + "".join(c if c.isalnum() or c == "." else "_" for c in np.__version__)
+_jit = keyed_njit(NUMPY_KEY, error_model="numpy", nogil=True)
 
 # Rows of the scalar table ``sc`` of :func:`path_costs` (see ``PathCost._kernel_scalars``).
 (
@@ -65,7 +71,7 @@ N_SCALARS = 22
 N_OUT = 12
 
 
-@njit(**_JIT)
+@_jit
 def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, room_right, size, out):
     """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
     ``(3, P, K + 2)`` vertex coordinates (units); ``centres`` ``(2, K)`` slot centres,
@@ -92,7 +98,7 @@ def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, roo
             out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
 
 
-@njit(**_JIT)
+@_jit
 def _block_sum(a, lo, n):
     """numpy's pairwise summation of ``a[lo:lo + n]`` for ``n <= 128``: plain below 8 terms,
     else 8 running sums combined as a tree, then the rest one by one."""
@@ -127,7 +133,7 @@ def _block_sum(a, lo, n):
     return res
 
 
-@njit(**_JIT)
+@_jit
 def _pairwise_sum(a, lo, n):
     """``a[lo:lo + n].sum()`` added in numpy's order, so that the result is numpy's to the bit:
     blocks of at most 128 terms (:func:`_block_sum`), longer runs split in two halves (the first
@@ -177,7 +183,7 @@ def _pairwise_sum(a, lo, n):
         top += 1
 
 
-@njit(**_JIT)
+@_jit
 def _inverse_fourth(foot, ell, h2, d0, d1, series_ratio2):
     """One value of :func:`mission.cost.inverse_fourth_integral` (closed form or series)."""
     if h2 < series_ratio2 * min(d0, d1) + 1e-300:
@@ -221,7 +227,7 @@ def floor_tops(nodes: np.ndarray) -> np.ndarray:
     )
 
 
-@njit(**_JIT)
+@_jit
 def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
     """Whether leg j is certainly above the floor everywhere: its lower end clears (by more
     than rounding) the highest node of every block its samples' cells can fall in (its
@@ -240,7 +246,7 @@ def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
     return zmin - top > 1e-9 * (1.0 + abs(zmin) + abs(top))
 
 
-@njit(**_JIT)
+@_jit
 def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_verts, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
@@ -486,7 +492,7 @@ def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_ve
 _E0, _Q, _R1, _R2, _R3, _R4, _ESCAPE, _R5, _PICK = range(9)
 
 
-@njit(**_JIT)
+@_jit
 def hho_moves(x, r, scale, energies, prey, lower, upper, span, moved, divers):
     """The moves of one HHO iteration (``HHO._step`` up to the clipping): Eq. 13 for the
     exploring hawks (``|E| >= 1``), Eq. 15, 18 and the dives' Y (Eq. 19, 22) for the others,
@@ -540,7 +546,7 @@ def hho_moves(x, r, scale, energies, prey, lower, upper, span, moved, divers):
     return count
 
 
-@njit(**_JIT)
+@_jit
 def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
     """Z = Y + S * LF (Eq. 19-22) for the hawks ``rows`` of ``y``, clipped, into ``z``
     ``(len(rows), D)``; ``uniform`` ``(k, D)`` is S and ``normal`` ``(2, k, D)`` Levy's u, v;
@@ -558,7 +564,7 @@ def hho_dives(y, rows, uniform, normal, scale, beta, lower, upper, z):
             z[i, j] = min(q, upper[j])
 
 
-@njit(**_JIT)
+@_jit
 def hho_failed(divers, count, f_moved, fx, failed):
     """The divers (first ``count`` of ``divers``) whose Y did not beat their cost, into
     ``failed``; returns their count."""
@@ -571,7 +577,7 @@ def hho_failed(divers, count, f_moved, fx, failed):
     return k
 
 
-@njit(**_JIT)
+@_jit
 def hho_settle(x, fx, moved, f_moved, hawks, count, z, f_z, check_y, divers, n_divers, greedy):
     """Acceptance of one HHO iteration, in place on ``moved``/``f_moved``: each of the first
     ``count`` ``hawks`` (with ``check_y``: only those whose Y failed) takes its Z row if
@@ -671,13 +677,13 @@ def warm_up() -> None:
 _SSA_ALPHA, _SSA_K, _SSA_SCOUT_KEY = range(3)
 
 
-@njit(**_JIT)
+@_jit
 def _cost_less(a, b):
     """numpy's sort order of floats: ``a`` before ``b`` (NaN last)."""
     return a < b or (b != b and a == a)
 
 
-@njit(**_JIT)
+@_jit
 def ssa_rank(positions, costs, key, n_scout, n_prod, x, f, scout):
     """The start of one SSA iteration (``SSA._step``): ``x``/``f`` the sparrows in rank order
     (a stable sort of ``costs``, as ``argsort(kind="stable")``); ``scout`` ``(n,)`` marks the
@@ -733,7 +739,7 @@ def ssa_rank(positions, costs, key, n_scout, n_prod, x, f, scout):
     return producers, near
 
 
-@njit(**_JIT)
+@_jit
 def ssa_produce(x, scout, n_prod, u, q, exploit, horizon, lower, upper, moved):
     """The producers' moves of Eq. 3 (the first ``n_prod`` ranks that are not scouts, in rank
     order), clipped, into the first rows of ``moved``: ``X exp(-i / (alpha T))`` with
@@ -757,7 +763,7 @@ def ssa_produce(x, scout, n_prod, u, q, exploit, horizon, lower, upper, moved):
         row += 1
 
 
-@njit(**_JIT)
+@_jit
 def ssa_follow(
     x, f, scout, n_prod, producers, moved_p, f_moved_p, u, q, signs, normal, best_x, best_cost,
     lower, upper, moved, to_move
@@ -858,7 +864,7 @@ def ssa_follow(
     return count
 
 
-@njit(**_JIT)
+@_jit
 def greedy_accept(x, f, rows, count, moved, f_moved):
     """Rows ``rows[:count]`` of ``x``/``f`` take the rows of ``moved`` that cost less."""
     dim = x.shape[1]
@@ -870,7 +876,7 @@ def greedy_accept(x, f, rows, count, moved, f_moved):
             f[i] = f_moved[r]
 
 
-@njit(**_JIT)
+@_jit
 def pso_move(x, v, best_positions, best_x, r, w, c1, c2, vmax, lower, upper):
     """One PSO move (``PSO._step`` up to the evaluation), in place on ``x`` and ``v``: the
     inertia-weight velocity update, clamped to ``vmax``; the step, clipped to the bounds; the
@@ -891,7 +897,7 @@ def pso_move(x, v, best_positions, best_x, r, w, c1, c2, vmax, lower, upper):
             x[i, j] = min(xi, upper[j])
 
 
-@njit(**_JIT)
+@_jit
 def pso_accept(x, costs, best_positions, best_costs):
     """Each particle's best position and cost take its new ones where they cost less."""
     n, dim = x.shape

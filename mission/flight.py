@@ -19,7 +19,10 @@ The per-tick work is a few numpy calls on small arrays, so their fixed cost is t
 one table per tick of what the UAVs see (:class:`_Tick`), arc-length queries in plain floats
 (:class:`_Route`), the threat test written out. Each element is computed with the same operations
 as the plain formulation (``mission.binn.threat_mask``, ``Polyline``), so the flights are the
-same to the bit (``tests/mission/test_flight_pins.py``, ``docs/experiments.md``).
+same to the bit (``tests/mission/test_flight_pins.py``, ``docs/experiments.md``). With numba
+(the ``fast`` extra) the BINN step, the visibility and threat test, the route queries and the
+path following run as compiled twins (:mod:`mission._numba_flight`) that give the same bits
+as this numpy code; they are used only after passing a check against it.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from bisect import bisect_left, bisect_right
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -38,6 +41,7 @@ from mission.binn import (
     StaticWorld,
     binn_next_position,
     closest_approach,
+    step_kernels,
 )
 from mission.obstacles import obstacle_states
 from mission.polyline import Polyline, closest_on_stretch
@@ -156,16 +160,16 @@ LocalPlanner = Callable[..., np.ndarray]
 """``planner(state, obstacles, *, target, path_points, world) -> next_position``."""
 
 
-def _binn_planner(params: BinnParams) -> LocalPlanner:
+def _binn_planner(params: BinnParams, nb: Any = None) -> LocalPlanner:
     def plan(state, obstacles, *, target, path_points, world):
         return binn_next_position(
-            state, obstacles, params, target=target, path_points=path_points, world=world
+            state, obstacles, params, target=target, path_points=path_points, world=world, nb=nb
         )
 
     return plan
 
 
-def _potential_planner(params: BinnParams) -> LocalPlanner:
+def _potential_planner(params: BinnParams, nb: Any = None) -> LocalPlanner:
     pf = PotentialParams(
         period_s=params.period_s,
         safety_margin=params.safety_margin,
@@ -246,8 +250,13 @@ class _Route:
         pts[n - 1] = self.at(s1)
         return arcs, pts
 
-    def project(self, point: np.ndarray, s_from: float, s_to: float) -> tuple[float, float]:
-        """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``."""
+    def project(
+        self, point: np.ndarray, s_from: float, s_to: float, nb: Any = None
+    ) -> tuple[float, float]:
+        """:meth:`Polyline.project`: the closest point of [s_from, s_to], ``(arc, distance)``
+        (by the compiled kernels ``nb`` when given)."""
+        if nb is not None:
+            return nb.project(self.arc, self.points, float(s_from), float(s_to), point)
         return closest_on_stretch(*self.stretch(s_from, s_to), point)
 
 
@@ -289,8 +298,27 @@ class _Uav:
         pts[0] = self.position
         return times, pts
 
-    def follow(self, t0: float, t1: float, speed: float) -> None:
-        """Fly the global path from time ``t0`` to ``t1`` (or until the goal)."""
+    def follow(self, t0: float, t1: float, speed: float, nb: Any = None) -> None:
+        """Fly the global path from time ``t0`` to ``t1`` (or until the goal); ``nb``: the
+        compiled kernels (the same bits) or None."""
+        if nb is not None:
+            rows, self.position, self.velocity, s_end = nb.follow(
+                self.route.arc,
+                self.route.points,
+                self.s,
+                self.off_path,
+                self.position,
+                float(t0),
+                float(t1),
+                float(speed),
+            )
+            self.off_path = False
+            self.track.extend(rows.tolist())
+            self.s = s_end
+            if s_end >= self.route.length - 1e-9:
+                self.mode = _Mode.DONE
+                self.reached = True
+            return
         s = self.s
         s_new = s + speed * (t1 - t0)
         if self.off_path:
@@ -361,11 +389,16 @@ def simulate(
     space: Space,
     world: StaticWorld | None,
     config: FlightConfig,
+    *,
+    kernel: str | None = None,
 ) -> Flight:
     """Fly every UAV along its global path with the configured avoidance; see the module doc.
 
     ``obstacles`` move by :func:`mission.obstacles.obstacle_states` in ``space``; ``world`` (the
     terrain with its clearance, threat zones and the space) constrains local steps.
+    ``kernel``: the BINN step, the threat test, the route queries and the path following
+    compiled with numba or in numpy (``"auto"``, ``"numba"``, ``"numpy"``; default
+    ``$MISSION_KERNEL``, :mod:`mission.kernels`): the same flights to the bit.
     """
     if not paths:
         raise ValueError("simulate needs at least one global path")
@@ -382,7 +415,8 @@ def simulate(
         Avoidance.POTENTIAL: _potential_planner,
         Avoidance.NONE: None,
     }[config.avoidance]
-    local = planner(params) if planner is not None else None
+    nb = step_kernels(kernel)
+    local = planner(params, nb) if planner is not None else None
     uavs = [_Uav(p, period) for p in paths]
     limit = config.time_limit_s
     if limit is None:
@@ -399,20 +433,25 @@ def simulate(
     names = [f"obstacle {i + 1}" for i in range(len(obstacles))]
     moving = _obstacle_ticks(obstacles, space, period)
     active = (_Mode.WAITING, _Mode.FOLLOW, _Mode.LOCAL)
+    # The tick's radii and reaches by the number of airborne UAVs (read only, shared).
+    tick_radii: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     k = 0
     t = 0.0
     while t < limit and any(u.mode in active for u in uavs):
         t_next = (k + 1) * period
         obs_pos, obs_vel = next(moving)
-        air = [u for u in uavs if u.airborne()]
-        tick_radii = np.concatenate([radii, np.full(len(air), uav_radius)])
+        air = [u for u in uavs if u.mode is _Mode.FOLLOW or u.mode is _Mode.LOCAL]
+        if len(air) not in tick_radii:
+            r = np.concatenate([radii, np.full(len(air), uav_radius)])
+            tick_radii[len(air)] = r, r + params.safety_margin
+        these_radii, reach = tick_radii[len(air)]
         tick = _Tick(
             np.concatenate([obs_pos, *(u.position[None] for u in air)]),
             np.concatenate([obs_vel, *(u.velocity[None] for u in air)]),
-            tick_radii,
+            these_radii,
             {u.id: len(names) + i for i, u in enumerate(air)},
             names,
-            tick_radii + params.safety_margin,
+            reach,
         )
         for u in uavs:
             if u.mode is _Mode.WAITING:
@@ -420,13 +459,13 @@ def simulate(
                     continue
                 u.mode = _Mode.FOLLOW
                 u.track.append([u.departure, *u.position.tolist()])
-                u.follow(u.departure, t_next, speed)
+                u.follow(u.departure, t_next, speed, nb)
                 continue
             if not u.airborne():
                 continue
-            decision = _decide(u, t, tick, local, config, lookahead, step)
+            decision = _decide(u, t, tick, local, config, lookahead, step, nb)
             if decision is None:
-                u.follow(t, t_next, speed)
+                u.follow(t, t_next, speed, nb)
             else:
                 started = time.perf_counter()
                 nxt = local(
@@ -457,8 +496,7 @@ def simulate(
     return Flight(tuple(flights), tuple(obstacle_tracks(obstacles, space, end_t, period)), end_t)
 
 
-@dataclass(frozen=True)
-class _State:
+class _State(NamedTuple):
     """:class:`UavState` without the validation: the simulation's own, already valid, state."""
 
     position: np.ndarray
@@ -478,9 +516,12 @@ class _Seen:
         return len(self.radii)
 
 
-def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
+def _visible(u: _Uav, tick: _Tick, params: BinnParams, nb: Any = None) -> np.ndarray:
     """:func:`mission.binn.visible` for every row of the tick but the UAV's own (the distance
     computed as ``numpy.linalg.norm`` does)."""
+    if nb is not None:
+        own = tick.rows.get(u.id, -1)
+        return nb.visible(tick.positions, tick.radii, own, u.position, float(params.sensor_range))
     off = tick.positions - u.position
     d = np.sqrt(np.add.reduce(off * off, axis=1))
     seen = d - tick.radii <= params.sensor_range
@@ -491,11 +532,15 @@ def _visible(u: _Uav, tick: _Tick, params: BinnParams) -> np.ndarray:
 
 
 def _threats(
-    u: _Uav, tick: _Tick, params: BinnParams, speed: float, seen: np.ndarray | None = None
+    u: _Uav,
+    tick: _Tick,
+    params: BinnParams,
+    speed: float,
+    seen: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`mission.binn.threat_mask` along the UAV's planned future, for every row of the
     tick but its own (False there); the same arithmetic, row by row. ``seen``: the UAV's
-    :func:`_visible` rows when known."""
+    :func:`_visible` rows when known. (:func:`_first_threat` has the compiled twin.)"""
     seen = _visible(u, tick, params) if seen is None else seen
     if not seen.any():
         return seen
@@ -509,10 +554,61 @@ def _threats(
         moving = _Seen(tick.positions, tick.velocities, tick.radii)
         d, _ = closest_approach(pts, np.zeros((1, 3)), 0.0, horizon, moving)
         return seen & (d[0] < reach)
+    return _threats_numpy(times, pts, tick.positions, tick.velocities, reach, seen)
+
+
+def _first_threat(
+    u: _Uav,
+    tick: _Tick,
+    params: BinnParams,
+    speed: float,
+    seen: np.ndarray | None,
+    nb: Any,
+) -> int:
+    """The first row of the tick that threatens the UAV (:func:`_threats`), -1 for none;
+    in one call of the compiled kernels ``nb`` when given."""
+    if nb is not None:
+        first = nb.first_threat(
+            u.route.arc,
+            u.route.points,
+            u.s,
+            u.off_path,
+            float(u.period),
+            float(speed),
+            float(params.threat_horizon_s),
+            u.position,
+            tick.positions,
+            tick.velocities,
+            tick.radii,
+            tick.reach,
+            tick.rows.get(u.id, -1),
+            float(params.sensor_range),
+            _NONE_SEEN if seen is None else seen,
+            seen is not None,
+        )
+        if first != -2:
+            return first
+    threat = _threats(u, tick, params, speed, seen)
+    return int(threat.argmax()) if threat.any() else -1
+
+
+_NONE_SEEN = np.zeros(0, dtype=bool)
+
+
+def _threats_numpy(
+    times: np.ndarray,
+    pts: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    reach: np.ndarray,
+    seen: np.ndarray,
+) -> np.ndarray:
+    """The threat test of :func:`_threats` for a future of at least two rows ``times`` (M,)
+    and ``pts`` (M, 3) against the rows ``pos``, ``vel`` (K, 3) and ``reach`` (K,) of a tick,
+    and-ed with ``seen`` (K,) (what :func:`mission._numba_flight.threats` computes)."""
     t0 = times[:-1]
     dt = np.maximum(times[1:] - t0, 1e-12)
     seg_v = (pts[1:] - pts[:-1]) / dt[:, None]
-    pos, vel = tick.positions, tick.velocities
     rel0 = pts[:-1, None, :] - (pos + vel * t0[:, None, None])
     rel_v = seg_v[:, None, :] - vel
     vv = np.einsum("nkc,nkc->nk", rel_v, rel_v)
@@ -532,37 +628,42 @@ def _decide(
     config: FlightConfig,
     lookahead: float,
     step: float,
+    nb: Any = None,
 ) -> tuple[_Seen, np.ndarray, np.ndarray] | None:
     """Mode switching at tick ``t``: None to follow the path, else the local planner's inputs
-    ``(visible obstacles, target, path points)``."""
+    ``(visible obstacles, target, path points)``; ``nb`` the compiled kernels or None."""
     if local is None:
         return None
     params = config.binn
     seen = None  # the rows the UAV sees, once computed
     if u.mode is _Mode.FOLLOW:
-        threat = _threats(u, tick, params, config.speed)
-        if not threat.any():
+        first = _first_threat(u, tick, params, config.speed, None, nb)
+        if first < 0:
             return None
         u.mode = _Mode.LOCAL
         u.off_path = True
         u.episode_start = t
         u.episode_steps = 0
-        u.episode_reason = tick.label(int(threat.argmax()))
+        u.episode_reason = tick.label(first)
     else:
-        s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step)
+        s_proj, off = u.route.project(u.position, u.s, u.s + 2.0 * lookahead + step, nb)
         u.s = max(u.s, s_proj)
-        seen = _visible(u, tick, params)
-        if off <= step and not _threats(u, tick, params, config.speed, seen).any():
+        seen = _visible(u, tick, params, nb)
+        if off <= step and _first_threat(u, tick, params, config.speed, seen, nb) < 0:
             u.finish_episode(t, rejoined=True)
             return None
         if t - u.episode_start >= config.max_episode_s:
             u.finish_episode(t, rejoined=False)
             return None
     s_target = min(u.s + lookahead, u.route.length)
-    _, path_points = u.route.stretch(u.s, s_target)
-    mask = _visible(u, tick, params) if seen is None else seen
+    if nb is not None:
+        _, path_points = nb.route_stretch(u.route.arc, u.route.points, u.s, s_target, 0)
+    else:
+        _, path_points = u.route.stretch(u.s, s_target)
+    mask = _visible(u, tick, params, nb) if seen is None else seen
     nearby = _Seen(tick.positions[mask], tick.velocities[mask], tick.radii[mask])
-    return nearby, np.array(u.route.at(s_target)), path_points
+    # The stretch ends at route.at(s_target): s_target lies in [s, length].
+    return nearby, path_points[-1].copy(), path_points
 
 
 def obstacle_tracks(
