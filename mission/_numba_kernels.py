@@ -64,31 +64,67 @@ N_SCALARS = 22
 N_OUT = 12
 
 
+# Layout of the decoder table ``dec`` (:func:`decode_table`) for K waypoints: start (3), goal
+# (3), half slot, axis (2), normal (2), space size (3), then the slot centres' x (K) and y (K),
+# the room to the left (K) and to the right (K).
+D_START, D_GOAL, D_HALF_SLOT, D_AXIS, D_NORMAL, D_SIZE, D_SLOTS = 0, 3, 6, 7, 9, 11, 14
+
+# Columns of the earlier flights' table ``flights`` ``(U, n + 1, 7)`` of :func:`path_costs`:
+# entry e's start time (s), start point (3, units) and velocity (3, units/s).
+F_T, F_POS, F_RATE = 0, 1, 4
+F_COLUMNS = 7
+
+
+def decode_table(
+    start: np.ndarray,
+    goal: np.ndarray,
+    half_slot: float,
+    axis: np.ndarray,
+    normal: np.ndarray,
+    size: np.ndarray,
+    centres: np.ndarray,
+    room_left: np.ndarray,
+    room_right: np.ndarray,
+) -> np.ndarray:
+    """The ``"axis"`` decoder's numbers packed into one float64 array (layout ``D_*``);
+    ``centres`` ``(2, K)``, ``room_left``/``room_right`` ``(K,)``."""
+    parts = [start, goal, [half_slot], axis, normal, size, centres[0], centres[1]]
+    parts += [room_left, room_right]
+    return np.concatenate([np.asarray(a, dtype=float).ravel() for a in parts])
+
+
 @njit(**_JIT)
-def decode_axis(x, start, goal, half_slot, axis, normal, centres, room_left, room_right, size, out):
-    """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
-    ``(3, P, K + 2)`` vertex coordinates (units); ``centres`` ``(2, K)`` slot centres,
-    ``room_left``/``room_right`` ``(K,)``."""
+def _decode_into(x, dec, out):
     p_count = x.shape[0]
     k_count = x.shape[1] // 3
+    half_slot = dec[D_HALF_SLOT]
+    left = D_SLOTS + 2 * k_count
+    right = left + k_count
     for p in range(p_count):
         for c in range(3):
-            out[c, p, 0] = start[c]
-            out[c, p, k_count + 1] = goal[c]
+            out[c, p, 0] = dec[D_START + c]
+            out[c, p, k_count + 1] = dec[D_GOAL + c]
         for k in range(k_count):
             u = x[p, 3 * k]
             v = x[p, 3 * k + 1]
             w = x[p, 3 * k + 2]
-            offset = max(v, 0.0) * room_left[k]
-            offset += min(v, 0.0) * room_right[k]
+            offset = max(v, 0.0) * dec[left + k]
+            offset += min(v, 0.0) * dec[right + k]
             hu = u * half_slot
             for c in range(2):
-                q = hu * axis[c]
-                q += centres[c, k]
-                q += offset * normal[c]
+                q = hu * dec[D_AXIS + c]
+                q += dec[D_SLOTS + c * k_count + k]
+                q += offset * dec[D_NORMAL + c]
                 q = max(q, 0.0)
-                out[c, p, k + 1] = min(q, size[c])
-            out[2, p, k + 1] = (w + 1.0) * (0.5 * size[2])
+                out[c, p, k + 1] = min(q, dec[D_SIZE + c])
+            out[2, p, k + 1] = (w + 1.0) * (0.5 * dec[D_SIZE + 2])
+
+
+@njit(**_JIT)
+def decode_axis(x, dec, out):
+    """The ``"axis"`` decoder of :class:`mission.paths.PathCodec`: ``x`` ``(P, 3K)`` -> ``out``
+    ``(3, P, K + 2)`` vertex coordinates (units); ``dec`` its table (:func:`decode_table`)."""
+    _decode_into(x, dec, out)
 
 
 @njit(**_JIT)
@@ -240,83 +276,310 @@ def _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
 
 
 @njit(**_JIT)
-def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_verts, full, out):
+def _distinct_rows(x, first):
+    """Indices of the rows of ``x`` ``(P, D)`` that repeat no earlier row (bitwise), in order;
+    ``first[p]`` receives the position in that list of the row that row p repeats (itself
+    when it is new)."""
+    p_count, dim = x.shape
+    bits = x.view(np.int64)
+    rows = np.empty(p_count, dtype=np.int64)
+    count = 0
+    for p in range(p_count):
+        same = -1
+        for i in range(count):
+            q = rows[i]
+            if bits[q, 0] == bits[p, 0]:
+                j = 1
+                while j < dim and bits[q, j] == bits[p, j]:
+                    j += 1
+                if j == dim:
+                    same = i
+                    break
+        if same < 0:
+            rows[count] = p
+            same = count
+            count += 1
+        first[p] = same
+    return rows[:count]
+
+
+@njit(**_JIT)
+def axis_costs(x, dec, sc, coef, tops, threats, flights, full, out):
+    """:func:`decode_axis` and :func:`path_costs` in one call: ``x`` ``(P, 3K)`` decision
+    vectors, ``dec`` the decoder's table, the rest as for :func:`path_costs`.
+
+    A row that repeats an earlier row of the batch bit for bit (HHO-PD's hawks that land on
+    the prey, SSA's sparrows clipped into a corner: about 8 % of their rows) is evaluated once
+    and its results copied: a path's numbers do not depend on the other rows of the batch,
+    except through the batch's size (one path's threat sum is added in another order, see
+    :func:`_path_costs`) and the largest arrival time (the merge's time shift), which the
+    distinct rows share with the whole batch."""
+    p_count = x.shape[0]
+    nv = x.shape[1] // 3 + 2
+    first = np.empty(p_count, dtype=np.int64)
+    rows = _distinct_rows(x, first)
+    n = rows.size
+    if n == p_count:
+        comps = np.empty((3, p_count, nv))
+        _decode_into(x, dec, comps)
+        _path_costs(comps, sc, coef, tops, threats, flights, full, p_count == 1, out)
+        return
+    distinct = np.empty((n, x.shape[1]))
+    for i in range(n):
+        distinct[i] = x[rows[i]]
+    comps = np.empty((3, n, nv))
+    _decode_into(distinct, dec, comps)
+    table = np.empty((out.shape[0], n))
+    _path_costs(comps, sc, coef, tops, threats, flights, full, False, table)
+    for p in range(p_count):
+        i = first[p]
+        for r in range(out.shape[0]):
+            out[r, p] = table[r, i]
+
+
+@njit(**_JIT)
+def _closest_approach(xs, ys, zs, own_t, rx, ry, rz, base, nv, flights, shifts, shifted, held):
+    """Smallest squared distance over time between the candidate whose V vertices start at
+    ``base`` of the flat tables and every earlier flight (``PathCost._separation``): per
+    flight, the two timelines merged as numpy merges them (on the shifted times ``shifted``,
+    a near-tie goes to the flight), and between consecutive breakpoints the closest point of
+    the relative motion's segment. ``held`` ``(U, n)``: the flights' vertex times, or this
+    UAV's departure when later. (Measured: a merge by ranks into a table followed by one SIMD
+    loop over all segments, and ranks by branch-free binary search, were both slower.)"""
+    u_count = flights.shape[0]
+    n_other = flights.shape[1] - 1
+    best2 = math.inf
+    for u in range(u_count):
+        shift = shifts[u]
+        k = 0
+        g = 0
+        first = True
+        p0 = 0.0
+        p1 = 0.0
+        p2 = 0.0
+        while k < nv or g < n_other:
+            if k < nv and (g >= n_other or own_t[base + k] + shift < shifted[u, g]):
+                # Candidate vertex k; the flight is in its table entry g.
+                tt = own_t[base + k] - flights[u, g, F_T]
+                r0 = xs[base + k] - (flights[u, g, F_RATE] * tt + flights[u, g, F_POS])
+                r1 = ys[base + k] - (flights[u, g, F_RATE + 1] * tt + flights[u, g, F_POS + 1])
+                r2 = zs[base + k] - (flights[u, g, F_RATE + 2] * tt + flights[u, g, F_POS + 2])
+                k += 1
+            else:
+                # Flight vertex g; the candidate is on its leg from vertex k - 1.
+                kk = base + max(k - 1, 0)
+                tt = held[u, g] - own_t[kk]
+                r0 = (rx[kk] * tt + xs[kk]) - flights[u, g + 1, F_POS]
+                r1 = (ry[kk] * tt + ys[kk]) - flights[u, g + 1, F_POS + 1]
+                r2 = (rz[kk] * tt + zs[kk]) - flights[u, g + 1, F_POS + 2]
+                g += 1
+            if not first:
+                e0 = r0 - p0
+                e1 = r1 - p1
+                e2 = r2 - p2
+                dd = e0 * e0 + e1 * e1 + e2 * e2
+                back = (p0 * e0 + p1 * e1 + p2 * e2) / max(dd, 1e-300)
+                back = min(max(back, -1.0), 0.0)
+                q0 = p0 - e0 * back
+                q1 = p1 - e1 * back
+                q2 = p2 - e2 * back
+                best2 = min(best2, q0 * q0 + q1 * q1 + q2 * q2)
+            first = False
+            p0 = r0
+            p1 = r1
+            p2 = r2
+    return best2
+
+
+@njit(**_JIT)
+def path_costs(comps, sc, coef, tops, threats, flights, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
-    ``comps`` ``(3, P, V)`` vertex coordinates (units); ``sc`` the scalar table (rows
-    ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients and ``tops`` its
-    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; the earlier
-    flights ``o_times`` ``(U, n)`` vertex times, ``o_t`` ``(U, n + 1)``, ``o_pos``/``o_rate``
-    ``(U, n + 1, 3)`` their tables and ``o_verts`` ``(U, n, 3)`` (``U = 0``: no separation);
-    ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of spare rise,
-    as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg` certifies are not
-    sampled, so ``O_TERRAIN`` is then exact only where it is negative (the cost and the
-    feasibility are exact, and the same, either way).
+    ``comps`` ``(3, P, V)`` vertex coordinates (units, C-contiguous); ``sc`` the scalar table
+    (rows ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients and ``tops`` its
+    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; ``flights``
+    ``(U, n + 1, 7)`` the earlier flights' tables (columns ``F_*``; ``U = 0``: no
+    separation); ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of
+    spare rise, as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg`
+    certifies are not sampled, so ``O_TERRAIN`` is then exact only where it is negative (the
+    cost and the feasibility are exact, and the same, either way).
     """
+    _path_costs(comps, sc, coef, tops, threats, flights, full, comps.shape[1] == 1, out)
+
+
+@njit(**_JIT)
+def _path_costs(comps, sc, coef, tops, threats, flights, full, single, out):
+    """:func:`path_costs`; ``single`` tells that the batch holds one path (the threat sum is
+    then added as numpy adds one path's: one run of m L terms)."""
+    p_count = comps.shape[1]
+    if p_count == 0:
+        return
+    nv = comps.shape[2]
+    nl = nv - 1
+    flat = p_count * nv
+    # The P paths' vertices as one run of P V points; "leg" q joins point q to q + 1 (the
+    # P - 1 legs from a path's goal to the next path's start are computed and never used), so
+    # that the loops over legs and threats run over one long array (SIMD).
+    nq = flat - 1
+    xs = comps[0].reshape(flat)
+    ys = comps[1].reshape(flat)
+    zs = comps[2].reshape(flat)
     cells_x = sc[S_CELLS_X]
     cells_y = sc[S_CELLS_Y]
     n_cells = coef.shape[0]
-    p_count = comps.shape[1]
-    nv = comps.shape[2]
-    nl = nv - 1
     inv_cell = sc[S_INV_CELL]
     row = sc[S_ROW]
     max_length = sc[S_MAX_LENGTH]
     max_slope = sc[S_MAX_SLOPE]
     departure = sc[S_DEPARTURE]
-    u_count = o_times.shape[0]
-    n_other = o_times.shape[1]
+    series = sc[S_SERIES]
+    u_count = flights.shape[0]
+    n_other = flights.shape[1] - 1
     m_count = threats.shape[0]
-    dx = np.empty(nl)
-    dy = np.empty(nl)
-    dz = np.empty(nl)
-    leg = np.empty(nl)
-    horiz2 = np.empty(nl)
-    term = np.empty(nl)
-    cut = np.empty(max(m_count, 1) * nl)
-    dist2 = np.empty(nv)
-    own_t = np.empty(nv)
-    rate = np.zeros((3, nv))
-    span = 0.0
-    lo = 0.0
+
+    legs = np.empty((6, flat))
+    dx, dy, dz, leg, horiz2, term = legs[0], legs[1], legs[2], legs[3], legs[4], legs[5]
+    for q in range(nq):
+        ax = xs[q + 1] - xs[q]
+        ay = ys[q + 1] - ys[q]
+        az = zs[q + 1] - zs[q]
+        h2 = ax * ax + ay * ay
+        dx[q] = ax
+        dy[q] = ay
+        dz[q] = az
+        horiz2[q] = h2
+        ell = math.sqrt(h2 + az * az)
+        leg[q] = ell
+        term[q] = ell * (zs[q + 1] + zs[q])
+    length = np.empty(p_count)
+    zsum = np.empty(p_count)
+    for p in range(p_count):
+        length[p] = _pairwise_sum(leg, p * nv, nl)
+        zsum[p] = max(_pairwise_sum(term, p * nv, nl), 0.0)
+
+    # Threats: exact nearest distance and the integral of (R / D)^4 per leg, one threat at a
+    # time over all legs: the arithmetic in SIMD loops, atan2 in a loop of its own.
+    threat_margin = np.full(p_count, math.inf)
+    threat_integral = np.zeros(p_count)
+    work = np.empty((7, flat))
+    dist2, foots, h2s, hs = work[0], work[1], work[2], work[3]
+    ys_, xs_, angles = work[4], work[5], work[6]
+    cut = np.empty((max(m_count, 1), flat))
+    for t in range(m_count):
+        cx = threats[t, 0]
+        cy = threats[t, 1]
+        cz = threats[t, 2]
+        r4 = threats[t, 4]
+        for q in range(flat):
+            ax = cx - xs[q]
+            ay = cy - ys[q]
+            az = cz - zs[q]
+            dist2[q] = ax * ax + ay * ay + az * az
+        n_bad = 0
+        for q in range(nq):
+            ax = cx - xs[q]
+            ay = cy - ys[q]
+            az = cz - zs[q]
+            ell = leg[q]
+            foot = (ax * dx[q] + ay * dy[q] + az * dz[q]) / max(ell, 1e-300)
+            d0 = dist2[q]
+            h2 = max(d0 - foot * foot, 0.0)
+            foots[q] = foot
+            h2s[q] = h2
+            h = math.sqrt(h2)
+            hs[q] = h
+            ys_[q] = h * ell
+            xs_[q] = d0 - foot * ell
+            n_bad += h2 < series * min(d0, dist2[q + 1]) + 1e-300
+        for q in range(nq):
+            angles[q] = math.atan2(ys_[q], xs_[q])
+        cut_t = cut[t]
+        for q in range(nq):
+            # _inverse_fourth's closed form, then Q / D^4 capped at the leg's length.
+            ell = leg[q]
+            foot = foots[q]
+            angle = angles[q] / hs[q]
+            index = (ell - foot) / dist2[q + 1]
+            index += foot / dist2[q]
+            index += angle
+            index = index / (2.0 * h2s[q])
+            cut_t[q] = min(index * r4, ell)
+        if n_bad:
+            for q in range(nq):
+                d0 = dist2[q]
+                d1 = dist2[q + 1]
+                if h2s[q] < series * min(d0, d1) + 1e-300:
+                    index = _inverse_fourth(foots[q], leg[q], h2s[q], d0, d1, series)
+                    cut_t[q] = min(index * r4, leg[q])
+        radius = threats[t, 3]
+        for p in range(p_count):
+            base = p * nv
+            nearest2 = math.inf
+            for j in range(base, base + nv):
+                nearest2 = min(nearest2, dist2[j])
+            for j in range(base, base + nl):
+                foot = foots[j]
+                if foot > 0.0 and foot < leg[j]:
+                    nearest2 = min(nearest2, h2s[j])
+            if not single:
+                threat_integral[p] += _pairwise_sum(cut_t, base, nl)
+            threat_margin[p] = min(threat_margin[p], math.sqrt(nearest2) - radius)
+    if single and m_count:
+        # numpy sums one path's (m, 1, L) values as one run of m L terms, several paths'
+        # threat by threat.
+        run = np.empty(m_count * nl)
+        for t in range(m_count):
+            for j in range(nl):
+                run[t * nl + j] = cut[t, j]
+        threat_integral[0] = _pairwise_sum(run, 0, m_count * nl)
+
+    # Separation: the candidates' vertex times and velocities; the flights' vertex times
+    # shifted as numpy's merge shifts them (near-ties are decided on the shifted times).
     if u_count:
-        # numpy merges the timelines by a searchsorted over rows shifted apart by
-        # ``u * span - lo``; near-ties are decided on the shifted times, here too.
+        speed = sc[S_SPEED]
+        inv_speed = 1.0 / speed
         lo = min(sc[S_OTHER_TMIN], departure)
         last = sc[S_OTHER_TMAX]
-        inv_speed = 1.0 / sc[S_SPEED]
+        own_t = np.empty(flat)
         for p in range(p_count):
+            base = p * nv
+            own_t[base] = departure
             acc = 0.0
             for j in range(nl):
-                ax = comps[0, p, j + 1] - comps[0, p, j]
-                ay = comps[1, p, j + 1] - comps[1, p, j]
-                az = comps[2, p, j + 1] - comps[2, p, j]
-                acc += math.sqrt((ax * ax + ay * ay) + az * az) * inv_speed
+                acc += leg[base + j] * inv_speed
+                own_t[base + j + 1] = acc + departure
             last = max(last, acc + departure)
         span = last - lo + 1.0
+        rates = np.empty((3, flat))
+        rx, ry, rz = rates[0], rates[1], rates[2]
+        for q in range(nq):
+            scale = speed / max(leg[q], 1e-300)
+            rx[q] = dx[q] * scale
+            ry[q] = dy[q] * scale
+            rz[q] = dz[q] * scale
+        for p in range(p_count):  # holding at the goal after arrival
+            rx[p * nv + nl] = 0.0
+            ry[p * nv + nl] = 0.0
+            rz[p * nv + nl] = 0.0
+        shifts = np.empty(u_count)
+        shifted = np.empty((u_count, n_other))
+        for u in range(u_count):
+            shift = float(u) * span - lo
+            shifts[u] = shift
+            for g in range(n_other):
+                shifted[u, g] = flights[u, g + 1, F_T] + shift
+        held = np.empty((u_count, n_other))  # when the flights' vertices are reached, or later
+        for u in range(u_count):
+            for g in range(n_other):
+                held[u, g] = max(flights[u, g + 1, F_T], departure)
+
     for p in range(p_count):
-        xs = comps[0, p]
-        ys = comps[1, p]
-        zs = comps[2, p]
-        for j in range(nl):
-            ax = xs[j + 1] - xs[j]
-            ay = ys[j + 1] - ys[j]
-            az = zs[j + 1] - zs[j]
-            h2 = ax * ax + ay * ay
-            ell = math.sqrt(h2 + az * az)
-            dx[j] = ax
-            dy[j] = ay
-            dz[j] = az
-            horiz2[j] = h2
-            leg[j] = ell
-            term[j] = ell * (zs[j + 1] + zs[j])
-        length = _pairwise_sum(leg, 0, nl)
-        zsum = max(_pairwise_sum(term, 0, nl), 0.0)
+        base = p * nv
 
         # Terrain: n = ceil(l * per_unit) equal steps per leg, start vertex included.
-        per_unit = sc[S_PER_UNIT] / max(length, max_length)
+        per_unit = sc[S_PER_UNIT] / max(length[p], max_length)
         terrain = math.inf
-        for j in range(nl):
+        for j in range(base, base + nl):
             if not full and _clear_leg(xs, ys, zs, j, inv_cell, tops, cells_x, cells_y):
                 continue  # its samples are all >= 0: they cannot change min(margin, 0)
             n = max(math.ceil(leg[j] * per_unit), 1)
@@ -349,130 +612,49 @@ def path_costs(comps, sc, coef, tops, threats, o_times, o_t, o_pos, o_rate, o_ve
                 terrain = min(terrain, gz - floor)
         terrain = min(terrain, sc[S_GOAL_MARGIN])
 
-        # Threats: exact nearest distance and the integral of (R / D)^4 per leg.
-        threat_margin = math.inf
-        threat_integral = 0.0
-        for t in range(m_count):
-            cx = threats[t, 0]
-            cy = threats[t, 1]
-            cz = threats[t, 2]
-            nearest2 = math.inf
-            for j in range(nv):
-                ax = cx - xs[j]
-                ay = cy - ys[j]
-                az = cz - zs[j]
-                q = ax * ax + ay * ay + az * az
-                dist2[j] = q
-                nearest2 = min(nearest2, q)
-            for j in range(nl):
-                ax = cx - xs[j]
-                ay = cy - ys[j]
-                az = cz - zs[j]
-                ell = leg[j]
-                foot = (ax * dx[j] + ay * dy[j] + az * dz[j]) / max(ell, 1e-300)
-                d0 = dist2[j]
-                h2 = max(d0 - foot * foot, 0.0)
-                if foot > 0.0 and foot < ell:
-                    nearest2 = min(nearest2, h2)
-                index = _inverse_fourth(foot, ell, h2, d0, dist2[j + 1], sc[S_SERIES])
-                cut[t * nl + j] = min(index * threats[t, 4], ell)
-            if p_count > 1:
-                threat_integral += _pairwise_sum(cut, t * nl, nl)
-            threat_margin = min(threat_margin, math.sqrt(nearest2) - threats[t, 3])
-        if p_count == 1:
-            # numpy sums one path's (m, 1, L) values as one run of m L terms, several paths'
-            # threat by threat.
-            threat_integral = _pairwise_sum(cut, 0, m_count * nl)
-
         # Separation: exact closest approach to every earlier flight over time.
         separation = math.inf
         if u_count:
-            speed = sc[S_SPEED]
-            inv_speed = 1.0 / speed
-            own_t[0] = departure
-            acc = 0.0
-            for j in range(nl):
-                acc += leg[j] * inv_speed
-                own_t[j + 1] = acc + departure
-                scale = speed / max(leg[j], 1e-300)
-                rate[0, j] = dx[j] * scale
-                rate[1, j] = dy[j] * scale
-                rate[2, j] = dz[j] * scale
-            best2 = math.inf
-            for u in range(u_count):
-                shift = float(u) * span - lo
-                k = 0
-                g = 0
-                first = True
-                p0 = 0.0
-                p1 = 0.0
-                p2 = 0.0
-                while k < nv or g < n_other:
-                    if k < nv and (g >= n_other or own_t[k] + shift < o_times[u, g] + shift):
-                        # Candidate vertex k; the flight is in its table entry g.
-                        tt = own_t[k] - o_t[u, g]
-                        r0 = xs[k] - (o_rate[u, g, 0] * tt + o_pos[u, g, 0])
-                        r1 = ys[k] - (o_rate[u, g, 1] * tt + o_pos[u, g, 1])
-                        r2 = zs[k] - (o_rate[u, g, 2] * tt + o_pos[u, g, 2])
-                        k += 1
-                    else:
-                        # Flight vertex g; the candidate is on its leg from vertex k - 1.
-                        kk = max(k - 1, 0)
-                        tt = max(o_times[u, g], departure) - own_t[kk]
-                        r0 = (rate[0, kk] * tt + xs[kk]) - o_verts[u, g, 0]
-                        r1 = (rate[1, kk] * tt + ys[kk]) - o_verts[u, g, 1]
-                        r2 = (rate[2, kk] * tt + zs[kk]) - o_verts[u, g, 2]
-                        g += 1
-                    if not first:
-                        e0 = r0 - p0
-                        e1 = r1 - p1
-                        e2 = r2 - p2
-                        dd = e0 * e0 + e1 * e1 + e2 * e2
-                        back = (p0 * e0 + p1 * e1 + p2 * e2) / max(dd, 1e-300)
-                        back = min(max(back, -1.0), 0.0)
-                        q0 = p0 - e0 * back
-                        q1 = p1 - e1 * back
-                        q2 = p2 - e2 * back
-                        best2 = min(best2, q0 * q0 + q1 * q1 + q2 * q2)
-                    first = False
-                    p0 = r0
-                    p1 = r1
-                    p2 = r2
+            best2 = _closest_approach(
+                xs, ys, zs, own_t, rx, ry, rz, base, nv, flights, shifts, shifted, held
+            )
             separation = math.sqrt(best2) - sc[S_SEPARATION]
 
         climb = math.inf
         if max_slope < math.inf:
-            for j in range(nl):
+            for j in range(base, base + nl):
                 climb = min(climb, max_slope * math.sqrt(horiz2[j]) - abs(dz[j]))
         space = math.inf
-        for j in range(nv):
+        for j in range(base, base + nv):
             space = min(space, xs[j], sc[S_SIZE_X] - xs[j])
             space = min(space, ys[j], sc[S_SIZE_Y] - ys[j])
             space = min(space, zs[j], sc[S_SIZE_Z] - zs[j])
 
-        length_margin = max_length - length
+        length_p = length[p]
+        threat_p = threat_margin[p]
+        length_margin = max_length - length_p
         shortfall = min(terrain, 0.0)
-        shortfall += min(threat_margin, 0.0)
+        shortfall += min(threat_p, 0.0)
         shortfall += min(separation, 0.0)
         shortfall += min(length_margin, 0.0)
         shortfall += min(climb, 0.0)
         shortfall += min(space, 0.0)
         violation = -shortfall
-        feasible = violation == 0.0 and threat_margin > 0
+        feasible = violation == 0.0 and threat_p > 0
         if u_count:
             feasible = feasible and separation > 0
-        f = sc[S_W_LENGTH] * length
-        f += (sc[S_W_ZSUM] * zsum + sc[S_W_THREAT] * threat_integral) / max(length, 1e-12)
+        f = sc[S_W_LENGTH] * length_p
+        f += (sc[S_W_ZSUM] * zsum[p] + sc[S_W_THREAT] * threat_integral[p]) / max(length_p, 1e-12)
         if not feasible:
             f = f + sc[S_OFFSET] + sc[S_PENALTY] * violation
         out[O_COST, p] = f
         out[O_FEASIBLE, p] = 1.0 if feasible else 0.0
-        out[O_LENGTH, p] = length
+        out[O_LENGTH, p] = length_p
         out[O_VIOLATION, p] = violation
-        out[O_ZSUM, p] = zsum
-        out[O_THREAT_INTEGRAL, p] = threat_integral
+        out[O_ZSUM, p] = zsum[p]
+        out[O_THREAT_INTEGRAL, p] = threat_integral[p]
         out[O_TERRAIN, p] = terrain
-        out[O_THREAT, p] = threat_margin
+        out[O_THREAT, p] = threat_p
         out[O_SEPARATION, p] = separation
         out[O_LENGTH_MARGIN, p] = length_margin
         out[O_CLIMB, p] = climb
@@ -605,19 +787,18 @@ def warm_up() -> None:
     x = np.zeros((2, 3))
     comps = np.empty((3, 2, 3))
     v2 = np.array([1.0, 0.0])
-    decode_axis(
-        x,
+    dec = decode_table(
         np.array([1.0, 1.0, 1.0]),
         np.array([3.0, 1.0, 1.0]),
         0.5,
         v2,
-        v2[::-1].copy(),
+        v2[::-1],
+        np.full(3, 4.0),
         np.ones((2, 1)),
         np.ones(1),
         np.ones(1),
-        np.full(3, 4.0),
-        comps,
     )
+    decode_axis(x, dec, comps)
     sc = np.zeros(N_SCALARS)
     sc[[S_INV_CELL, S_ROW, S_PER_UNIT, S_MAX_LENGTH, S_SPEED]] = (1.0, 5.0, 5.0, 5.0, 1.0)
     coef = np.zeros((25, 4))
@@ -639,17 +820,6 @@ def warm_up() -> None:
     k = hho_failed(divers, count, fx, fx, failed)
     hho_settle(hx, fx, moved, fx, failed, k, moved[n:], fx, True, divers, count, True)
     for u in (0, 1):
-        path_costs(
-            comps,
-            sc,
-            coef,
-            tops,
-            threats,
-            np.zeros((u, 2)),
-            np.zeros((u, 3)),
-            np.zeros((u, 3, 3)),
-            np.zeros((u, 3, 3)),
-            np.zeros((u, 2, 3)),
-            u == 0,
-            out,
-        )
+        flights = np.zeros((u, 3, F_COLUMNS))
+        path_costs(comps, sc, coef, tops, threats, flights, u == 0, out)
+        axis_costs(x, dec, sc, coef, tops, threats, flights, u == 1, out)

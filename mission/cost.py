@@ -54,6 +54,11 @@ MARGINS = ("terrain", "threat", "separation", "length", "climb_deg", "space")
 
 _TERRAIN, _THREAT, _SEPARATION, _LENGTH, _CLIMB, _SPACE = range(6)
 
+_FLOAT64 = np.dtype(np.float64)
+_N_OUT = 12
+"""Rows of the compiled kernel's output table (``mission._numba_kernels.N_OUT``, checked when
+the kernel loads; the cost is row 0)."""
+
 
 @dataclass(frozen=True)
 class CostParams:
@@ -181,6 +186,8 @@ class PathCost:
         self.speed = scenario.uavs.speed
         self.separation = scenario.uavs.separation
         self._setup_separation(list(others))
+        self._dimension = self.lower.size
+        self._k_axis = None
         self._nb = kernels.numba_kernels(kernel)
         self.kernel = "numpy" if self._nb is None else "numba"
         if self._nb is not None:
@@ -190,6 +197,21 @@ class PathCost:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``(P, D)`` decision vectors -> ``(P,)`` penalized costs."""
+        fused = self._k_axis
+        if fused is not None:
+            # The optimizers' call: one compiled call decodes and evaluates (the checks take
+            # the common case, a C-contiguous float64 (P, D) array, without a copy).
+            if not (
+                type(x) is np.ndarray
+                and x.dtype is _FLOAT64
+                and x.ndim == 2
+                and x.shape[1] == self._dimension
+                and x.flags.c_contiguous
+            ):
+                x = self._checked(x)
+            out = np.empty((_N_OUT, x.shape[0]))
+            fused(x, self._k_decode, *self._k_tables, False, out)
+            return out[0]
         if self._nb is not None:
             return self._run_kernel(self._decode(x))[self._nb.O_COST]
         return self._evaluate(self.codec.decode_components(x)).cost
@@ -231,6 +253,8 @@ class PathCost:
         """Tables of :func:`mission._numba_kernels.path_costs` (the same numbers the numpy code
         uses, packed as contiguous float64 arrays)."""
         nb = self._nb
+        if (nb.N_OUT, nb.O_COST) != (_N_OUT, 0):
+            raise RuntimeError("mission._numba_kernels' output rows changed; update _N_OUT")
         sc = np.zeros(nb.N_SCALARS)
         sc[nb.S_INV_CELL] = self.floor.inv_cell
         sc[nb.S_ROW] = self.floor._row
@@ -262,62 +286,58 @@ class PathCost:
         )
         if self._has_others:
             u, n = self._other_times.shape
-            self._k_others = (
-                np.ascontiguousarray(self._other_times),
-                np.ascontiguousarray(self._other_t.reshape(u, n + 1)),
-                np.ascontiguousarray(self._other_pos.T.reshape(u, n + 1, 3)),
-                np.ascontiguousarray(self._other_rate.T.reshape(u, n + 1, 3)),
-                np.ascontiguousarray(self._other_vertices[:, :, 0, :].transpose(1, 2, 0)),
+            self._k_flights = np.ascontiguousarray(
+                np.concatenate(
+                    [
+                        self._other_t.reshape(u, n + 1, 1),
+                        self._other_pos.T.reshape(u, n + 1, 3),
+                        self._other_rate.T.reshape(u, n + 1, 3),
+                    ],
+                    axis=2,
+                )
             )
         else:
-            self._k_others = (
-                np.zeros((0, 1)),
-                np.zeros((0, 2)),
-                np.zeros((0, 2, 3)),
-                np.zeros((0, 2, 3)),
-                np.zeros((0, 1, 3)),
-            )
+            self._k_flights = np.zeros((0, 2, nb.F_COLUMNS))
+        self._k_tables = (sc, self.floor._coef, self._k_tops, self._k_threats, self._k_flights)
         codec = self.codec
         if codec.encoding.kind == "axis":
-            self._k_decode = (
+            self._k_decode = nb.decode_table(
                 codec.start,
                 codec.goal,
                 float(codec._half_slot),
-                np.ascontiguousarray(codec.axis, dtype=float),
-                np.ascontiguousarray(codec.normal, dtype=float),
-                np.ascontiguousarray(codec._slot_centres[:, 0, :]),
-                np.ascontiguousarray(codec._room_left, dtype=float),
-                np.ascontiguousarray(codec._room_right, dtype=float),
+                codec.axis,
+                codec.normal,
                 codec.size,
+                codec._slot_centres[:, 0, :],
+                codec._room_left,
+                codec._room_right,
             )
+            self._k_axis = nb.axis_costs
         else:
             self._k_decode = None
+            self._k_axis = None
 
     def _decode(self, x: np.ndarray) -> np.ndarray:
         """``(P, D)`` -> ``(3, P, V)`` vertex planes, by the compiled decoder when it applies."""
         if self._k_decode is None:
             return self.codec.decode_components(x)
-        x = np.ascontiguousarray(x, dtype=float)
-        if x.ndim != 2 or x.shape[1] != self.lower.size:
-            raise ValueError(f"x must have shape (P, {self.lower.size}), got {x.shape}")
+        x = self._checked(x)
         comps = np.empty((3, x.shape[0], self.lower.size // 3 + 2))
-        self._nb.decode_axis(x, *self._k_decode, comps)
+        self._nb.decode_axis(x, self._k_decode, comps)
         return comps
+
+    def _checked(self, x: np.ndarray) -> np.ndarray:
+        """``x`` as a C-contiguous float64 ``(P, D)`` array (a copy only when needed)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.ndim != 2 or x.shape[1] != self._dimension:
+            raise ValueError(f"x must have shape (P, {self._dimension}), got {x.shape}")
+        return x
 
     def _run_kernel(self, comps: np.ndarray, full: bool = False) -> np.ndarray:
         """The kernel's ``(N_OUT, P)`` table for ``(3, P, V)`` paths (without ``full`` the
         terrain margin is exact only where negative; the costs are exact)."""
         out = np.empty((self._nb.N_OUT, comps.shape[1]))
-        self._nb.path_costs(
-            comps,
-            self._k_scalars,
-            self.floor._coef,
-            self._k_tops,
-            self._k_threats,
-            *self._k_others,
-            full,
-            out,
-        )
+        self._nb.path_costs(comps, *self._k_tables, full, out)
         return out
 
     def _kernel_evaluation(self, comps: np.ndarray) -> PathEvaluation:
