@@ -304,7 +304,7 @@ def _distinct_rows(x, first):
 
 
 @njit(**_JIT)
-def axis_costs(x, dec, sc, coef, tops, threats, flights, full, out):
+def axis_costs(x, dec, sc, nodes, tops, threats, flights, full, out):
     """:func:`decode_axis` and :func:`path_costs` in one call: ``x`` ``(P, 3K)`` decision
     vectors, ``dec`` the decoder's table, the rest as for :func:`path_costs`.
 
@@ -322,7 +322,7 @@ def axis_costs(x, dec, sc, coef, tops, threats, flights, full, out):
     if n == p_count:
         comps = np.empty((3, p_count, nv))
         _decode_into(x, dec, comps)
-        _path_costs(comps, sc, coef, tops, threats, flights, full, p_count == 1, out)
+        _path_costs(comps, sc, nodes, tops, threats, flights, full, p_count == 1, out)
         return
     distinct = np.empty((n, x.shape[1]))
     for i in range(n):
@@ -330,7 +330,7 @@ def axis_costs(x, dec, sc, coef, tops, threats, flights, full, out):
     comps = np.empty((3, n, nv))
     _decode_into(distinct, dec, comps)
     table = np.empty((out.shape[0], n))
-    _path_costs(comps, sc, coef, tops, threats, flights, full, False, table)
+    _path_costs(comps, sc, nodes, tops, threats, flights, full, False, table)
     for p in range(p_count):
         i = first[p]
         for r in range(out.shape[0]):
@@ -392,23 +392,22 @@ def _closest_approach(xs, ys, zs, own_t, rx, ry, rz, base, nv, flights, shifts, 
 
 
 @njit(**_JIT)
-def path_costs(comps, sc, coef, tops, threats, flights, full, out):
+def path_costs(comps, sc, nodes, tops, threats, flights, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
     ``comps`` ``(3, P, V)`` vertex coordinates (units, C-contiguous); ``sc`` the scalar table
-    (rows ``S_*``); ``coef`` ``(cells, 4)`` the floor's bilinear coefficients and ``tops`` its
-    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; ``flights``
+    (rows ``S_*``); ``nodes`` the floor's ``padded_nodes`` and ``tops`` its :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; ``flights``
     ``(U, n + 1, 7)`` the earlier flights' tables (columns ``F_*``; ``U = 0``: no
     separation); ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of
     spare rise, as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg`
     certifies are not sampled, so ``O_TERRAIN`` is then exact only where it is negative (the
     cost and the feasibility are exact, and the same, either way).
     """
-    _path_costs(comps, sc, coef, tops, threats, flights, full, comps.shape[1] == 1, out)
+    _path_costs(comps, sc, nodes, tops, threats, flights, full, comps.shape[1] == 1, out)
 
 
 @njit(**_JIT)
-def _path_costs(comps, sc, coef, tops, threats, flights, full, single, out):
+def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
     """:func:`path_costs`; ``single`` tells that the batch holds one path (the threat sum is
     then added as numpy adds one path's: one run of m L terms)."""
     p_count = comps.shape[1]
@@ -426,7 +425,9 @@ def _path_costs(comps, sc, coef, tops, threats, flights, full, single, out):
     zs = comps[2].reshape(flat)
     cells_x = sc[S_CELLS_X]
     cells_y = sc[S_CELLS_Y]
-    n_cells = coef.shape[0]
+    rows = nodes.shape[0] - 1  # cells of the floor table in y and x
+    cols = nodes.shape[1] - 1
+    n_cells = rows * cols
     inv_cell = sc[S_INV_CELL]
     row = sc[S_ROW]
     max_length = sc[S_MAX_LENGTH]
@@ -491,8 +492,9 @@ def _path_costs(comps, sc, coef, tops, threats, flights, full, single, out):
             ys_[q] = h * ell
             xs_[q] = d0 - foot * ell
             n_bad += h2 < series * min(d0, dist2[q + 1]) + 1e-300
-        for q in range(nq):
-            angles[q] = math.atan2(ys_[q], xs_[q])
+        for p in range(p_count):  # the real legs only: atan2 is most of the time here
+            for q in range(p * nv, p * nv + nl):
+                angles[q] = math.atan2(ys_[q], xs_[q])
         cut_t = cut[t]
         for q in range(nq):
             # _inverse_fourth's closed form, then Q / D^4 capped at the leg's length.
@@ -599,16 +601,28 @@ def _path_costs(comps, sc, coef, tops, threats, flights, full, single, out):
                 iy = math.floor(gy)
                 fx = gx - ix
                 fy = gy - iy
-                cell = int(iy * row + ix)
-                if cell < 0 or cell >= n_cells:  # as numpy's take: wrap negatives, else raise
-                    cell += n_cells
+                if ix >= 0 and ix < cols and iy >= 0 and iy < rows:
+                    r = iy
+                    cc = ix
+                else:  # the cell numpy's take picks: wrap negatives, else raise
+                    cell = int(iy * row + ix)
                     if cell < 0 or cell >= n_cells:
-                        raise IndexError("path sample outside the floor table (outside the space)")
-                floor = coef[cell, 3] * fx
-                floor += coef[cell, 2]
+                        cell += n_cells
+                        if cell < 0 or cell >= n_cells:
+                            raise IndexError(
+                                "path sample outside the floor table (outside the space)"
+                            )
+                    r = cell // cols
+                    cc = cell - r * cols
+                # The cell's bilinear coefficients (AltitudeFloor's, in its order).
+                v00 = nodes[r, cc]
+                v10 = nodes[r, cc + 1]
+                v01 = nodes[r + 1, cc]
+                floor = (((nodes[r + 1, cc + 1] - v10) - v01) + v00) * fx
+                floor += v01 - v00
                 floor *= fy
-                floor += fx * coef[cell, 1]
-                floor += coef[cell, 0]
+                floor += fx * (v10 - v00)
+                floor += v00
                 terrain = min(terrain, gz - floor)
         terrain = min(terrain, sc[S_GOAL_MARGIN])
 
@@ -801,8 +815,8 @@ def warm_up() -> None:
     decode_axis(x, dec, comps)
     sc = np.zeros(N_SCALARS)
     sc[[S_INV_CELL, S_ROW, S_PER_UNIT, S_MAX_LENGTH, S_SPEED]] = (1.0, 5.0, 5.0, 5.0, 1.0)
-    coef = np.zeros((25, 4))
-    coef.flags.writeable = False  # the floor tables are read-only
+    nodes = np.zeros((6, 6))
+    nodes.flags.writeable = False  # the floor tables are read-only
     tops = floor_tops(np.zeros((5, 5)))
     sc[[S_CELLS_X, S_CELLS_Y]] = 5.0
     threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
@@ -821,5 +835,5 @@ def warm_up() -> None:
     hho_settle(hx, fx, moved, fx, failed, k, moved[n:], fx, True, divers, count, True)
     for u in (0, 1):
         flights = np.zeros((u, 3, F_COLUMNS))
-        path_costs(comps, sc, coef, tops, threats, flights, u == 0, out)
-        axis_costs(x, dec, sc, coef, tops, threats, flights, u == 1, out)
+        path_costs(comps, sc, nodes, tops, threats, flights, u == 0, out)
+        axis_costs(x, dec, sc, nodes, tops, threats, flights, u == 1, out)

@@ -135,6 +135,10 @@ class AltitudeFloor:
         v01 = padded[1:, :-1]
         v11 = padded[1:, 1:]
         coef = np.stack([v00, v10 - v00, v01 - v00, v11 - v10 - v01 + v00], axis=-1)
+        self.padded_nodes = padded
+        """``(ny + 1, nx + 1)``: ``nodes`` with the spare row and column (the compiled cost
+        kernel computes the four coefficients of a cell from them, in the same order, reading
+        a quarter of the memory)."""
         self._row = float(coef.shape[1])
         self._coef = np.ascontiguousarray(coef.reshape(-1, 4))
 
@@ -205,7 +209,7 @@ def _floor_for(
             inside = (gx - c[0]) ** 2 + (gy - c[1]) ** 2 < free_radius**2
             required[inside] = 0.0
     floor = cls(ground + margin + required, cell, params)
-    for a in (floor.nodes, floor._coef):
+    for a in (floor.nodes, floor.padded_nodes, floor._coef):
         a.flags.writeable = False
     return floor
 
