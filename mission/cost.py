@@ -298,7 +298,8 @@ class PathCost:
             )
         else:
             self._k_flights = np.zeros((0, 2, nb.F_COLUMNS))
-        self._k_tables = (sc, self.floor.padded_nodes, self._k_tops, self._k_threats, self._k_flights)
+        tables = (sc, self.floor.padded_nodes, self._k_tops, self._k_threats, self._k_flights)
+        self._k_tables = tables
         codec = self.codec
         if codec.encoding.kind == "axis":
             self._k_decode = nb.decode_table(
