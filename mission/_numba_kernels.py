@@ -338,6 +338,49 @@ def axis_costs(x, dec, sc, nodes, tops, threats, flights, full, out):
 
 
 @njit(**_JIT)
+def _leg_clearance(nodes, row, x0, y0, z0, sx, sy, sz, n):
+    """Smallest height above the floor of the samples ``k = 0 .. n - 1`` of a leg at
+    ``(x0 + k sx, y0 + k sy)`` (table cells) and ``z0 + k sz`` (units), interpolated from the
+    floor's ``padded_nodes`` as :meth:`mission.floor.AltitudeFloor.lookup_cells` does. (A
+    function of its own: inline in :func:`_path_costs` the loop ran 10-15 % slower.)"""
+    rows = nodes.shape[0] - 1  # cells of the floor table in y and x
+    cols = nodes.shape[1] - 1
+    n_cells = rows * cols
+    terrain = math.inf
+    for k in range(n):
+        fk = float(k)
+        gx = sx * fk + x0
+        gy = sy * fk + y0
+        gz = sz * fk + z0
+        ix = math.floor(gx)
+        iy = math.floor(gy)
+        fx = gx - ix
+        fy = gy - iy
+        if ix >= 0 and ix < cols and iy >= 0 and iy < rows:
+            r = iy
+            cc = ix
+        else:  # the cell numpy's take picks: wrap negatives, else raise
+            cell = int(iy * row + ix)
+            if cell < 0 or cell >= n_cells:
+                cell += n_cells
+                if cell < 0 or cell >= n_cells:
+                    raise IndexError("path sample outside the floor table (outside the space)")
+            r = cell // cols
+            cc = cell - r * cols
+        # The cell's bilinear coefficients (AltitudeFloor's, in its order).
+        v00 = nodes[r, cc]
+        v10 = nodes[r, cc + 1]
+        v01 = nodes[r + 1, cc]
+        floor = (((nodes[r + 1, cc + 1] - v10) - v01) + v00) * fx
+        floor += v01 - v00
+        floor *= fy
+        floor += fx * (v10 - v00)
+        floor += v00
+        terrain = min(terrain, gz - floor)
+    return terrain
+
+
+@njit(**_JIT)
 def _closest_approach(xs, ys, zs, own_t, rx, ry, rz, base, nv, flights, shifts, shifted, held):
     """Smallest squared distance over time between the candidate whose V vertices start at
     ``base`` of the flat tables and every earlier flight (``PathCost._separation``): per
@@ -425,9 +468,6 @@ def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
     zs = comps[2].reshape(flat)
     cells_x = sc[S_CELLS_X]
     cells_y = sc[S_CELLS_Y]
-    rows = nodes.shape[0] - 1  # cells of the floor table in y and x
-    cols = nodes.shape[1] - 1
-    n_cells = rows * cols
     inv_cell = sc[S_INV_CELL]
     row = sc[S_ROW]
     max_length = sc[S_MAX_LENGTH]
@@ -462,9 +502,9 @@ def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
     # time over all legs: the arithmetic in SIMD loops, atan2 in a loop of its own.
     threat_margin = np.full(p_count, math.inf)
     threat_integral = np.zeros(p_count)
-    work = np.empty((7, flat))
+    work = np.empty((8, flat))
     dist2, foots, h2s, hs = work[0], work[1], work[2], work[3]
-    ys_, xs_, angles = work[4], work[5], work[6]
+    ys_, xs_, angles, across = work[4], work[5], work[6], work[7]
     cut = np.empty((max(m_count, 1), flat))
     for t in range(m_count):
         cx = threats[t, 0]
@@ -491,6 +531,8 @@ def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
             hs[q] = h
             ys_[q] = h * ell
             xs_[q] = d0 - foot * ell
+            # The squared distance to the leg's line where its foot is inside the leg.
+            across[q] = h2 if (foot > 0.0) & (foot < ell) else math.inf
             n_bad += h2 < series * min(d0, dist2[q + 1]) + 1e-300
         for p in range(p_count):  # the real legs only: atan2 is most of the time here
             for q in range(p * nv, p * nv + nl):
@@ -520,9 +562,7 @@ def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
             for j in range(base, base + nv):
                 nearest2 = min(nearest2, dist2[j])
             for j in range(base, base + nl):
-                foot = foots[j]
-                if foot > 0.0 and foot < leg[j]:
-                    nearest2 = min(nearest2, h2s[j])
+                nearest2 = min(nearest2, across[j])
             if not single:
                 threat_integral[p] += _pairwise_sum(cut_t, base, nl)
             threat_margin[p] = min(threat_margin[p], math.sqrt(nearest2) - radius)
@@ -591,39 +631,7 @@ def _path_costs(comps, sc, nodes, tops, threats, flights, full, single, out):
             sz = dz[j] / fn
             x0 = xs[j] * inv_cell
             y0 = ys[j] * inv_cell
-            z0 = zs[j]
-            for k in range(n):
-                fk = float(k)
-                gx = sx * fk + x0
-                gy = sy * fk + y0
-                gz = sz * fk + z0
-                ix = math.floor(gx)
-                iy = math.floor(gy)
-                fx = gx - ix
-                fy = gy - iy
-                if ix >= 0 and ix < cols and iy >= 0 and iy < rows:
-                    r = iy
-                    cc = ix
-                else:  # the cell numpy's take picks: wrap negatives, else raise
-                    cell = int(iy * row + ix)
-                    if cell < 0 or cell >= n_cells:
-                        cell += n_cells
-                        if cell < 0 or cell >= n_cells:
-                            raise IndexError(
-                                "path sample outside the floor table (outside the space)"
-                            )
-                    r = cell // cols
-                    cc = cell - r * cols
-                # The cell's bilinear coefficients (AltitudeFloor's, in its order).
-                v00 = nodes[r, cc]
-                v10 = nodes[r, cc + 1]
-                v01 = nodes[r + 1, cc]
-                floor = (((nodes[r + 1, cc + 1] - v10) - v01) + v00) * fx
-                floor += v01 - v00
-                floor *= fy
-                floor += fx * (v10 - v00)
-                floor += v00
-                terrain = min(terrain, gz - floor)
+            terrain = min(terrain, _leg_clearance(nodes, row, x0, y0, zs[j], sx, sy, sz, n))
         terrain = min(terrain, sc[S_GOAL_MARGIN])
 
         # Separation: exact closest approach to every earlier flight over time.
