@@ -43,7 +43,7 @@ from mission.fleet import landing_points, spawn_points
 from mission.optim import ALGORITHMS, Termination, make_optimizer
 from mission.paths import ENCODINGS, PathEncoding, densify
 from mission.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
-from mission.tracks import TimedTrack, fleet_min_separation, min_separation
+from mission.tracks import TimedTrack, pairwise_min_separation
 
 PLAN_FORMAT = "binn-hho-plan/1"
 TRAJECTORY_SPACING = 1.0
@@ -258,7 +258,8 @@ def plan(
         close_progress()
     wall = time.perf_counter() - started
 
-    uavs = _uav_plans(scenario, tracks, reports)
+    separations = pairwise_min_separation(tracks)
+    uavs = _uav_plans(scenario, tracks, reports, separations)
     return Plan(
         scenario=scenario,
         scenario_ref=ref,
@@ -268,7 +269,7 @@ def plan(
         evaluations=evaluations,
         wall_time_s=wall,
         convergence=_sum_histories(histories),
-        min_separation=fleet_min_separation(tracks),
+        min_separation=float(separations.min(initial=math.inf)),
         uavs=uavs,
         population=population,
         encoding=encoding,
@@ -322,15 +323,16 @@ def _sum_histories(histories: list[np.ndarray]) -> np.ndarray:
 
 
 def _uav_plans(
-    scenario: Scenario, tracks: list[TimedTrack], reports: list[PathReport]
+    scenario: Scenario,
+    tracks: list[TimedTrack],
+    reports: list[PathReport],
+    separations: np.ndarray,
 ) -> list[UavPlan]:
+    """The UAVs' plans; ``separations`` from :func:`mission.tracks.pairwise_min_separation`."""
     r2 = scenario.uavs.separation
     plans = []
     for i, (track, rep) in enumerate(zip(tracks, reports, strict=True)):
-        nearest = min(
-            (min_separation(track, other)[0] for j, other in enumerate(tracks) if j != i),
-            default=math.inf,
-        )
+        nearest = float(separations[i].min(initial=math.inf))
         margins = dict(rep.margins)
         margins["separation"] = nearest - r2
         feasible = all(margins[k] >= 0 for k in MARGINS) and all(

@@ -67,10 +67,18 @@ def min_separation(a: TimedTrack, b: TimedTrack) -> tuple[float, float]:
     return float(dist[i]), float(t[i] + tau[i] * (t[i + 1] - t[i]))
 
 
+def pairwise_min_separation(tracks: list[TimedTrack]) -> np.ndarray:
+    """``(U, U)``: the smallest distance (units) over all time between every two flights of a
+    fleet (``inf`` on the diagonal). Each pair is computed once: :func:`min_separation` is
+    symmetric to the bit (swapping the flights negates every relative position exactly)."""
+    n = len(tracks)
+    out = np.full((n, n), math.inf)
+    for i in range(n):
+        for j in range(i + 1, n):
+            out[i, j] = out[j, i] = min_separation(tracks[i], tracks[j])[0]
+    return out
+
+
 def fleet_min_separation(tracks: list[TimedTrack]) -> float:
     """Smallest pairwise distance (units) over all time in a fleet; ``inf`` for one UAV."""
-    best = math.inf
-    for i in range(len(tracks)):
-        for j in range(i + 1, len(tracks)):
-            best = min(best, min_separation(tracks[i], tracks[j])[0])
-    return best
+    return float(pairwise_min_separation(tracks).min(initial=math.inf))

@@ -14,6 +14,12 @@ from mission.fleet import landing_points, spawn_points
 from mission.optim import Termination
 from mission.planning import Plan, load_plan, plan, save_plan
 from mission.scenario import ScenarioError, builtin_names, load_scenario
+from mission.tracks import (
+    TimedTrack,
+    fleet_min_separation,
+    min_separation,
+    pairwise_min_separation,
+)
 
 EXEMPT_RADIUS = 5.0
 FINE = 0.05  # units between the points at which the plans are checked
@@ -119,6 +125,25 @@ def test_plan_conventions(paper_plans):
     assert fleet.convergence[-1] == pytest.approx(sum(u.cost for u in fleet.uavs))
     assert single.min_separation == math.inf
     assert single.uavs[0].margins["separation"] == math.inf
+
+
+def test_separations_are_each_pair_once_and_bitwise_symmetric(paper_plans):
+    """The plan computes every pair's closest approach once (``pairwise_min_separation``) and
+    reuses it for both UAVs: the same numbers, to the bit, as one call per ordered pair."""
+    fleet = paper_plans[1]
+    s = fleet.scenario
+    tracks = [TimedTrack(u.waypoints, s.uavs.speed, u.departure_s) for u in fleet.uavs]
+    table = pairwise_min_separation(tracks)
+    for i, a in enumerate(tracks):
+        row = [min_separation(a, b)[0] for j, b in enumerate(tracks) if j != i]
+        assert [min_separation(b, a)[0] for j, b in enumerate(tracks) if j != i] == row
+        assert fleet.uavs[i].margins["separation"] == min(row) - s.uavs.separation
+        assert table[i, i] == math.inf and [v for j, v in enumerate(table[i]) if j != i] == row
+    assert fleet.min_separation == min(
+        min_separation(a, b)[0] for a, b in itertools.combinations(tracks, 2)
+    )
+    assert fleet_min_separation(tracks) == fleet.min_separation
+    assert fleet_min_separation(tracks[:1]) == math.inf
 
 
 def test_same_seed_same_plan_other_seed_other_plan():
