@@ -826,6 +826,7 @@ def warm_up() -> None:
     nodes = np.zeros((6, 6))
     nodes.flags.writeable = False  # the floor tables are read-only
     tops = floor_tops(np.zeros((5, 5)))
+    tops.flags.writeable = False
     sc[[S_CELLS_X, S_CELLS_Y]] = 5.0
     threats = np.array([[2.0, 3.0, 0.0, 1.0, 1.0]])
     out = np.empty((N_OUT, 2))

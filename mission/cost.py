@@ -37,9 +37,11 @@ usually wins.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 
@@ -279,7 +281,7 @@ class PathCost:
         sc[nb.S_CELLS_X] = cells_x
         sc[nb.S_CELLS_Y] = cells_y
         self._k_scalars = sc
-        self._k_tops = nb.floor_tops(self.floor.nodes)
+        self._k_tops = _floor_tops(self.floor, nb)
         r = self.threat_radii
         self._k_threats = np.ascontiguousarray(
             np.column_stack([self.threat_centers, r, r**4]).reshape(-1, 5)
@@ -531,10 +533,8 @@ class PathCost:
         if not others:
             return
         n = max(len(o.times) for o in others)
-        times = np.stack([np.pad(o.times, (0, n - len(o.times)), "edge") for o in others])
-        verts = np.stack(
-            [np.pad(o.vertices, ((0, n - len(o.times)), (0, 0)), "edge") for o in others]
-        )  # (U, n, 3)
+        times = np.stack([_pad_edge(o.times, n) for o in others])
+        verts = np.stack([_pad_edge(o.vertices, n) for o in others])  # (U, n, 3)
         dt = np.diff(times, axis=1)
         rate = np.zeros((len(others), n + 1, 3))
         rate[:, 1:-1] = np.diff(verts, axis=1) / np.where(dt > 0, dt, np.inf)[:, :, None]
@@ -642,6 +642,24 @@ class PathCost:
                 self._merge_cache.clear()
             self._merge_cache[key] = ix
         return ix
+
+
+def _pad_edge(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` with its last row repeated up to ``n`` rows (``np.pad(..., "edge")`` along the
+    first axis, without its cost when nothing is missing)."""
+    missing = n - len(a)
+    if missing == 0:
+        return a
+    return np.concatenate([a, np.repeat(a[-1:], missing, axis=0)])
+
+
+@functools.lru_cache(maxsize=32)
+def _floor_tops(floor: AltitudeFloor, nb: ModuleType) -> np.ndarray:
+    """The compiled kernels' (``nb``) block maxima of a floor (floors are cached and shared,
+    so every ``PathCost`` of the same UAV reuses them; read-only)."""
+    tops = nb.floor_tops(floor.nodes)
+    tops.flags.writeable = False
+    return tops
 
 
 class _MergeIndices:
