@@ -201,14 +201,15 @@ class PathCost:
         """``(P, D)`` decision vectors -> ``(P,)`` penalized costs."""
         fused = self._k_axis
         if fused is not None:
-            # The optimizers' call: one compiled call decodes and evaluates (the checks take
-            # the common case, a C-contiguous float64 (P, D) array, without a copy).
+            # The optimizers' call: one compiled call decodes and evaluates. The checks take
+            # the common case, a writable, aligned, C-contiguous float64 (P, D) array, as it
+            # is (the kernel is compiled for that type only), anything else through a copy.
             if not (
                 type(x) is np.ndarray
                 and x.dtype is _FLOAT64
                 and x.ndim == 2
                 and x.shape[1] == self._dimension
-                and x.flags.c_contiguous
+                and _fits_the_kernel(x)
             ):
                 x = self._checked(x)
             out = np.empty((_N_OUT, x.shape[0]))
@@ -330,8 +331,9 @@ class PathCost:
         return comps
 
     def _checked(self, x: np.ndarray) -> np.ndarray:
-        """``x`` as a C-contiguous float64 ``(P, D)`` array (a copy only when needed)."""
-        x = np.ascontiguousarray(x, dtype=float)
+        """``x`` as a writable, aligned, C-contiguous float64 ``(P, D)`` array (a copy only
+        when needed)."""
+        x = np.require(x, dtype=np.float64, requirements=("C", "A", "W"))
         if x.ndim != 2 or x.shape[1] != self._dimension:
             raise ValueError(f"x must have shape (P, {self._dimension}), got {x.shape}")
         return x
@@ -642,6 +644,12 @@ class PathCost:
                 self._merge_cache.clear()
             self._merge_cache[key] = ix
         return ix
+
+
+def _fits_the_kernel(x: np.ndarray) -> bool:
+    """Whether ``x``'s memory is of the kind the compiled kernels are built for."""
+    flags = x.flags
+    return flags.c_contiguous and flags.aligned and flags.writeable
 
 
 def _pad_edge(a: np.ndarray, n: int) -> np.ndarray:
