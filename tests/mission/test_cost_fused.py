@@ -13,6 +13,7 @@ import pytest
 from mission import kernels
 from mission.cost import PathCost
 from mission.fleet import landing_points, spawn_points
+from mission.optim import Termination, make_optimizer
 from mission.planning import plan
 from mission.scenario import builtin_names, load_scenario
 from mission.tracks import TimedTrack
@@ -106,17 +107,38 @@ def test_rows_outside_the_bounds_are_bitwise_equal():
 def test_repeated_rows_keep_the_batch_order_of_summation():
     """A batch of P identical rows is evaluated once, but as numpy evaluates P paths (one
     path's threat terms are added in another order than several paths'): the same bits as
-    numpy for that batch, whatever the single row gives."""
+    numpy for that batch. Near a feasible optimum the two orders give different costs for a
+    few rows in a hundred, so the comparison is not vacuous."""
     s = load_scenario("paper:static-1")
     pair = _pair(s, s.uavs.starts()[0], s.uavs.goals()[0])
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        row = rng.uniform(pair[0].lower, pair[0].upper, (1, pair[0].lower.size))
-        for count in (1, 2, 5):
-            got = _assert_bitwise(pair, np.repeat(row, count, axis=0))
-            assert len(set(got.tolist())) == 1
+    fast = pair[0]
+    rng = np.random.default_rng(1)
+    best = (
+        make_optimizer("hho-pd")
+        .minimize(
+            fast,
+            fast.lower,
+            fast.upper,
+            population=20,
+            termination=Termination(max_iterations=60),
+            rng=rng,
+            initial=fast.codec.initial_population(rng, 20),
+        )
+        .best_x
+    )
+    assert fast(best[None])[0] <= fast.feasible_cost_bound
+    parted = 0
+    for _ in range(300):
+        row = np.clip(best + rng.normal(0.0, 1e-2, best.size), fast.lower, fast.upper)[None]
+        one = _assert_bitwise(pair, row)
+        two = _assert_bitwise(pair, np.repeat(row, 2, axis=0))
+        assert two[0] == two[1]
+        parted += bool(one[0] != two[0])
+    assert parted > 0
+    three = _assert_bitwise(pair, np.repeat(row, 3, axis=0))
+    assert len(set(three.tolist())) == 1
     # -0.0 and 0.0 are different rows to the bit comparison (and cost the same).
-    x = np.zeros((2, pair[0].lower.size))
+    x = np.zeros((2, fast.lower.size))
     x[1, 0] = -0.0
     got = _assert_bitwise(pair, x)
     assert got[0] == got[1]
