@@ -8,7 +8,7 @@ one per code tree and round, alternating (``--trees``: each a directory put firs
 same minutes on the same calls. Prints per tree and UAV index (the number of earlier flights
 the separation term checks) the median time per call and per row over the rounds, the ratio
 against the first tree, and whether every replayed cost is the same to the bit in every tree
-(a digest of all of them).
+(a digest of all of them), and the time of a one-row call (``x = 0``: the fixed cost of a call).
 
 Run from the repository root: ``PYTHONPATH=. python bench/bench_objective.py [--scenario
 paper:static-1] [--algorithms hho-pd,ssa] [--seeds 2] [--uavs 6] [--rounds 3]
@@ -100,7 +100,18 @@ def replay(path: Path, kernel: str, repeats: int) -> dict[str, object]:
         entry[0] += best
         entry[1] += len(batches)
         entry[2] += sum(len(x) for x in batches)
-    return {"by_index": by_index, "digest": digest.hexdigest()}
+    # The fixed cost of a call: 5000 calls of one row, x = 0 (the path through the slot
+    # centres at mid height) for the first UAV.
+    start, goal, _, departure, batches = data["records"][0]
+    cost = PathCost(scenario, start, goal, departure_s=departure, kernel=kernel)
+    row = np.zeros((1, batches[0].shape[1]))
+    one_row = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(5000):
+            cost(row)
+        one_row = min(one_row, (time.perf_counter() - t0) / 5000)
+    return {"by_index": by_index, "digest": digest.hexdigest(), "one_row_s": one_row}
 
 
 def main() -> None:
@@ -153,7 +164,8 @@ def main() -> None:
             )
         totals[tree] = total
         ratio = f", {total / totals[first]:.3f}x of the first tree" if tree != first else ""
-        print(f"{tree}: total {total:.3f} s{ratio}")
+        one_row = statistics.median(run["one_row_s"] for run in runs[tree])  # type: ignore[misc]
+        print(f"{tree}: total {total:.3f} s{ratio}; a one-row call (x = 0) {one_row * 1e6:.2f} us")
         print("    " + "; ".join(cells))
     digests = {run["digest"] for tree in trees for run in runs[tree]}
     print(f"costs bitwise identical across trees and rounds: {len(digests) == 1}")
