@@ -310,7 +310,7 @@ def axis_costs(x, dec, sc, nodes, tops, threats, flights, full, out):
     vectors, ``dec`` the decoder's table, the rest as for :func:`path_costs`.
 
     A row that repeats an earlier row of the batch bit for bit (HHO-PD's hawks that land on
-    the prey, SSA's sparrows clipped into a corner: about 8 % of their rows) is evaluated once
+    the same point, SSA's sparrows clipped into a corner: about 8 % of their rows) is evaluated once
     and its results copied: a path's numbers do not depend on the other rows of the batch,
     except through the batch's size (one path's threat sum is added in another order, see
     :func:`_path_costs`) and the largest arrival time (the merge's time shift), which the

@@ -333,7 +333,7 @@ class PathCost:
     def _checked(self, x: np.ndarray) -> np.ndarray:
         """``x`` as a writable, aligned, C-contiguous float64 ``(P, D)`` array (a copy only
         when needed)."""
-        x = np.require(x, dtype=np.float64, requirements=("C", "A", "W"))
+        x = np.require(np.asarray(x, dtype=np.float64), requirements=("C", "A", "W"))
         if x.ndim != 2 or x.shape[1] != self._dimension:
             raise ValueError(f"x must have shape (P, {self._dimension}), got {x.shape}")
         return x
