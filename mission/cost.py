@@ -37,9 +37,11 @@ usually wins.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 
@@ -53,6 +55,11 @@ TERMS = ("length", "height", "threat")
 MARGINS = ("terrain", "threat", "separation", "length", "climb_deg", "space")
 
 _TERRAIN, _THREAT, _SEPARATION, _LENGTH, _CLIMB, _SPACE = range(6)
+
+_FLOAT64 = np.dtype(np.float64)
+_N_OUT = 12
+"""Rows of the compiled kernel's output table (``mission._numba_kernels.N_OUT``, checked when
+the kernel loads; the cost is row 0)."""
 
 
 @dataclass(frozen=True)
@@ -181,6 +188,8 @@ class PathCost:
         self.speed = scenario.uavs.speed
         self.separation = scenario.uavs.separation
         self._setup_separation(list(others))
+        self._dimension = self.lower.size
+        self._k_axis = None
         self._nb = kernels.numba_kernels(kernel)
         self.kernel = "numpy" if self._nb is None else "numba"
         if self._nb is not None:
@@ -190,6 +199,22 @@ class PathCost:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``(P, D)`` decision vectors -> ``(P,)`` penalized costs."""
+        fused = self._k_axis
+        if fused is not None:
+            # The optimizers' call: one compiled call decodes and evaluates. The checks take
+            # the common case, a writable, aligned, C-contiguous float64 (P, D) array, as it
+            # is (the kernel is compiled for that type only), anything else through a copy.
+            if not (
+                type(x) is np.ndarray
+                and x.dtype is _FLOAT64
+                and x.ndim == 2
+                and x.shape[1] == self._dimension
+                and _fits_the_kernel(x)
+            ):
+                x = self._checked(x)
+            out = np.empty((_N_OUT, x.shape[0]))
+            fused(x, self._k_decode, *self._k_tables, False, out)
+            return out[0]
         if self._nb is not None:
             return self._run_kernel(self._decode(x))[self._nb.O_COST]
         return self._evaluate(self.codec.decode_components(x)).cost
@@ -231,6 +256,8 @@ class PathCost:
         """Tables of :func:`mission._numba_kernels.path_costs` (the same numbers the numpy code
         uses, packed as contiguous float64 arrays)."""
         nb = self._nb
+        if (nb.N_OUT, nb.O_COST) != (_N_OUT, 0):
+            raise RuntimeError("mission._numba_kernels' output rows changed; update _N_OUT")
         sc = np.zeros(nb.N_SCALARS)
         sc[nb.S_INV_CELL] = self.floor.inv_cell
         sc[nb.S_ROW] = self.floor._row
@@ -255,69 +282,67 @@ class PathCost:
         sc[nb.S_CELLS_X] = cells_x
         sc[nb.S_CELLS_Y] = cells_y
         self._k_scalars = sc
-        self._k_tops = nb.floor_tops(self.floor.nodes)
+        self._k_tops = _floor_tops(self.floor, nb)
         r = self.threat_radii
         self._k_threats = np.ascontiguousarray(
             np.column_stack([self.threat_centers, r, r**4]).reshape(-1, 5)
         )
         if self._has_others:
             u, n = self._other_times.shape
-            self._k_others = (
-                np.ascontiguousarray(self._other_times),
-                np.ascontiguousarray(self._other_t.reshape(u, n + 1)),
-                np.ascontiguousarray(self._other_pos.T.reshape(u, n + 1, 3)),
-                np.ascontiguousarray(self._other_rate.T.reshape(u, n + 1, 3)),
-                np.ascontiguousarray(self._other_vertices[:, :, 0, :].transpose(1, 2, 0)),
+            self._k_flights = np.ascontiguousarray(
+                np.concatenate(
+                    [
+                        self._other_t.reshape(u, n + 1, 1),
+                        self._other_pos.T.reshape(u, n + 1, 3),
+                        self._other_rate.T.reshape(u, n + 1, 3),
+                    ],
+                    axis=2,
+                )
             )
         else:
-            self._k_others = (
-                np.zeros((0, 1)),
-                np.zeros((0, 2)),
-                np.zeros((0, 2, 3)),
-                np.zeros((0, 2, 3)),
-                np.zeros((0, 1, 3)),
-            )
+            self._k_flights = np.zeros((0, 2, nb.F_COLUMNS))
+        tables = (sc, self.floor.padded_nodes, self._k_tops, self._k_threats, self._k_flights)
+        self._k_tables = tables
         codec = self.codec
         if codec.encoding.kind == "axis":
-            self._k_decode = (
+            self._k_decode = nb.decode_table(
                 codec.start,
                 codec.goal,
                 float(codec._half_slot),
-                np.ascontiguousarray(codec.axis, dtype=float),
-                np.ascontiguousarray(codec.normal, dtype=float),
-                np.ascontiguousarray(codec._slot_centres[:, 0, :]),
-                np.ascontiguousarray(codec._room_left, dtype=float),
-                np.ascontiguousarray(codec._room_right, dtype=float),
+                codec.axis,
+                codec.normal,
                 codec.size,
+                codec._slot_centres[:, 0, :],
+                codec._room_left,
+                codec._room_right,
             )
+            self._k_axis = nb.axis_costs
         else:
             self._k_decode = None
+            self._k_axis = None
 
     def _decode(self, x: np.ndarray) -> np.ndarray:
         """``(P, D)`` -> ``(3, P, V)`` vertex planes, by the compiled decoder when it applies."""
         if self._k_decode is None:
             return self.codec.decode_components(x)
-        x = np.ascontiguousarray(x, dtype=float)
-        if x.ndim != 2 or x.shape[1] != self.lower.size:
-            raise ValueError(f"x must have shape (P, {self.lower.size}), got {x.shape}")
+        x = self._checked(x)
         comps = np.empty((3, x.shape[0], self.lower.size // 3 + 2))
-        self._nb.decode_axis(x, *self._k_decode, comps)
+        self._nb.decode_axis(x, self._k_decode, comps)
         return comps
+
+    def _checked(self, x: np.ndarray) -> np.ndarray:
+        """``x`` as a writable, aligned, C-contiguous float64 ``(P, D)`` array (a copy only
+        when needed)."""
+        x = np.require(np.asarray(x, dtype=np.float64), requirements=("C", "A", "W"))
+        if x.ndim != 2 or x.shape[1] != self._dimension:
+            raise ValueError(f"x must have shape (P, {self._dimension}), got {x.shape}")
+        return x
 
     def _run_kernel(self, comps: np.ndarray, full: bool = False) -> np.ndarray:
         """The kernel's ``(N_OUT, P)`` table for ``(3, P, V)`` paths (without ``full`` the
         terrain margin is exact only where negative; the costs are exact)."""
         out = np.empty((self._nb.N_OUT, comps.shape[1]))
-        self._nb.path_costs(
-            comps,
-            self._k_scalars,
-            self.floor._coef,
-            self._k_tops,
-            self._k_threats,
-            *self._k_others,
-            full,
-            out,
-        )
+        self._nb.path_costs(comps, *self._k_tables, full, out)
         return out
 
     def _kernel_evaluation(self, comps: np.ndarray) -> PathEvaluation:
@@ -510,10 +535,8 @@ class PathCost:
         if not others:
             return
         n = max(len(o.times) for o in others)
-        times = np.stack([np.pad(o.times, (0, n - len(o.times)), "edge") for o in others])
-        verts = np.stack(
-            [np.pad(o.vertices, ((0, n - len(o.times)), (0, 0)), "edge") for o in others]
-        )  # (U, n, 3)
+        times = np.stack([_pad_edge(o.times, n) for o in others])
+        verts = np.stack([_pad_edge(o.vertices, n) for o in others])  # (U, n, 3)
         dt = np.diff(times, axis=1)
         rate = np.zeros((len(others), n + 1, 3))
         rate[:, 1:-1] = np.diff(verts, axis=1) / np.where(dt > 0, dt, np.inf)[:, :, None]
@@ -621,6 +644,30 @@ class PathCost:
                 self._merge_cache.clear()
             self._merge_cache[key] = ix
         return ix
+
+
+def _fits_the_kernel(x: np.ndarray) -> bool:
+    """Whether ``x``'s memory is of the kind the compiled kernels are built for."""
+    flags = x.flags
+    return flags.c_contiguous and flags.aligned and flags.writeable
+
+
+def _pad_edge(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` with its last row repeated up to ``n`` rows (``np.pad(..., "edge")`` along the
+    first axis, without its cost when nothing is missing)."""
+    missing = n - len(a)
+    if missing == 0:
+        return a
+    return np.concatenate([a, np.repeat(a[-1:], missing, axis=0)])
+
+
+@functools.lru_cache(maxsize=32)
+def _floor_tops(floor: AltitudeFloor, nb: ModuleType) -> np.ndarray:
+    """The compiled kernels' (``nb``) block maxima of a floor (floors are cached and shared,
+    so every ``PathCost`` of the same UAV reuses them; read-only)."""
+    tops = nb.floor_tops(floor.nodes)
+    tops.flags.writeable = False
+    return tops
 
 
 class _MergeIndices:
