@@ -309,8 +309,8 @@ def axis_costs(x, dec, sc, nodes, tops, threats, flights, full, out):
     """:func:`decode_axis` and :func:`path_costs` in one call: ``x`` ``(P, 3K)`` decision
     vectors, ``dec`` the decoder's table, the rest as for :func:`path_costs`.
 
-    A row that repeats an earlier row of the batch bit for bit (HHO-PD's hawks that land on
-    the same point, SSA's sparrows clipped into a corner: about 8 % of their rows) is evaluated once
+    A row that repeats an earlier row of the batch bit for bit (HHO-PD's hawks that land on the
+    same point, SSA's sparrows clipped into a corner: about 8 % of their rows) is evaluated once
     and its results copied: a path's numbers do not depend on the other rows of the batch,
     except through the batch's size (one path's threat sum is added in another order, see
     :func:`_path_costs`) and the largest arrival time (the merge's time shift), which the
@@ -440,10 +440,11 @@ def path_costs(comps, sc, nodes, tops, threats, flights, full, out):
     """Cost, feasibility, length and margins of ``P`` paths (``PathCost._evaluate``).
 
     ``comps`` ``(3, P, V)`` vertex coordinates (units, C-contiguous); ``sc`` the scalar table
-    (rows ``S_*``); ``nodes`` the floor's ``padded_nodes`` and ``tops`` its :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; ``flights``
+    (rows ``S_*``); ``nodes`` the floor's ``padded_nodes`` and ``tops`` its
+    :func:`floor_tops`; ``threats`` ``(m, 5)`` centre x, y, z, radius, radius^4; ``flights``
     ``(U, n + 1, 7)`` the earlier flights' tables (columns ``F_*``; ``U = 0``: no
-    separation); ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units of
-    spare rise, as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg`
+    separation); ``out`` ``(N_OUT, P)`` receives the rows ``O_*`` (the climb margin in units
+    of spare rise, as the penalty uses it). Without ``full`` the legs that :func:`_clear_leg`
     certifies are not sampled, so ``O_TERRAIN`` is then exact only where it is negative (the
     cost and the feasibility are exact, and the same, either way).
     """
