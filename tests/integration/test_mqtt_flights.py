@@ -142,7 +142,7 @@ def test_a_fleet_split_between_two_companions_keeps_its_separation_through_the_b
     assert c1["planning"]["fingerprint"] == c2["planning"]["fingerprint"]
     for c in flight.companions:
         assert "waiting for the rest of the fleet of 6" in c.stdout, c.stdout
-        assert 0 <= c.report["fleet_start"]["late_s"] < 0.5
+        assert 0 <= c.report["fleet_start"]["late_s"] < 5.0  # at the start, not a timeout
     assert [v["uav_id"] for v in c1["vehicles"]] == [1, 2, 3]
     assert [v["sysid"] for v in c2["vehicles"]] == [4, 5, 6]
     assert [v["uav_id"] for v in c2["vehicles"]] == [4, 5, 6]

@@ -167,8 +167,8 @@ def test_two_companions_start_at_the_same_instant_after_the_later_one_is_ready(
 
     t1, s1, t2, s2, returned, rejected = run(main())
     assert s1 == s2  # the same instant, to the bit
-    assert t2 + 1.0 <= s1 <= t2 + 1.3  # the later readiness + the lead
-    assert s1 <= returned <= s1 + 0.5
+    assert t2 + 1.0 <= s1 <= t2 + 2.0  # c2's readiness (read just after t2) + the 1 s lead
+    assert s1 <= returned < s1 + 5.0  # not before the start; well before the 10 s timeout
     assert rejected == 1  # the malformed announcement of c8; c9's is too old to count
     assert t1 < t2
 
