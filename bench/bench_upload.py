@@ -26,9 +26,13 @@ time is close to the sum of the two, and each evicts the other's data from the c
 
 ``--pin`` (Linux) models the vehicle as a processor of its own, as a real autopilot is: the
 emulator runs on one CPU and this process (both clients, MAVSDK's ``mavsdk_server`` included)
-on another, the same for both clients. Without it the scheduler places them.
+on another, the same for both clients. ``--same-cpu`` puts all of them on one CPU: the case
+the scheduler mostly chooses on a 2-core machine (it wakes the receiver where the sender ran),
+made steady, where every step of a client costs more because the vehicle's work in between
+evicts it from the caches. Without either the scheduler places them.
 
-    python -m bench.bench_upload [--items 100] [--repeats 31] [--autopilot px4|ardupilot] [--pin]
+    python -m bench.bench_upload [--items 100] [--repeats 31] [--autopilot px4|ardupilot]
+                                 [--pin | --same-cpu]
 """
 
 from __future__ import annotations
@@ -138,10 +142,14 @@ class OursCounts:
     """Messages our machines resent after a timeout (uploads and downloads)."""
 
 
-def pin_cpus() -> tuple[int, int]:
-    """Two CPUs this process may run on: (the emulator's, the clients'); this process moves to
-    the second. Exits with a message when fewer than two are available."""
+def pin_cpus(same: bool = False) -> tuple[int, int]:
+    """CPUs for (the emulator, the clients): two this process may run on, or with ``same`` one
+    for both; this process moves to the clients'. Exits with a message when ``--pin`` finds
+    fewer than two."""
     cpus = sorted(os.sched_getaffinity(0))
+    if same:
+        os.sched_setaffinity(0, {cpus[-1]})
+        return cpus[-1], cpus[-1]
     if len(cpus) < 2:
         raise SystemExit(f"--pin needs two CPUs, this process may use {len(cpus)}")
     os.sched_setaffinity(0, {cpus[-1]})
@@ -251,13 +259,17 @@ def main() -> None:
     parser.add_argument("--items", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=31)
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    parser.add_argument(
+    placement = parser.add_mutually_exclusive_group()
+    placement.add_argument(
         "--pin", action="store_true", help="emulator on one CPU, both clients on another"
+    )
+    placement.add_argument(
+        "--same-cpu", action="store_true", help="emulator and both clients on one CPU"
     )
     args = parser.parse_args()
     if args.items < 3 or args.repeats < 1:
         parser.error("--items must be >= 3 and --repeats >= 1")
-    cpus = pin_cpus() if args.pin else None
+    cpus = pin_cpus(same=args.same_cpu) if args.pin or args.same_cpu else None
     meter, counts = asyncio.run(bench(args.items, args.repeats, args.autopilot, cpus))
     wall, ccpu, ecpu = meter.wall, meter.client_cpu, meter.emulator_cpu
     for who in ("ours", "mavsdk"):  # an upload and its read-back, per repetition

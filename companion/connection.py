@@ -35,9 +35,10 @@ import numpy as np
 
 from companion.dialect import Message, mavlink, new_codec, reset_parser
 from companion.framing import (
+    HEADER_LEN_V2,
     FramePacker,
     Packed,
-    checked_payload,
+    crc16,
     decode_frame,
     frame_key,
     parse_frames,
@@ -49,6 +50,7 @@ from companion.transports import (
     MAX_ANSWER_WAITS_S,
     Backoff,
     PeerKey,
+    RawTaker,
     Transport,
     make_transport,
 )
@@ -183,10 +185,11 @@ class MavlinkConnection:
         self._drivers: list[_MachineDriver[Any]] = []
         self.answer_wait_s = answer_wait_s
         self._answer_wait_now = 0.0
-        self._fast: dict[int, Callable[[Transport, PeerKey, bytes, bool], bool]] = {}
+        self.raw_takers: dict[int, RawTaker] = {}
         """Raw takers (:attr:`_MachineDriver.takers`) by ``sysid << 24 | msgid``
         (:func:`~companion.framing.frame_key`): those of the only driver running for that
-        vehicle, for each id in its machine's ``frame_ids``."""
+        vehicle, for each id in its machine's ``frame_ids`` (read by the UDP transports, see
+        :class:`~companion.transports.Sink`)."""
         self._event_streams: list[MessageStream[LinkEvent]] = []
         self._tlogs: dict[int, TlogWriter] = {}
         self._tasks: list[asyncio.Task] = []
@@ -252,14 +255,21 @@ class MavlinkConnection:
     # -- Sink interface (called by transports) -------------------------------------------------
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
-        fast = self._fast
-        if fast:
-            # The raw path of a transfer's round trips: ``data`` is exactly one unsigned
-            # MAVLink 2 frame of a message id that the only machine running for its vehicle
-            # takes undecoded (Machine.frame_ids).
-            take = fast.get(frame_key(data))
-            if take is not None and take(transport, peer, data, datagram):
-                return
+        takers = self.raw_takers
+        if takers and not datagram:
+            # The raw path of a transfer's round trips on a stream: ``data`` is exactly one
+            # unsigned MAVLink 2 frame of a message id that the only machine running for its
+            # vehicle takes undecoded (Machine.frame_ids), and no partial frame is pending.
+            # (UDP readers offer datagrams to the takers themselves.)
+            take = takers.get(frame_key(data))
+            if take is not None:
+                codec = self._parsers.get((id(transport), peer))
+                if codec is None or not codec.buf_len():
+                    reply = take(transport, peer, data)
+                    if reply is not None:
+                        if reply:
+                            transport.send(reply, peer)
+                        return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -560,7 +570,7 @@ class MavlinkConnection:
             self._drivers_changed()
 
     def _drivers_changed(self) -> None:
-        """Rebuild :attr:`_fast`: a vehicle's frames go the raw path only while one machine
+        """Rebuild :attr:`raw_takers`: a vehicle's frames go the raw path only while one machine
         runs for it (with two, each message is offered to both, decoded). Readers wait for
         answers only while one machine runs on the whole connection (with several vehicles
         in transfers at once, a wait on one link would hold up the others)."""
@@ -568,7 +578,7 @@ class MavlinkConnection:
         by_sysid: dict[int, list[_MachineDriver[Any]]] = {}
         for driver in self._drivers:
             by_sysid.setdefault(driver.sysid, []).append(driver)
-        self._fast = {
+        self.raw_takers = {
             sysid << 24 | msgid: take
             for sysid, drivers in by_sysid.items()
             if len(drivers) == 1
@@ -605,7 +615,7 @@ class _MachineDriver(Generic[T]):
             self._error = exc
         self._woken()
 
-    def _raw_taker(self, msgid: int) -> Callable[[Transport, PeerKey, bytes, bool], bool]:
+    def _raw_taker(self, msgid: int) -> RawTaker:
         """The raw path for message ``msgid`` (in ``machine.frame_ids``): a closure over
         everything a round trip reads, so that it touches as few objects as it can (a
         transfer runs it once per item, and between two items the vehicle's own work has
@@ -613,56 +623,73 @@ class _MachineDriver(Generic[T]):
         a hot loop)."""
         conn, machine, vehicle, sysid = self.conn, self.machine, self.vehicle, self.sysid
         own_system, own_component = conn.source_system, conn.source_component
-        stats, parsers, tlogs, frame = conn.stats, conn._parsers, conn._tlogs, conn._packer.frame
+        stats, tlogs, frame, pack = conn.stats, conn._tlogs, conn._packer.frame, conn.pack
         handle, clock = machine.handle_payload, conn.clock
         cls = mavlink.mavlink_map[msgid]
         crc_extra, size, kind = bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname
+        full_end = HEADER_LEN_V2 + size  # where a full-length payload ends in a frame
+        pads = [bytes(k) for k in range(size + 1)]  # MAVLink 2 drops trailing zero bytes
 
-        def take_raw(transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> bool:
+        def take_raw(transport: Transport, peer: PeerKey, data: bytes) -> bytes | None:
             """``data``, exactly one unsigned MAVLink 2 frame of ``msgid`` from the vehicle,
             for the machine's :meth:`~Machine.handle_payload`, in the receive callback. When
-            the checksum is right and the machine takes it, its answer is sent back where
-            the frame came from and the frame is accounted for like any other (statistics,
-            route, tlog, a decoded copy for every stream that wants it; only
-            ``Vehicle.latest`` does not get it). False: nothing was done, and the bytes take
-            the normal path."""
-            if data[5] == own_system and data[6] == own_component:
-                return False  # our own echo
-            if not datagram:
-                codec = parsers.get((id(transport), peer))
-                if codec is not None and codec.buf_len():
-                    return False  # these bytes continue a partial frame
-            payload = checked_payload(data, crc_extra, size)
-            if payload is None or machine.done or self._error is not None:
-                return False
+            the checksum is right and the machine takes it, the frame is accounted for like
+            any other (statistics, route, tlog, a decoded copy for every stream that wants
+            it; only ``Vehicle.latest`` does not get it) and the machine's answer is returned
+            for the caller to send back where the frame came from (all but its last message
+            are sent from here; ``b""``: nothing to send). ``None``: nothing was done, and
+            the bytes take the normal path."""
+            if data[6] == own_component and data[5] == own_system:
+                return None  # our own echo
+            if machine.done or self._error is not None:
+                return None
+            end = len(data) - 2  # checked_payload(), without a call
+            if crc16(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
+                return None
+            payload = data[HEADER_LEN_V2:end]  # at full length, as full_payload() makes it
+            if end != full_end:
+                short = full_end - end
+                payload = payload + pads[short] if short > 0 else payload[:size]
             now = clock()
             try:
                 out = handle(msgid, sysid, payload, now)
                 if out is None:
-                    return False
-                if not machine.done and machine.deadline is not None and now >= machine.deadline:
+                    return None
+                deadline = machine.deadline
+                if deadline is not None and now >= deadline and not machine.done:
                     out += machine.poll(now)
             except Exception as exc:  # a broken machine must fail its run, not the receive path
                 self._error = exc
                 out = []
-            route = vehicle.route
-            if route is None or route[0] is not transport or route[1] != peer:
+            if vehicle.route != (transport, peer):
                 vehicle.route = (transport, peer)
             stats.packets_in += 1
             stats.raw_fed += 1
             writer = tlogs.get(sysid) if tlogs else None
             if writer is not None:
                 writer.write(data)
-            for msg in out:  # conn.send, with the route known
-                packet = frame(*msg) if type(msg) is Packed else conn.pack(msg)
+            if len(out) == 1 and type(out[0]) is Packed and writer is None:
+                reply = frame(*out[0])
                 stats.packets_out += 1
-                transport.send(packet, peer)
-                if writer is not None:
-                    writer.write(packet)
+            else:
+                reply = b""
+                for msg in out:
+                    if reply:
+                        transport.send(reply, peer)
+                    reply = frame(*msg) if type(msg) is Packed else pack(msg)
+                    stats.packets_out += 1
+                    if writer is not None:
+                        writer.write(reply)
             if conn._subs:
                 conn._to_streams(kind, sysid, data)
-            self._woken()
-            return True
+            deadline = machine.deadline  # self._woken(), without a call
+            if (
+                machine.done
+                or self._error is not None
+                or (deadline is not None and deadline < self._sleeping_until)
+            ):
+                self._wake.set()
+            return reply
 
         return take_raw
 

@@ -212,12 +212,18 @@ def single_frame(data: bytes) -> tuple[int, int, int] | None:
 
 def checked_payload(data: bytes, crc_extra: bytes, size: int) -> bytes | None:
     """The payload of the single unsigned MAVLink 2 frame ``data`` (see :func:`frame_key`)
-    at its full length ``size`` (the trailing zero bytes MAVLink 2 drops put back, extra bytes
-    cut, as pymavlink does), or ``None`` when its checksum is wrong for a message with
-    ``crc_extra`` (one byte)."""
+    at its full length ``size`` (see :func:`full_payload`), or ``None`` when its checksum is
+    wrong for a message with ``crc_extra`` (one byte)."""
     end = len(data) - 2
     if crc16(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
         return None
+    return full_payload(data, size)
+
+
+def full_payload(data: bytes, size: int) -> bytes:
+    """The payload of the single MAVLink 2 frame ``data`` at its full length ``size``: the
+    trailing zero bytes MAVLink 2 drops put back, extra bytes cut, as pymavlink does."""
+    end = len(data) - 2
     n = end - HEADER_LEN_V2
     if n == size:
         return data[HEADER_LEN_V2:end]

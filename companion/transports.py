@@ -26,12 +26,13 @@ import struct
 import termios
 import time
 import tty
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from companion.framing import MARKER_V2, OVERHEAD_V2
 from companion.urls import Endpoint, LinkUrlError
 
 PeerKey = Hashable
@@ -61,12 +62,25 @@ class LinkOpenError(OSError):
     """A link could not be opened at all (e.g. the UDP/TCP port is already in use)."""
 
 
+RawTaker = Callable[["Transport", PeerKey, bytes], "bytes | None"]
+"""Takes one unsigned MAVLink 2 frame undecoded (see ``Sink.raw_takers``): returns the packet
+to send back to the peer it came from (``b""``: taken, nothing to send back), or ``None`` when
+it did not take the frame (then the bytes go to ``Sink.on_bytes``)."""
+
+
 class Sink(Protocol):
     """Where a transport delivers bytes and state changes (implemented by the connection)."""
 
-    def on_bytes(
-        self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool
-    ) -> None: ...
+    raw_takers: Mapping[int, RawTaker]
+    """Raw takers by frame key (``system id << 24 | message id``, as
+    :func:`companion.framing.frame_key` computes it). A UDP reader offers every datagram that
+    is exactly one unsigned MAVLink 2 frame to the taker of its key, if there is one, and
+    sends the taker's answer back itself; stream transports leave that to ``on_bytes``."""
+
+    def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
+        """Bytes from ``peer``: a chunk of a stream, or a whole datagram (``datagram``) that
+        no raw taker took."""
+        ...
 
     def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None: ...
 
@@ -169,6 +183,16 @@ class _UdpBase(Transport):
     starved) and sends with plain ``sendto``. Every read and send but the answer wait below
     passes ``MSG_DONTWAIT``, so none of them ever blocks.
 
+    A datagram that is exactly one unsigned MAVLink 2 frame with a raw taker for its key
+    (``Sink.raw_takers``: during a transfer, the vehicle's requests) goes to that taker, and
+    the reader sends its answer back itself; every other datagram goes to ``Sink.on_bytes``.
+    That skips the layers between socket and protocol machine on the one path where they
+    cost the most: a Python client's CPU per round trip is mostly interpreter work, and
+    when it shares a CPU with the vehicle (loopback), the vehicle's work in between evicts
+    ours from the caches, so every step costs two to three times what it does in a hot
+    loop (measured under "Benchmark: mission upload" in docs/companion.md). Counters are
+    summed up per read and added to :attr:`stats` once on the way out.
+
     After a datagram whose handling sent a reply, the reader either returns to the event loop
     or, while ``sink.answer_wait_now()`` is positive, reads the socket once more *blocking*,
     for at most that long (the socket's ``SO_RCVTIMEO``), and handles the peer's answer at
@@ -183,6 +207,14 @@ class _UdpBase(Transport):
 
     _sock: socket.socket | None = None
     _loop: asyncio.AbstractEventLoop | None = None
+    _fixed_peer: PeerKey | None = None
+    """The peer every datagram is from (a connected socket's remote), or ``None``: each is
+    from its source address, recorded in :attr:`_heard`."""
+
+    def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
+        super().__init__(endpoint, sink)
+        self._heard: dict[tuple[str, int], None] = {}
+        """Source addresses heard from, in the order first heard (a bound socket's peers)."""
 
     async def _open_socket(self, *, bind: bool) -> None:
         loop = asyncio.get_running_loop()
@@ -217,43 +249,78 @@ class _UdpBase(Transport):
         sock = self._sock
         if sock is None:
             return
-        stats = self.stats
-        until = 0.0
+        stats, sink, buf, view = self.stats, self.sink, self._buffer, self._view
+        takers = sink.raw_takers
+        fixed, heard = self._fixed_peer, self._heard
+        wait_s = -1.0  # the sink's answer wait, asked for at the first reply
+        until = wait_end = 0.0
         waiting = False  # a wait for an answer is on (for ``answers_in_wait``)
         block = False  # the next read blocks, for at most SO_RCVTIMEO
-        wait_end = 0.0
-        for _ in range(MAX_DATAGRAMS_PER_READ):
-            sent = stats.packets_out
-            try:
-                n, addr = sock.recvfrom_into(self._buffer, 0, 0 if block else DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                if not block:
-                    return  # nothing pending
-                # The kernel counts the receive timeout in timer ticks, so it may have ended
-                # before wait_end: wait out the rest in poll (rare: an answer takes ~0.1 ms).
-                block = False
-                left = wait_end - time.monotonic()
-                if left <= 0 or not self._poller.poll(left * 1e3):
-                    return
-                continue
-            except OSError as exc:
-                # ICMP port unreachable and the like: the peer is not there (yet); keep going.
-                stats.send_errors += 1
-                stats.last_error = str(exc)
-                waiting = block = False
-                continue
-            block = False
-            if waiting:
-                stats.answers_in_wait += 1
-                waiting = False
-            self._received(bytes(self._view[:n]), addr)
-            if stats.packets_out != sent:
+        bytes_in = waits = answered = 0  # added to ``stats`` on the way out
+        try:
+            for _ in range(MAX_DATAGRAMS_PER_READ):
+                try:
+                    n, addr = sock.recvfrom_into(buf, 0, 0 if block else DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    if not block:
+                        return  # nothing pending
+                    # The kernel counts the receive timeout in timer ticks, so it may have
+                    # ended before wait_end: wait out the rest in poll (rare: an answer takes
+                    # about 0.1 ms).
+                    block = False
+                    left = wait_end - time.monotonic()
+                    if left <= 0 or not self._poller.poll(left * 1e3):
+                        return
+                    continue
+                except OSError as exc:
+                    # ICMP port unreachable and the like: the peer is not there (yet).
+                    stats.send_errors += 1
+                    stats.last_error = str(exc)
+                    waiting = block = False
+                    continue
+                if waiting:
+                    answered += 1
+                    waiting = block = False
+                bytes_in += n
+                data = bytes(view[:n])
+                if fixed is None:
+                    peer = (addr[0], addr[1])
+                    heard[peer] = None
+                else:
+                    peer = fixed
+                # One unsigned MAVLink 2 frame (its header's length is the datagram's) whose
+                # key has a raw taker: a transfer's round trip, answered undecoded.
+                reply = None
+                if (
+                    takers
+                    and n >= OVERHEAD_V2
+                    and buf[0] == MARKER_V2
+                    and not buf[2]
+                    and buf[1] + OVERHEAD_V2 == n
+                ):
+                    take = takers.get(buf[5] << 24 | buf[7] | buf[8] << 8 | buf[9] << 16)
+                    if take is not None:
+                        reply = take(self, peer, data)
+                if reply is None:
+                    sent = stats.packets_out
+                    sink.on_bytes(self, peer, data, True)
+                    if stats.packets_out == sent:
+                        continue
+                elif reply:
+                    self._sendto(reply, None if fixed is not None else peer)
+                else:
+                    continue
                 # A reply went out: the peer's next datagram is most likely its answer, a
-                # round trip away, so reading again now would only fail (a system call and
-                # an exception per request of a transfer). Either wait for it in the next
-                # read, or return: the selector is level-triggered, datagrams already waiting
-                # call this again.
-                wait_s = self.sink.answer_wait_now()
+                # round trip away, so reading again now would only fail (a system call and an
+                # exception per request of a transfer). Either wait for it in the next read,
+                # or return: the selector is level-triggered, datagrams already waiting call
+                # this again. The sink's wait cannot change during a read (it changes when a
+                # protocol machine starts or ends, in a coroutine).
+                if wait_s < 0:
+                    wait_s = sink.answer_wait_now()
+                    if wait_s > 0 and wait_s != self._timeout_s:
+                        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
+                        self._timeout_s = wait_s
                 if wait_s <= 0 or not DONTWAIT or self._sock is None:
                     return
                 now = time.monotonic()
@@ -261,16 +328,13 @@ class _UdpBase(Transport):
                     until = now + MAX_ANSWER_WAITS_S
                 elif now >= until:
                     return
-                if wait_s != self._timeout_s:
-                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
-                    self._timeout_s = wait_s
-                stats.answer_waits += 1
+                waits += 1
                 waiting = block = True
                 wait_end = now + wait_s
-
-    def _received(self, data: bytes, addr: tuple) -> None:
-        """One datagram from ``addr``, for the sink."""
-        raise NotImplementedError
+        finally:
+            stats.bytes_in += bytes_in
+            stats.answer_waits += waits
+            stats.answers_in_wait += answered
 
     def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
         sock = self._sock
@@ -305,13 +369,9 @@ class _UdpBase(Transport):
 class UdpInTransport(_UdpBase):
     """Binds ``host:port`` and replies to every address it has heard from."""
 
-    def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
-        super().__init__(endpoint, sink)
-        self._peers: dict[tuple[str, int], None] = {}
-
     @property
     def peers(self) -> list[PeerKey]:
-        return list(self._peers)
+        return list(self._heard)
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -319,12 +379,6 @@ class UdpInTransport(_UdpBase):
             return None
         host, port = self._sock.getsockname()[:2]
         return (host, port)
-
-    def _received(self, data: bytes, addr: tuple) -> None:
-        self.stats.bytes_in += len(data)
-        peer = (addr[0], addr[1])
-        self._peers[peer] = None
-        self.sink.on_bytes(self, peer, data, True)
 
     async def open(self) -> None:
         await self._open_socket(bind=True)
@@ -334,7 +388,7 @@ class UdpInTransport(_UdpBase):
         if peer is not None:
             self._sendto(data, peer)  # type: ignore[arg-type]
             return
-        for addr in list(self._peers):
+        for addr in list(self._heard):
             self._sendto(data, addr)
 
 
@@ -346,13 +400,10 @@ class UdpOutTransport(_UdpBase):
         return [(self.endpoint.host, self.endpoint.port)]
 
     async def open(self) -> None:
+        # A connected UDP socket only receives from its remote; key every datagram to it.
+        self._fixed_peer = (self.endpoint.host, self.endpoint.port)
         await self._open_socket(bind=False)
         self._set_state(True, "open")
-
-    def _received(self, data: bytes, addr: tuple) -> None:
-        # A connected UDP socket only receives from its remote; key every datagram to it.
-        self.stats.bytes_in += len(data)
-        self.sink.on_bytes(self, self.peers[0], data, True)
 
     def send(self, data: bytes, peer: PeerKey | None) -> None:
         self._sendto(data, None)

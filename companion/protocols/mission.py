@@ -225,6 +225,8 @@ class MissionUpload(_MissionMachine):
         self.items = list(items)
         if len(self.items) > 65535:
             raise ValueError(f"at most 65535 mission items, got {len(self.items)}")
+        self._n_items = len(self.items)
+        self._target_system = addr.target_system
         self._packed = self._pack_items()
         """Every item as the MISSION_ITEM_INT :meth:`handle_payload` answers with, encoded
         once (the bytes of :meth:`_item`)."""
@@ -320,21 +322,28 @@ class MissionUpload(_MissionMachine):
     ) -> list[Message | Packed] | None:
         """A MISSION_REQUEST_INT or MISSION_REQUEST as its payload (see :meth:`handle`)."""
         # the payload's last three bytes: target_system, target_component, mission_type
-        if self.done or src_system != self.addr.target_system or payload[2:] not in self._to_us:
+        if src_system != self._target_system or payload[2:] not in self._to_us or self.done:
             return None  # handle() ignores it
         seq = payload[0] | payload[1] << 8
-        if not self._requested(seq, now):
-            return []
+        requested = self.requested
+        if seq in requested or seq >= self._n_items:
+            if not self._requested(seq, now):
+                return []
+        else:  # the common case, _requested() in a few steps: a new item asked for
+            requested.add(seq)
+            self.retries_done = 0
+            self._stall_deadline = stall = now + self.stall_timeout_s
+            self.deadline = min(now + self.timeout_s, stall)
         self._last_sent = seq
         return [self._packed[seq]]
 
     def _requested(self, seq: int, now: float) -> bool:
         """The vehicle asked for item ``seq``: True when it is to be sent, False when the
         request failed the upload (an item beyond the mission)."""
-        if not 0 <= seq < len(self.items):
+        if not 0 <= seq < self._n_items:
             self._fail(
                 MissionTransferError(
-                    "upload", f"vehicle requested item {seq} of a {len(self.items)}-item mission"
+                    "upload", f"vehicle requested item {seq} of a {self._n_items}-item mission"
                 )
             )
             return False

@@ -428,9 +428,14 @@ def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_p
             vehicle.setblocking(False)
             parser = mav2.MAVLink(None)
 
+            sent = [0]  # bytes the vehicle sent
+
+            def send(data: bytes) -> None:
+                sent[0] += vehicle.sendto(data, ("127.0.0.1", port))
+
             async def answer(*datagrams: bytes, expect: bool = True):
                 for data in datagrams:
-                    vehicle.sendto(data, ("127.0.0.1", port))
+                    send(data)
                 try:
                     async with asyncio.timeout(1.0 if expect else 0.2):
                         while True:
@@ -441,9 +446,7 @@ def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_p
                     return None
 
             with vehicle:
-                vehicle.sendto(
-                    frame(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)), ("127.0.0.1", port)
-                )
+                send(frame(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
                 v = await conn.wait_vehicle(1, timeout_s=5)
                 stream = conn.messages(["MISSION_REQUEST_INT", "MISSION_REQUEST"], sysid=1)
                 upload = asyncio.ensure_future(
@@ -469,11 +472,12 @@ def test_transfer_requests_take_the_raw_path_and_odd_frames_the_normal_one(tmp_p
                     ref = mission[m.seq].to_message(m.seq, target_system=1, target_component=1,
                                                     current=m.seq == 0)  # fmt: skip
                     assert bytes(m.get_msgbuf()) == bytes(ref.pack(reference))
-                vehicle.sendto(
-                    frame(mav2.MAVLink_mission_ack_message(245, 191, 0, 0)), ("127.0.0.1", port)
-                )
+                send(frame(mav2.MAVLink_mission_ack_message(245, 191, 0, 0)))
                 assert await asyncio.wait_for(upload, 2.0) == 3
                 assert conn.stats.raw_fed == 2  # items 0 and 1
+                # every datagram counted once, taken raw or not (the reader sums up per read)
+                assert conn.transports[0].stats.bytes_in == sent[0]
+                assert conn.transports[0].peers == [vehicle.getsockname()]
                 got = []
                 while (m := stream.get_nowait()) is not None:
                     got.append((m.get_type(), m.seq, m.mission_type))
