@@ -411,7 +411,15 @@ class UdpOutTransport(_UdpBase):
 
 class _StreamProtocol(asyncio.BufferedProtocol):
     """One TCP connection; ``key`` identifies it as a peer. Reads into one preallocated buffer
-    (asyncio's plain protocols get a fresh 256 KiB buffer for every read)."""
+    (asyncio's plain protocols get a fresh 256 KiB buffer for every read).
+
+    Like a UDP reader, it waits for the peer's answer after bytes whose handling sent a reply
+    while ``sink.answer_wait_now()`` is positive: ``poll`` on a duplicate of the socket's
+    descriptor for at most that long, then a non-blocking read of what arrived, handed on at
+    once (no turn of the event loop per round trip of a transfer); no new wait starts after
+    :data:`MAX_ANSWER_WAITS_S`. Reads of the duplicate take from the same stream, in order,
+    and asyncio's own reads go on where these stop; an end of stream or a read error ends
+    the wait and is left for asyncio's next read to report."""
 
     def __init__(self, owner: _TcpOwner, key: PeerKey | None = None) -> None:
         self.owner = owner
@@ -421,6 +429,9 @@ class _StreamProtocol(asyncio.BufferedProtocol):
         self._fixed_key = key is not None
         self._buffer = bytearray(TCP_RECV_BUFFER)
         self._view = memoryview(self._buffer)
+        self._reader: socket.socket | None = None
+        """A duplicate of the connection's socket for the answer wait (None: no waits)."""
+        self._poller = select.poll()
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
@@ -428,6 +439,10 @@ class _StreamProtocol(asyncio.BufferedProtocol):
         if sock is not None:
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if DONTWAIT:
+                with contextlib.suppress(OSError):
+                    self._reader = sock.dup()
+                    self._poller.register(self._reader.fileno(), select.POLLIN)
         peername = transport.get_extra_info("peername")
         if peername and not self._fixed_key:
             self.key = ("tcp", peername[0], peername[1])
@@ -437,13 +452,48 @@ class _StreamProtocol(asyncio.BufferedProtocol):
         return self._view
 
     def buffer_updated(self, nbytes: int) -> None:
+        stats = self.owner.stats
+        sent = stats.packets_out
         self.data_received(bytes(self._view[:nbytes]))
+        if stats.packets_out != sent and self._reader is not None:
+            self._wait_for_answers()
+
+    def _wait_for_answers(self) -> None:
+        """Read the peer's answers to the replies just sent while they come within the sink's
+        answer wait (see the class docstring)."""
+        owner = self.owner
+        wait_s = owner.sink.answer_wait_now()
+        if wait_s <= 0:
+            return
+        reader, stats = self._reader, owner.stats
+        until = time.monotonic() + MAX_ANSWER_WAITS_S
+        while reader is not None and self.transport is not None:
+            if self.transport.is_closing():
+                return
+            stats.answer_waits += 1
+            if not self._poller.poll(wait_s * 1e3):
+                return
+            try:
+                n = reader.recv_into(self._buffer, TCP_RECV_BUFFER, DONTWAIT)
+            except OSError:
+                return  # nothing after all, or an error: asyncio's next read reports it
+            if n == 0:
+                return  # the end of the stream, for asyncio's next read to see
+            stats.answers_in_wait += 1
+            sent = stats.packets_out
+            self.data_received(bytes(self._view[:n]))
+            if stats.packets_out == sent or time.monotonic() >= until:
+                return
+            reader = self._reader
 
     def data_received(self, data: bytes) -> None:
         self.owner.stats.bytes_in += len(data)
         self.owner.sink.on_bytes(self.owner, self.key, data, False)  # type: ignore[arg-type]
 
     def connection_lost(self, exc: Exception | None) -> None:
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.close()
         self.closed.set()
         self.owner._peer_down(self, exc)
 

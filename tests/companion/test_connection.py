@@ -538,13 +538,20 @@ def test_udp_reader_waits_for_answers_only_while_one_machine_runs(wait_s):
 class _SilentVehicle(threading.Thread):
     """A PX4-like vehicle on its own socket that answers an upload's items at once, but
     ignores the first copy of item ``silent_at`` (the companion resends it after its
-    timeout), so the companion's answer wait after that item gets nothing."""
+    timeout), so the companion's answer wait after that item gets nothing. Over UDP, or with
+    ``tcp`` listening for the companion's TCP connection."""
 
-    def __init__(self, companion: tuple[str, int] | None, silent_at: int) -> None:
+    def __init__(
+        self, companion: tuple[str, int] | None, silent_at: int, tcp: bool = False
+    ) -> None:
         super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.tcp = tcp
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
+        if tcp:
+            self.sock.listen(1)
         self.sock.settimeout(0.05)
+        self.stream: socket.socket | None = None  # the accepted TCP connection
         self.companion = companion  # None: learnt from the first datagram (udpout)
         self.silent_at = silent_at
         self.ignored = 0
@@ -552,8 +559,26 @@ class _SilentVehicle(threading.Thread):
         self.codec = mav2.MAVLink(None, 1, 1)
 
     def send(self, msg) -> None:
-        if self.companion is not None:
+        if self.stream is not None:
+            self.stream.sendall(msg.pack(self.codec))
+        elif self.companion is not None and not self.tcp:
             self.sock.sendto(msg.pack(self.codec), self.companion)
+
+    def receive(self) -> bytes | None:
+        """The next bytes from the companion, or None after 0.05 s without any."""
+        try:
+            if not self.tcp:
+                data, addr = self.sock.recvfrom(4096)
+                if self.companion is None:
+                    self.companion = addr
+                return data
+            if self.stream is None:
+                self.stream, _ = self.sock.accept()
+                self.stream.settimeout(0.05)
+                self.stream.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            return self.stream.recv(4096)
+        except TimeoutError:
+            return None
 
     def run(self) -> None:
         parser = mav2.MAVLink(None)
@@ -563,12 +588,12 @@ class _SilentVehicle(threading.Thread):
             if time.monotonic() - beat > 1.0:  # rarely: a heartbeat is an answer to a wait too
                 self.send(mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
                 beat = time.monotonic()
-            try:
-                data, addr = self.sock.recvfrom(4096)
-            except TimeoutError:
+            first = self.companion is None and self.stream is None
+            data = self.receive()
+            if data is None:
                 continue
-            if self.companion is None:
-                self.companion, beat = addr, 0.0
+            if first:
+                beat = 0.0
             for m in parser.parse_buffer(data) or []:
                 if m.get_type() == "MISSION_COUNT":
                     count = m.count
@@ -582,26 +607,34 @@ class _SilentVehicle(threading.Thread):
                     else:
                         self.send(mav2.MAVLink_mission_ack_message(245, 191, 0, 0))
 
+    def close(self) -> None:
+        if self.stream is not None:
+            self.stream.close()
+        self.sock.close()
 
-@pytest.mark.parametrize("kind", ["udpin", "udpout"])
+
+@pytest.mark.parametrize("kind", ["udpin", "udpout", "tcpout"])
 def test_answer_waits_end_when_the_vehicle_is_silent_and_never_stall_the_loop(kind):
-    """The UDP reader's answer wait (a blocking read with a receive timeout; every other read
-    and send does not block) gets its answer when the vehicle answers at once, and ends when
-    it does not: while the vehicle ignores an item for 0.3 s, other tasks keep running
-    (a ticker's longest gap stays far below that; the design bound is 5 ms plus one wait),
-    the upload resends the item after its timeout and completes."""
+    """The reader's answer wait (UDP: a blocking read with a receive timeout, every other read
+    and send does not block; TCP: poll on a duplicate of the socket, then a non-blocking read)
+    gets its answer when the vehicle answers at once, and ends when it does not: while the
+    vehicle ignores an item for 0.3 s, other tasks keep running (a ticker's longest gap stays
+    far below that; the design bound is 5 ms plus one wait), the upload resends the item
+    after its timeout and completes."""
     rel = mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     mission = [MissionItem(16, rel, 0, 0, 0, 0.0, 473977420, 85455940 + k, 9.0) for k in range(8)]
 
     async def main():
-        vehicle = _SilentVehicle(None, silent_at=4)
-        url = LOCAL if kind == "udpin" else f"udpout://127.0.0.1:{vehicle.sock.getsockname()[1]}"
+        vehicle = _SilentVehicle(None, silent_at=4, tcp=kind == "tcpout")
+        port = vehicle.sock.getsockname()[1]
+        url = LOCAL if kind == "udpin" else f"{kind}://127.0.0.1:{port}"
         async with MavlinkConnection(url, heartbeat_period_s=0.05) as conn:
             if kind == "udpin":
                 vehicle.companion = ("127.0.0.1", conn.local_address()[1])
             vehicle.start()
             try:
                 v = await conn.wait_vehicle(timeout_s=5)
+                dropped = conn.transports[0].stats.send_dropped  # TCP: heartbeats before connect
                 gaps: list[float] = []
                 loop = asyncio.get_running_loop()
 
@@ -616,18 +649,18 @@ def test_answer_waits_end_when_the_vehicle_is_silent_and_never_stall_the_loop(ki
                 assert await conn.run(up, v) == 8
                 tick.cancel()
                 stats = conn.transports[0].stats
-                return up.resends, stats, max(gaps), vehicle.ignored
+                return up.resends, stats, max(gaps), vehicle.ignored, stats.send_dropped - dropped
             finally:
                 vehicle.stop.set()
                 vehicle.join(2.0)
-                vehicle.sock.close()
+                vehicle.close()
 
-    resends, stats, longest_gap_s, ignored = run(main())
+    resends, stats, longest_gap_s, ignored, dropped = run(main())
     assert ignored == 1 and resends == 1  # the silence happened, and the item went again
     assert stats.answers_in_wait > 0  # answers came within waits
     assert stats.answer_waits > stats.answers_in_wait  # and the wait after item 4 ended empty
     assert longest_gap_s < 0.1  # the loop ran on through the 0.3 s of silence
-    assert stats.send_dropped == stats.send_errors == 0
+    assert dropped == stats.send_errors == 0
 
 
 def test_bad_urls_and_busy_ports_fail_clearly():
