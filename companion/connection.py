@@ -293,10 +293,14 @@ class MavlinkConnection:
                 self._dispatch(msg, kind, transport, peer)
 
     def answer_wait_now(self) -> float:
-        """How long a UDP reader that just sent a reply waits for the next datagram before it
+        """How long a reader that just sent a reply waits for the peer's next bytes before it
         returns to the event loop (see :mod:`companion.transports`): ``answer_wait_s`` while
-        exactly one protocol machine runs on the connection, else 0."""
-        return self._answer_wait_now
+        exactly one protocol machine runs on the connection and has not finished (a finished
+        one expects nothing: a download's final ACK is answered by no one), else 0."""
+        if not self._answer_wait_now:
+            return 0.0
+        driver = self._drivers[0]
+        return 0.0 if driver.machine.done or driver._error is not None else self._answer_wait_now
 
     def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None:
         self._parsers.pop((id(transport), peer), None)

@@ -167,6 +167,36 @@ class MissionItem:
         )
 
     @classmethod
+    def from_wire(
+        cls,
+        command: int,
+        frame: int,
+        param1: float,
+        param2: float,
+        param3: float,
+        param4: float,
+        x: int,
+        y: int,
+        z: float,
+        autocontinue: int,
+    ) -> MissionItem:
+        """The item :meth:`from_message` makes of a MISSION_ITEM_INT, from its fields as
+        ``struct`` unpacks its payload (uint16 command, uint8 frame, float32 parameters and
+        ``z``, int32 ``x``/``y``): what the wire types guarantee is not checked again (a
+        download builds one per item); a global item's coordinates still are."""
+        frame = LEGACY_TO_INT_FRAME.get(frame, frame)
+        if frame in GLOBAL_INT_FRAMES and not (
+            -900_000_000 <= x <= 900_000_000 and -1_800_000_000 <= y <= 1_800_000_000
+        ):  # the constructor raises the error that says which
+            return cls(command, frame, param1, param2, param3, param4, x, y, z, bool(autocontinue))
+        item = object.__new__(cls)
+        item.__dict__.update(
+            command=command, frame=frame, param1=param1, param2=param2, param3=param3,
+            param4=param4, x=x, y=y, z=z, autocontinue=bool(autocontinue),
+        )  # fmt: skip
+        return item
+
+    @classmethod
     def from_message(cls, msg: mavlink.MAVLink_message) -> MissionItem:
         """From a ``MISSION_ITEM_INT`` or a legacy float ``MISSION_ITEM``; global frames always
         come out in their ``_INT`` form (5, 6, 11) with degE7 coordinates.

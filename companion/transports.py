@@ -252,7 +252,6 @@ class _UdpBase(Transport):
         stats, sink, buf, view = self.stats, self.sink, self._buffer, self._view
         takers = sink.raw_takers
         fixed, heard = self._fixed_peer, self._heard
-        wait_s = -1.0  # the sink's answer wait, asked for at the first reply
         until = wait_end = 0.0
         waiting = False  # a wait for an answer is on (for ``answers_in_wait``)
         block = False  # the next read blocks, for at most SO_RCVTIMEO
@@ -314,15 +313,13 @@ class _UdpBase(Transport):
                 # round trip away, so reading again now would only fail (a system call and an
                 # exception per request of a transfer). Either wait for it in the next read,
                 # or return: the selector is level-triggered, datagrams already waiting call
-                # this again. The sink's wait cannot change during a read (it changes when a
-                # protocol machine starts or ends, in a coroutine).
-                if wait_s < 0:
-                    wait_s = sink.answer_wait_now()
-                    if wait_s > 0 and wait_s != self._timeout_s:
-                        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
-                        self._timeout_s = wait_s
+                # this again.
+                wait_s = sink.answer_wait_now()
                 if wait_s <= 0 or not DONTWAIT or self._sock is None:
                     return
+                if wait_s != self._timeout_s:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
+                    self._timeout_s = wait_s
                 now = time.monotonic()
                 if not until:
                     until = now + MAX_ANSWER_WAITS_S
@@ -462,13 +459,14 @@ class _StreamProtocol(asyncio.BufferedProtocol):
         """Read the peer's answers to the replies just sent while they come within the sink's
         answer wait (see the class docstring)."""
         owner = self.owner
-        wait_s = owner.sink.answer_wait_now()
-        if wait_s <= 0:
-            return
-        reader, stats = self._reader, owner.stats
+        sink, stats = owner.sink, owner.stats
         until = time.monotonic() + MAX_ANSWER_WAITS_S
-        while reader is not None and self.transport is not None:
-            if self.transport.is_closing():
+        while True:
+            reader, transport = self._reader, self.transport
+            if reader is None or transport is None or transport.is_closing():
+                return
+            wait_s = sink.answer_wait_now()
+            if wait_s <= 0:
                 return
             stats.answer_waits += 1
             if not self._poller.poll(wait_s * 1e3):
@@ -484,7 +482,6 @@ class _StreamProtocol(asyncio.BufferedProtocol):
             self.data_received(bytes(self._view[:n]))
             if stats.packets_out == sent or time.monotonic() >= until:
                 return
-            reader = self._reader
 
     def data_received(self, data: bytes) -> None:
         self.owner.stats.bytes_in += len(data)

@@ -461,11 +461,7 @@ class MissionDownload(_MissionMachine):
             return None  # handle() ignores it
         if not self._expected(seq):
             return []
-        # as MissionItem.from_message builds it from a MISSION_ITEM_INT
-        item = MissionItem(
-            command=command, frame=LEGACY_TO_INT_FRAME.get(frame, frame), param1=p1,
-            param2=p2, param3=p3, param4=p4, x=x, y=y, z=z, autocontinue=bool(autocontinue),
-        )  # fmt: skip
+        item = MissionItem.from_wire(command, frame, p1, p2, p3, p4, x, y, z, autocontinue)
         self._append(item, current)
         return self._next(now, packed=True)
 

@@ -613,6 +613,31 @@ class _SilentVehicle(threading.Thread):
         self.sock.close()
 
 
+def test_no_answer_wait_once_the_machine_has_finished():
+    """A reader waits for answers only while the one running machine still expects some: once
+    it is done (a download that just sent its final ACK, which nobody answers) the wait is 0
+    even before its driver returns, so the reader does not hold the event loop for a wait
+    that can only time out (up to a kernel tick, 4 ms, per transfer)."""
+
+    async def main():
+        async with MavlinkConnection(LOCAL, answer_wait_s=0.002) as conn:
+            with VehiclePeer(conn.local_address()[1]):
+                v = await conn.wait_vehicle(timeout_s=5)
+                assert conn.answer_wait_now() == 0.0  # no machine
+                never = WaitFor(["SYSTEM_TIME"], lambda m: False, timeout_s=30, what="nothing")
+                task = asyncio.ensure_future(conn.run(never, v))
+                await asyncio.sleep(0)
+                assert conn.answer_wait_now() == 0.002
+                never._finish()  # what a machine's last step does, before the driver returns
+                assert conn.answer_wait_now() == 0.0
+                task.cancel()
+                with pytest.raises(asyncio.CancelledError):
+                    await task
+                assert conn.answer_wait_now() == 0.0
+
+    run(main())
+
+
 @pytest.mark.parametrize("kind", ["udpin", "udpout", "tcpout"])
 def test_answer_waits_end_when_the_vehicle_is_silent_and_never_stall_the_loop(kind):
     """The reader's answer wait (UDP: a blocking read with a receive timeout, every other read

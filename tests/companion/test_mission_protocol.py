@@ -549,3 +549,36 @@ def test_refused_upload_keeps_the_old_mission_in_the_simulation():
     dl = MissionDownload(ADDR)
     simulate(dl, server, np.random.default_rng(3), loss=0.0)
     assert dl.outcome() == old
+
+
+def test_items_from_wire_fields_are_the_items_from_decoded_messages():
+    """``MissionItem.from_wire`` (the download's raw path) makes exactly the item that
+    ``from_message`` makes of the decoded MISSION_ITEM_INT, field by field with the same
+    types and float bits, for random payload bytes (NaNs, infinities, subnormals, legacy
+    frame numbers, every command); a global item whose coordinates are out of range is
+    refused with the constructor's error."""
+    rng = np.random.default_rng(21)
+    codec = mav2.MAVLink(None, 1, 1)
+    frames = [0, 2, 3, 5, 6, 10, 11, 2, 255]
+    for k in range(2000):
+        cls = mav2.MAVLink_mission_item_int_message
+        payload = bytearray(rng.integers(0, 256, cls.unpacker.size, dtype=np.uint8).tobytes())
+        payload[34] = frames[k % len(frames)]  # frame
+        fields = cls.unpacker.unpack(bytes(payload))
+        p1, p2, p3, p4, x, y, z, seq, command, ts, tc, frame, current, autocontinue, mt = fields
+        msg = cls(ts, tc, seq, frame, command, current, autocontinue, p1, p2, p3, p4, x, y, z, mt)
+        decoded = codec.decode(bytearray(msg.pack(codec)))
+        try:
+            expected = MissionItem.from_message(decoded)
+        except ValueError as exc:
+            with pytest.raises(ValueError, match=str(exc).split(":")[0]):
+                MissionItem.from_wire(command, frame, p1, p2, p3, p4, x, y, z, autocontinue)
+            continue
+        got = MissionItem.from_wire(command, frame, p1, p2, p3, p4, x, y, z, autocontinue)
+        for name in ("command", "frame", "x", "y", "autocontinue"):
+            a, b = getattr(got, name), getattr(expected, name)
+            assert type(a) is type(b) and a == b, (k, name)
+        for name in ("param1", "param2", "param3", "param4", "z"):
+            a, b = getattr(got, name), getattr(expected, name)
+            assert type(a) is float and (a == b or (math.isnan(a) and math.isnan(b))), (k, name)
+            assert math.copysign(1, a) == math.copysign(1, b) or math.isnan(a), (k, name)
