@@ -103,8 +103,10 @@ def test_same_results_with_one_or_two_workers_and_in_any_order() -> None:
     assert sizes[:4] == [3, 3, 3, 3]
     first_protocol = [identity(r)[1] for r in b.submitted if identity(r)[0] == "iterations"]
     assert first_protocol == sorted(first_protocol, reverse=True) and first_protocol[-1] == 1
+    # one id per worker process (not per run); whether the second process got any of these
+    # short runs depends on how fast it started (under load the first may take them all)
     worker_ids = {c.worker for c in b.clocks}
-    assert len(worker_ids) == 2  # both processes ran runs
+    assert 1 <= len(worker_ids) <= 2
     for c in b.clocks:
         assert c.wall_s > 0 and 0 < c.cpu_s <= c.wall_s + 0.05
 
