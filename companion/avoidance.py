@@ -85,8 +85,10 @@ class Decision(StrEnum):
 
 def companion_binn() -> BinnParams:
     """The BINN parameters the companion flies with: the defaults, with the target
-    candidate's way judged against the moving obstacles (``BinnParams.target_way``)."""
-    return BinnParams(target_way=True)
+    candidate's way judged against the moving obstacles (``BinnParams.target_way``) and
+    blocked escapes that tie going to the one that ends farthest away
+    (``BinnParams.escape_ties``: vehicles of the fleet that block each other move apart)."""
+    return BinnParams(target_way=True, escape_ties=True)
 
 
 @dataclass(frozen=True)

@@ -121,13 +121,21 @@ class BinnParams:
     candidate's straight continuation. Off: the semantics of the offline flights in the
     committed experiment results. On (the companion's choice): a target that an obstacle will
     cross no longer looks safe because the straight continuation dives under it."""
+    escape_ties: bool = False
+    """When every candidate is blocked, break ties of the escape (the candidates that keep
+    equally far from a contact over the two steps: the start is already the closest point,
+    e.g. a neighbour inside the reach that nobody approaches) in favour of the one that ends
+    the two steps farthest from the obstacles' surfaces. Off: the first of them in
+    :data:`CANDIDATE_CELLS` order, straight ahead, which keeps two vehicles that avoid each
+    other side by side (both climbing, say) for as long as nothing else breaks the tie; the
+    semantics of the committed offline flights. On: the companion's choice."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "target_way":
+            if f.name in ("target_way", "escape_ties"):
                 if not isinstance(value, bool):
-                    raise ValueError(f"BinnParams.target_way must be True or False, got {value!r}")
+                    raise ValueError(f"BinnParams.{f.name} must be True or False, got {value!r}")
                 continue
             if f.name == "substeps":
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -742,7 +750,7 @@ def binn_next_position(
     ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
     a (3,) float array, all contiguous; ``nb`` the compiled step of :func:`step_kernels` (None:
     numpy). Same result as :func:`binn_step`, bit for bit."""
-    if nb is not None and not params.target_way:
+    if nb is not None and not (params.target_way or params.escape_ties):
         tables = world._kernel_tables if world is not None else _NO_WORLD
         if tables is not None:
             return nb.binn_next(
@@ -780,7 +788,7 @@ def _step(
     speed = state.speed
     step = speed * params.period_s
     frame = grid_frame(state.velocity, tgt - p)
-    if nb is not None and not params.target_way:
+    if nb is not None and not (params.target_way or params.escape_ties):
         tables = _NO_WORLD if static is None else static._kernel_tables
         if tables is not None:
             return nb.binn_step(
@@ -866,9 +874,34 @@ def _step(
             floor = static.margins(two, 0.0, clearance=params.emergency_clearance)
             hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
+        if params.escape_ties and len(obstacles.radii):
+            tied = hard >= hard[chosen] - ESCAPE_TIE
+            if np.count_nonzero(tied) > 1:
+                chosen = int(
+                    np.argmax(
+                        np.where(tied, _escape_end(p, dirs * speed, obstacles, params), -np.inf)
+                    )
+                )
     else:
         chosen = int(activities.argmax())
     return chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap
+
+
+ESCAPE_TIE = 1e-9
+"""Escapes (units) this close to the best count as tied (:attr:`BinnParams.escape_ties`)."""
+
+
+def _escape_end(
+    p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
+) -> np.ndarray:
+    """(n,) smallest distance (units) to any obstacle's surface at the end of the escape
+    window (2T) of the straight flights ``p + velocities[n] t``, obstacles at constant
+    velocity."""
+    t = 2.0 * params.period_s
+    ends = p + velocities * t  # (n, 3)
+    spheres = obstacles.positions + obstacles.velocities * t  # (K, 3)
+    off = ends[:, None, :] - spheres[None]
+    return np.minimum.reduce(np.sqrt((off * off).sum(-1)) - obstacles.radii, axis=1)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
 The demo starts the emulator itself (``python -m simlink``), so this is the README's first
 command as a user runs it: every vehicle reaches its goal, the referee sees no collision and
-every pair keeps the planned separation, and the outputs are all there.
+every pair keeps the planned separation, vehicles that block each other at the take-off move
+apart instead of climbing side by side, and the outputs are all there.
 
 When a check fails, the demo's whole output directory (both reports, the tlogs, the plot, the
 emulator's log, the demo's stdout and stderr) is copied to ``build/failed-demos/`` in the
@@ -23,6 +24,11 @@ from tests.integration.flights import ROOT, mavlogdump
 SEPARATION_UNITS = 2.0
 DEMO_UNIT_M = 5.0
 DEMO_TIMEOUT_S = 240.0
+TAKEOFF_BLOCKED_MAX = 4
+"""Most BINN updates with every candidate blocked in a vehicle's first episode when it is
+against another vehicle (the take-off, where neighbours start 3 units apart, inside the
+3.5-unit reach of a vehicle that avoids). Before ``BinnParams.escape_ties`` blocked vehicles
+climbed side by side: 9-11 such updates in 31 of 36 demo runs (docs/companion.md)."""
 KEEP_DIR = ROOT / "build" / "failed-demos"
 
 
@@ -54,6 +60,11 @@ def check_demo(out: Path, proc: subprocess.CompletedProcess) -> None:
         assert judged["min_vehicle_distance_m"] >= SEPARATION_UNITS * DEMO_UNIT_M
         assert judged["min_threat_margin_m"] > 0 and judged["min_terrain_clearance_m"] > 0
     assert sum(len(v["avoidance_episodes"]) for v in report["vehicles"]) >= 1
+    for flown in report["vehicles"]:
+        first = flown["avoidance_episodes"][:1]
+        if first and first[0]["reason"].startswith("uav"):
+            blocked = [n for n in first[0]["notes"] if "every candidate blocked" in n]
+            assert len(blocked) <= TAKEOFF_BLOCKED_MAX, (flown["sysid"], first[0]["notes"])
     assert report["unit_m"] == DEMO_UNIT_M and report["exit_code"] == 0
     png = (out / "flight.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 50_000

@@ -261,6 +261,39 @@ def test_all_blocked_takes_the_least_bad_step() -> None:
     assert step.directions[step.chosen] @ [1.0, 0.0, 0.0] > 0.5  # away from the centre
 
 
+def test_all_blocked_ties_go_to_the_step_that_moves_apart_with_escape_ties() -> None:
+    # Two vehicles of a fleet side by side, 3 units apart, both climbing at the UAV's speed:
+    # the other one (radius 2, reach 3.5) is inside the reach from the start, so every step is
+    # blocked, and every step that does not approach it keeps the start's 1-unit distance to
+    # its surface as its worst moment: a tie.
+    climb = np.array([0.0, 0.0, 2.0])
+    st = _state(position=(50.0, 50.0, 50.0), velocity=climb)
+    other = _one((53.0, 50.0, 50.0), velocity=climb, radius=2.0)
+    north = _east(st, 0.0) + np.array([0.0, 20.0, 0.0])
+    t = np.linspace(0.0, 2.0 * PARAMS.period_s, 2001)[:, None, None]
+
+    def flown(step):
+        uav = st.position + step.directions[None] * st.speed * t
+        sphere = other.positions[0] + other.velocities[0] * t
+        return np.linalg.norm(uav - sphere, axis=-1) - 2.0  # (time, candidate)
+
+    plain = binn_step(st, other, PARAMS, target=north)
+    assert plain.blocked
+    # Without the tie-break: straight ahead, up beside the other one, 1 unit from it at the end.
+    assert plain.directions[plain.chosen] @ [0.0, 0.0, 1.0] > 0.99
+    assert flown(plain)[-1, plain.chosen] == pytest.approx(1.0, abs=1e-6)
+
+    params = BinnParams(escape_ties=True)
+    ties = binn_step(st, other, params, target=north)
+    assert ties.blocked
+    worst, end = flown(ties).min(axis=0), flown(ties)[-1]
+    tied = worst >= worst.max() - 1e-6
+    assert tied.sum() > 1 and tied[ties.chosen]  # still among the least bad ones
+    assert ties.chosen == int(np.argmax(np.where(tied, end, -np.inf)))  # and the farthest at 2T
+    assert end[ties.chosen] > 1.0 + st.speed  # more than one step farther apart
+    assert ties.directions[ties.chosen] @ [-1.0, 0.0, 0.0] > 0.5  # away from the other one
+
+
 def test_all_blocked_drops_the_margins_but_never_the_ground() -> None:
     # Flat ground at 0, minimum clearance 5, the UAV at 5.5 under a sphere reaching down to 6:
     # every step is inside the obstacle's reach (radius + margin) or below the clearance, so
@@ -322,6 +355,8 @@ def test_params_validate_and_name_the_field() -> None:
         BinnParams(substeps=0)
     with pytest.raises(ValueError, match=r"BinnParams\.target_way"):
         BinnParams(target_way=1)
+    with pytest.raises(ValueError, match=r"BinnParams\.escape_ties"):
+        BinnParams(escape_ties="yes")
     with pytest.raises(ValueError, match=r"UavState\.speed"):
         UavState(np.zeros(3), np.zeros(3), 0.0)
     with pytest.raises(ValueError, match="disagree in count"):
