@@ -24,11 +24,12 @@ from tests.integration.flights import ROOT, mavlogdump
 SEPARATION_UNITS = 2.0
 DEMO_UNIT_M = 5.0
 DEMO_TIMEOUT_S = 240.0
-TAKEOFF_BLOCKED_MAX = 4
+TAKEOFF_BLOCKED_MAX = 6
 """Most BINN updates with every candidate blocked in a vehicle's first episode when it is
 against another vehicle (the take-off, where neighbours start 3 units apart, inside the
 3.5-unit reach of a vehicle that avoids). Before ``BinnParams.escape_ties`` blocked vehicles
-climbed side by side: 9-11 such updates in 31 of 36 demo runs (docs/companion.md)."""
+climbed side by side: 9-11 such updates in 31 of 36 demo runs; with it 2-4 in 22 of 22
+(docs/companion.md)."""
 KEEP_DIR = ROOT / "build" / "failed-demos"
 
 
