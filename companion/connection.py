@@ -647,10 +647,10 @@ class _MachineDriver(Generic[T]):
                 return None  # our own echo
             if machine.done or self._error is not None:
                 return None
-            end = len(data) - 2  # checked_payload(), without a call
+            end = len(data) - 2
             if crc16(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
                 return None
-            payload = data[HEADER_LEN_V2:end]  # at full length, as full_payload() makes it
+            payload = data[HEADER_LEN_V2:end]  # at full length, as pymavlink's decode pads it
             if end != full_end:
                 short = full_end - end
                 payload = payload + pads[short] if short > 0 else payload[:size]

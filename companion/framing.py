@@ -195,7 +195,7 @@ def parse_frames(codec: mavlink.MAVLink, data: bytes | bytearray) -> list[Messag
 
 def frame_key(data: bytes) -> int:
     """``system id << 24 | message id`` when ``data`` is exactly one unsigned MAVLink 2 frame
-    by its header (the checksum is not checked: see :func:`checked_payload`), else -1. The
+    by its header (the checksum is not checked: the raw takers do that), else -1. The
     common datagram of a request/answer link, looked at without decoding."""
     n = len(data)
     if n < OVERHEAD_V2 or data[0] != MARKER_V2 or data[2] or data[1] + OVERHEAD_V2 != n:
@@ -208,28 +208,6 @@ def single_frame(data: bytes) -> tuple[int, int, int] | None:
     MAVLink 2 frame by its header (see :func:`frame_key`), else ``None``."""
     key = frame_key(data)
     return None if key < 0 else (key >> 24, data[6], key & 0xFFFFFF)
-
-
-def checked_payload(data: bytes, crc_extra: bytes, size: int) -> bytes | None:
-    """The payload of the single unsigned MAVLink 2 frame ``data`` (see :func:`frame_key`)
-    at its full length ``size`` (see :func:`full_payload`), or ``None`` when its checksum is
-    wrong for a message with ``crc_extra`` (one byte)."""
-    end = len(data) - 2
-    if crc16(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
-        return None
-    return full_payload(data, size)
-
-
-def full_payload(data: bytes, size: int) -> bytes:
-    """The payload of the single MAVLink 2 frame ``data`` at its full length ``size``: the
-    trailing zero bytes MAVLink 2 drops put back, extra bytes cut, as pymavlink does."""
-    end = len(data) - 2
-    n = end - HEADER_LEN_V2
-    if n == size:
-        return data[HEADER_LEN_V2:end]
-    if n < size:
-        return data[HEADER_LEN_V2:end] + bytes(size - n)
-    return data[HEADER_LEN_V2 : HEADER_LEN_V2 + size]
 
 
 # -- encoding -----------------------------------------------------------------------------------

@@ -12,7 +12,6 @@ import pytest
 from companion.dialect import mavlink, new_codec
 from companion.framing import (
     FramePacker,
-    checked_payload,
     decode_frame,
     frame_key,
     frame_length,
@@ -108,8 +107,6 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(zero_fraction):
             assert single_frame(mine) == (245, 191, cls.id)
             assert frame_key(mine) == 245 << 24 | cls.id
             full = payload_of(msg)
-            assert checked_payload(mine, bytes((cls.crc_extra,)), len(full)) == full
-            assert checked_payload(mine, bytes((cls.crc_extra ^ 1,)), len(full)) is None
             packer.seq = seq
             again = packed(type(msg), full)
             assert packer.pack(again) == ref, cls.msgname
