@@ -40,7 +40,6 @@ from companion.framing import (
     Packed,
     crc16,
     decode_frame,
-    frame_key,
     parse_frames,
 )
 from companion.protocols.base import Addressing, Machine
@@ -255,21 +254,6 @@ class MavlinkConnection:
     # -- Sink interface (called by transports) -------------------------------------------------
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
-        takers = self.raw_takers
-        if takers and not datagram:
-            # The raw path of a transfer's round trips on a stream: ``data`` is exactly one
-            # unsigned MAVLink 2 frame of a message id that the only machine running for its
-            # vehicle takes undecoded (Machine.frame_ids), and no partial frame is pending.
-            # (UDP readers offer datagrams to the takers themselves.)
-            take = takers.get(frame_key(data))
-            if take is not None:
-                codec = self._parsers.get((id(transport), peer))
-                if codec is None or not codec.buf_len():
-                    reply = take(transport, peer, data)
-                    if reply is not None:
-                        if reply:
-                            transport.send(reply, peer)
-                        return
         key = (id(transport), peer)
         codec = self._parsers.get(key)
         if codec is None:
@@ -291,6 +275,10 @@ class MavlinkConnection:
                 self.stats.unknown_messages += 1
             else:
                 self._dispatch(msg, kind, transport, peer)
+
+    def stream_pending(self, transport: Transport, peer: PeerKey) -> bool:
+        codec = self._parsers.get((id(transport), peer))
+        return codec is not None and codec.buf_len() > 0
 
     def answer_wait_now(self) -> float:
         """How long a reader that just sent a reply waits for the peer's next bytes before it

@@ -73,13 +73,20 @@ class Sink(Protocol):
 
     raw_takers: Mapping[int, RawTaker]
     """Raw takers by frame key (``system id << 24 | message id``, as
-    :func:`companion.framing.frame_key` computes it). A UDP reader offers every datagram that
-    is exactly one unsigned MAVLink 2 frame to the taker of its key, if there is one, and
-    sends the taker's answer back itself; stream transports leave that to ``on_bytes``."""
+    :func:`companion.framing.frame_key` computes it). Every transport offers a datagram, or
+    a chunk of a stream read in one piece, that is exactly one unsigned MAVLink 2 frame to
+    the taker of its key, if there is one (a stream's chunk only while no partial frame of
+    that stream is pending: :meth:`stream_pending`), and sends the taker's answer back
+    itself."""
 
     def on_bytes(self, transport: Transport, peer: PeerKey, data: bytes, datagram: bool) -> None:
-        """Bytes from ``peer``: a chunk of a stream, or a whole datagram (``datagram``) that
-        no raw taker took."""
+        """Bytes from ``peer`` that no raw taker took: a chunk of a stream, or a whole
+        datagram (``datagram``)."""
+        ...
+
+    def stream_pending(self, transport: Transport, peer: PeerKey) -> bool:
+        """True while bytes of a partial frame from stream ``peer`` wait for the rest (then
+        the next chunk continues them and is no frame of its own)."""
         ...
 
     def on_peer_closed(self, transport: Transport, peer: PeerKey) -> None: ...
@@ -90,6 +97,27 @@ class Sink(Protocol):
         """Seconds a UDP reader that just delivered a datagram whose handling sent a reply
         waits for the next datagram before returning to the event loop (0: not at all)."""
         ...
+
+
+def offer_stream_chunk(
+    takers: Mapping[int, RawTaker], transport: Transport, peer: PeerKey, data: bytes
+) -> bytes | None:
+    """The raw taker's answer to ``data``, a chunk read from stream ``peer`` (TCP, serial) in
+    one piece, when it is exactly one unsigned MAVLink 2 frame that one of ``takers`` takes;
+    ``None``: none took it (the bytes are for ``Sink.on_bytes``). Only for a chunk that
+    follows no partial frame (``Sink.stream_pending``). On a request/answer link (a mission
+    transfer) nearly every chunk is one frame."""
+    n = len(data)
+    if (
+        not takers
+        or n < OVERHEAD_V2
+        or data[0] != MARKER_V2
+        or data[2]
+        or data[1] + OVERHEAD_V2 != n
+    ):
+        return None
+    take = takers.get(data[5] << 24 | data[7] | data[8] << 8 | data[9] << 16)
+    return None if take is None else take(transport, peer, data)
 
 
 @dataclass
@@ -173,6 +201,51 @@ def _resolve_bind(endpoint: Endpoint) -> tuple[str, int]:
     return (endpoint.host, endpoint.port)
 
 
+class _AnswerWait:
+    """The answer waits of one read of a socket that is blocking at the descriptor (see
+    :class:`_UdpBase`): the socket's receive timeout (``SO_RCVTIMEO``) as last set, the
+    read's bound of :data:`MAX_ANSWER_WAITS_S`, and a ``poll`` for the rest of a wait that the
+    kernel ended early (it counts the timeout in timer ticks)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self._seconds = 0.0  # the timeout as last set; 0: none (a read blocks until data)
+        self._poller = select.poll()
+        self._poller.register(sock.fileno(), select.POLLIN)
+        self._until = 0.0  # no new wait after this (time.monotonic); 0: none started yet
+        self._end = 0.0  # when the current wait ends
+        self.waits = 0
+        """Waits started in this read."""
+
+    def new_read(self) -> None:
+        self._until = 0.0
+        self.waits = 0
+
+    def arm(self, wait_s: float) -> bool:
+        """A reply went out and the sink asks for a wait of ``wait_s``: True when the next
+        read is to block for the answer (the timeout is set), False when the read is to end
+        (no wait asked for, none possible, or the read's waits are used up)."""
+        if wait_s <= 0 or not DONTWAIT:
+            return False
+        if wait_s != self._seconds:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
+            self._seconds = wait_s
+        now = time.monotonic()
+        if not self._until:
+            self._until = now + MAX_ANSWER_WAITS_S
+        elif now >= self._until:
+            return False
+        self.waits += 1
+        self._end = now + wait_s
+        return True
+
+    def rest(self) -> bool:
+        """After a blocking read timed out: wait in ``poll`` until the wait's end; True when
+        data came."""
+        left = self._end - time.monotonic()
+        return left > 0 and bool(self._poller.poll(left * 1e3))
+
+
 class _UdpBase(Transport):
     """A UDP socket read from the event loop with ``add_reader``.
 
@@ -237,10 +310,7 @@ class _UdpBase(Transport):
             sock.close()
             raise LinkOpenError(f"{self.name}: cannot {what}: {exc.strerror or exc}") from None
         self._sock, self._loop = sock, loop
-        self._timeout_s = 0.0
-        """The socket's receive timeout (``SO_RCVTIMEO``) as last set; 0: none (blocks)."""
-        self._poller = select.poll()
-        self._poller.register(sock.fileno(), select.POLLIN)
+        self._wait = _AnswerWait(sock)
         self._buffer = bytearray(UDP_RECV_BUFFER)
         self._view = memoryview(self._buffer)
         loop.add_reader(sock.fileno(), self._read_ready)
@@ -251,11 +321,11 @@ class _UdpBase(Transport):
             return
         stats, sink, buf, view = self.stats, self.sink, self._buffer, self._view
         takers = sink.raw_takers
-        fixed, heard = self._fixed_peer, self._heard
-        until = wait_end = 0.0
+        fixed, heard, wait = self._fixed_peer, self._heard, self._wait
+        wait.new_read()
         waiting = False  # a wait for an answer is on (for ``answers_in_wait``)
         block = False  # the next read blocks, for at most SO_RCVTIMEO
-        bytes_in = waits = answered = 0  # added to ``stats`` on the way out
+        bytes_in = answered = 0  # added to ``stats`` on the way out
         try:
             for _ in range(MAX_DATAGRAMS_PER_READ):
                 try:
@@ -264,11 +334,10 @@ class _UdpBase(Transport):
                     if not block:
                         return  # nothing pending
                     # The kernel counts the receive timeout in timer ticks, so it may have
-                    # ended before wait_end: wait out the rest in poll (rare: an answer takes
-                    # about 0.1 ms).
+                    # ended early: wait out the rest in poll (rare: an answer takes about
+                    # 0.1 ms).
                     block = False
-                    left = wait_end - time.monotonic()
-                    if left <= 0 or not self._poller.poll(left * 1e3):
+                    if not wait.rest():
                         return
                     continue
                 except OSError as exc:
@@ -314,23 +383,12 @@ class _UdpBase(Transport):
                 # exception per request of a transfer). Either wait for it in the next read,
                 # or return: the selector is level-triggered, datagrams already waiting call
                 # this again.
-                wait_s = sink.answer_wait_now()
-                if wait_s <= 0 or not DONTWAIT or self._sock is None:
+                if self._sock is None or not wait.arm(sink.answer_wait_now()):
                     return
-                if wait_s != self._timeout_s:
-                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(wait_s))
-                    self._timeout_s = wait_s
-                now = time.monotonic()
-                if not until:
-                    until = now + MAX_ANSWER_WAITS_S
-                elif now >= until:
-                    return
-                waits += 1
                 waiting = block = True
-                wait_end = now + wait_s
         finally:
             stats.bytes_in += bytes_in
-            stats.answer_waits += waits
+            stats.answer_waits += wait.waits
             stats.answers_in_wait += answered
 
     def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
@@ -406,119 +464,183 @@ class UdpOutTransport(_UdpBase):
         self._sendto(data, None)
 
 
-class _StreamProtocol(asyncio.BufferedProtocol):
-    """One TCP connection; ``key`` identifies it as a peer. Reads into one preallocated buffer
-    (asyncio's plain protocols get a fresh 256 KiB buffer for every read).
+class _TcpConnection:
+    """One TCP connection; ``key`` identifies it as a peer. Like :class:`_UdpBase` it owns its
+    socket and is read and written from the event loop's selector (``add_reader``,
+    ``add_writer``), not through an asyncio transport: the socket stays blocking at the
+    descriptor, so that the answer wait is one blocking read with a timeout, exactly as for
+    UDP (an asyncio transport needs a non-blocking descriptor, and a wait on that costs a
+    ``poll`` and then a read: 1-2 µs more CPU per round trip, measured under "Benchmark:
+    mission upload" in docs/companion.md), and asyncio's write path (about as much Python as
+    the rest of a transfer's round trip) is skipped. Every other read and write passes
+    ``MSG_DONTWAIT``. Reads go into one preallocated buffer; a chunk that is exactly one
+    frame is offered to the raw takers (:func:`offer_stream_chunk`), anything else goes to
+    ``Sink.on_bytes``. What the socket does not take at once is queued and written as it
+    drains; while more than :data:`MAX_TCP_WRITE_BUFFER` bytes are queued, further packets
+    are dropped (and counted), so a peer that stopped reading never blocks us. An end of
+    stream or a read or write error closes the connection (:attr:`closed`)."""
 
-    Like a UDP reader, it waits for the peer's answer after bytes whose handling sent a reply
-    while ``sink.answer_wait_now()`` is positive: ``poll`` on a duplicate of the socket's
-    descriptor for at most that long, then a non-blocking read of what arrived, handed on at
-    once (no turn of the event loop per round trip of a transfer); no new wait starts after
-    :data:`MAX_ANSWER_WAITS_S`. Reads of the duplicate take from the same stream, in order,
-    and asyncio's own reads go on where these stop; an end of stream or a read error ends
-    the wait and is left for asyncio's next read to report."""
-
-    def __init__(self, owner: _TcpOwner, key: PeerKey | None = None) -> None:
+    def __init__(
+        self,
+        owner: _TcpOwner,
+        sock: socket.socket,
+        key: PeerKey,
+        loop: asyncio.AbstractEventLoop,
+    ) -> None:
         self.owner = owner
-        self.transport: asyncio.Transport | None = None
+        self.key = key
         self.closed = asyncio.Event()
-        self.key: PeerKey = key if key is not None else id(self)
-        self._fixed_key = key is not None
+        """Set once the connection is closed, by either side."""
+        self._sock: socket.socket | None = sock
+        self._fd = sock.fileno()
+        self._loop = loop
+        self._queued = bytearray()
+        """Bytes written that the socket has not taken yet, in order."""
+        self._partial = False
+        """The sink holds a partial frame of this stream (as it said after the last chunk it
+        got: only ``Sink.on_bytes`` changes that)."""
         self._buffer = bytearray(TCP_RECV_BUFFER)
         self._view = memoryview(self._buffer)
-        self._reader: socket.socket | None = None
-        """A duplicate of the connection's socket for the answer wait (None: no waits)."""
-        self._poller = select.poll()
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        # blocking at the descriptor, for the answer wait; everything else says DONTWAIT
+        sock.setblocking(bool(DONTWAIT))
+        self._wait = _AnswerWait(sock)
+        loop.add_reader(self._fd, self._read_ready)
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
-        sock = transport.get_extra_info("socket")
-        if sock is not None:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            if DONTWAIT:
-                with contextlib.suppress(OSError):
-                    self._reader = sock.dup()
-                    self._poller.register(self._reader.fileno(), select.POLLIN)
-        peername = transport.get_extra_info("peername")
-        if peername and not self._fixed_key:
-            self.key = ("tcp", peername[0], peername[1])
-        self.owner._peer_up(self)
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
 
-    def get_buffer(self, sizehint: int) -> memoryview:
-        return self._view
+    def _read_ready(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        stats, sink, wait = self.owner.stats, self.owner.sink, self._wait
+        wait.new_read()
+        block = False  # the next read blocks, for at most SO_RCVTIMEO: an answer wait
+        answered = 0  # added to ``stats`` on the way out
+        try:
+            while True:
+                try:
+                    n = sock.recv_into(self._buffer, TCP_RECV_BUFFER, 0 if block else DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    if not block:
+                        return  # nothing pending
+                    block = False
+                    if not wait.rest():
+                        return
+                    continue
+                except OSError as exc:
+                    self.close(exc)
+                    return
+                if n == 0:
+                    self.close(None)  # the peer closed the connection
+                    return
+                if block:
+                    answered += 1
+                    block = False
+                if not self._deliver(n):
+                    return
+                # A reply went out: wait for the answer in the next read (see _UdpBase).
+                if self._sock is None or not wait.arm(sink.answer_wait_now()):
+                    return
+                block = True
+        finally:
+            stats.answer_waits += wait.waits
+            stats.answers_in_wait += answered
 
-    def buffer_updated(self, nbytes: int) -> None:
-        stats = self.owner.stats
-        sent = stats.packets_out
-        self.data_received(bytes(self._view[:nbytes]))
-        if stats.packets_out != sent and self._reader is not None:
-            self._wait_for_answers()
-
-    def _wait_for_answers(self) -> None:
-        """Read the peer's answers to the replies just sent while they come within the sink's
-        answer wait (see the class docstring)."""
+    def _deliver(self, nbytes: int) -> bool:
+        """Hand the ``nbytes`` just read into the buffer on: to a raw taker, whose answer goes
+        out at once, or else to the sink. True when that sent anything to the peer."""
         owner = self.owner
-        sink, stats = owner.sink, owner.stats
-        until = time.monotonic() + MAX_ANSWER_WAITS_S
-        while True:
-            reader, transport = self._reader, self.transport
-            if reader is None or transport is None or transport.is_closing():
-                return
-            wait_s = sink.answer_wait_now()
-            if wait_s <= 0:
-                return
-            stats.answer_waits += 1
-            if not self._poller.poll(wait_s * 1e3):
-                return
-            try:
-                n = reader.recv_into(self._buffer, TCP_RECV_BUFFER, DONTWAIT)
-            except OSError:
-                return  # nothing after all, or an error: asyncio's next read reports it
-            if n == 0:
-                return  # the end of the stream, for asyncio's next read to see
-            stats.answers_in_wait += 1
-            sent = stats.packets_out
-            self.data_received(bytes(self._view[:n]))
-            if stats.packets_out == sent or time.monotonic() >= until:
-                return
-
-    def data_received(self, data: bytes) -> None:
-        self.owner.stats.bytes_in += len(data)
-        self.owner.sink.on_bytes(self.owner, self.key, data, False)  # type: ignore[arg-type]
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        reader, self._reader = self._reader, None
-        if reader is not None:
-            reader.close()
-        self.closed.set()
-        self.owner._peer_down(self, exc)
+        stats, sink, key = owner.stats, owner.sink, self.key
+        data = bytes(self._view[:nbytes])
+        stats.bytes_in += nbytes
+        sent = stats.packets_out
+        reply = None if self._partial else offer_stream_chunk(sink.raw_takers, owner, key, data)
+        if reply is None:
+            sink.on_bytes(owner, key, data, False)
+            self._partial = sink.stream_pending(owner, key)
+        elif reply:
+            self.write(reply, stats)
+        return stats.packets_out != sent
 
     def write(self, data: bytes, stats: TransportStats) -> None:
-        t = self.transport
-        if t is None or t.is_closing() or t.get_write_buffer_size() > MAX_TCP_WRITE_BUFFER:
+        """Send one packet, or queue what the socket does not take (see the class
+        docstring); ``stats``: the owner's counters."""
+        sock = self._sock
+        if sock is None or len(self._queued) > MAX_TCP_WRITE_BUFFER:
             stats.send_dropped += 1
             return
-        t.write(data)
+        if self._queued:
+            self._queued += data
+        else:
+            try:
+                n = sock.send(data, DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as exc:
+                stats.send_errors += 1
+                stats.last_error = str(exc)
+                # closed from the loop, not from inside whatever called write
+                self._loop.call_soon(self.close, exc)
+                return
+            if n < len(data):
+                self._queued += memoryview(data)[n:]
+                self._loop.add_writer(self._fd, self._flush)
         stats.bytes_out += len(data)
         stats.packets_out += 1
 
+    def _flush(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        try:
+            n = sock.send(self._queued, DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self.close(exc)
+            return
+        del self._queued[:n]
+        if not self._queued:
+            self._loop.remove_writer(self._fd)
+
+    def close(self, exc: Exception | None = None) -> None:
+        """Close the connection (``exc``: the error that ended it, if any); what is still
+        queued gets one last non-blocking send. Does nothing once closed."""
+        sock, self._sock = self._sock, None
+        if sock is None:
+            return
+        self._loop.remove_reader(self._fd)
+        if self._queued:
+            self._loop.remove_writer(self._fd)
+            with contextlib.suppress(OSError):
+                sock.send(self._queued, DONTWAIT)
+            self._queued.clear()
+        sock.close()
+        self.closed.set()
+        self.owner._peer_down(self, exc)
+
 
 class _TcpOwner(Transport):
-    def _peer_up(self, proto: _StreamProtocol) -> None:
-        raise NotImplementedError
-
-    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+    def _peer_down(self, conn: _TcpConnection, exc: Exception | None) -> None:
+        """``conn`` closed (``exc``: the error that ended it, if any)."""
         raise NotImplementedError
 
 
 class TcpInTransport(_TcpOwner):
-    """Listens on ``host:port``; every accepted client is a peer."""
+    """Listens on ``host:port`` (the first address it resolves to); every accepted client is
+    a peer."""
+
+    MAX_ACCEPTS_PER_READ = 16
 
     def __init__(self, endpoint: Endpoint, sink: Sink) -> None:
         super().__init__(endpoint, sink)
-        self._server: asyncio.Server | None = None
-        self._clients: dict[PeerKey, _StreamProtocol] = {}
+        self._listener: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._clients: dict[PeerKey, _TcpConnection] = {}
 
     @property
     def peers(self) -> list[PeerKey]:
@@ -526,46 +648,70 @@ class TcpInTransport(_TcpOwner):
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._server is None or not self._server.sockets:
+        if self._listener is None:
             return None
-        host, port = self._server.sockets[0].getsockname()[:2]
+        host, port = self._listener.getsockname()[:2]
         return (host, port)
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         try:
-            self._server = await loop.create_server(
-                lambda: _StreamProtocol(self), self.endpoint.host, self.endpoint.port
-            )
+            infos = await loop.getaddrinfo(
+                self.endpoint.host, self.endpoint.port,
+                type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE,
+            )  # fmt: skip
+            family, kind, proto, _, address = infos[0]
+            sock = socket.socket(family, kind, proto)
         except OSError as exc:
             raise LinkOpenError(f"{self.name}: cannot listen: {exc.strerror or exc}") from None
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(address)
+            sock.listen()
+            sock.setblocking(False)
+        except OSError as exc:
+            sock.close()
+            raise LinkOpenError(f"{self.name}: cannot listen: {exc.strerror or exc}") from None
+        self._listener, self._loop = sock, loop
+        loop.add_reader(sock.fileno(), self._accept)
         self._set_state(True, "listening")
 
-    def _peer_up(self, proto: _StreamProtocol) -> None:
-        self._clients[proto.key] = proto
+    def _accept(self) -> None:
+        listener, loop = self._listener, self._loop
+        if listener is None or loop is None:
+            return
+        for _ in range(self.MAX_ACCEPTS_PER_READ):
+            try:
+                sock, addr = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. out of descriptors: the client waits in the backlog
+                self.stats.last_error = str(exc)
+                return
+            conn = _TcpConnection(self, sock, ("tcp", addr[0], addr[1]), loop)
+            self._clients[conn.key] = conn
 
-    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
-        self._clients.pop(proto.key, None)
-        self.sink.on_peer_closed(self, proto.key)
+    def _peer_down(self, conn: _TcpConnection, exc: Exception | None) -> None:
+        self._clients.pop(conn.key, None)
+        self.sink.on_peer_closed(self, conn.key)
 
     def send(self, data: bytes, peer: PeerKey | None) -> None:
         targets = list(self._clients.values()) if peer is None else [self._clients.get(peer)]
-        for proto in targets:
-            if proto is None:
+        for conn in targets:
+            if conn is None:
                 self.stats.send_dropped += 1
             else:
-                proto.write(data, self.stats)
+                conn.write(data, self.stats)
 
     async def close(self) -> None:
         await super().close()
-        for proto in list(self._clients.values()):
-            if proto.transport is not None:
-                proto.transport.close()
-        if self._server is not None:
-            self._server.close()
-            with contextlib.suppress(Exception):
-                async with asyncio.timeout(1.0):
-                    await self._server.wait_closed()
+        for conn in list(self._clients.values()):
+            conn.close()
+        listener, self._listener = self._listener, None
+        if listener is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(listener.fileno())
+            listener.close()
         self._set_state(False, "closed")
 
 
@@ -636,37 +782,51 @@ class _Reconnecting(Transport):
 
 
 class TcpOutTransport(_Reconnecting, _TcpOwner):
-    """Connects to ``host:port`` and reconnects whenever the connection drops."""
+    """Connects to ``host:port`` (each address it resolves to in turn, 5 s each) and
+    reconnects whenever the connection drops."""
+
+    CONNECT_TIMEOUT_S = 5.0
 
     def __init__(self, endpoint: Endpoint, sink: Sink, **kw) -> None:
         super().__init__(endpoint, sink, **kw)
-        self._proto: _StreamProtocol | None = None
+        self._conn: _TcpConnection | None = None
 
     async def _connect_once(self) -> asyncio.Event:
         loop = asyncio.get_running_loop()
-        async with asyncio.timeout(5.0):
-            _, proto = await loop.create_connection(
-                lambda: _StreamProtocol(self, self.PEER), self.endpoint.host, self.endpoint.port
-            )
-        self._proto = proto
-        return proto.closed
+        infos = await loop.getaddrinfo(
+            self.endpoint.host, self.endpoint.port, type=socket.SOCK_STREAM
+        )
+        error: OSError = OSError(f"{self.endpoint.host} resolves to no address")
+        for family, kind, proto, _, address in infos:
+            sock = socket.socket(family, kind, proto)
+            try:
+                sock.setblocking(False)
+                async with asyncio.timeout(self.CONNECT_TIMEOUT_S):
+                    await loop.sock_connect(sock, address)
+            except OSError as exc:  # TimeoutError included
+                sock.close()
+                error = exc
+                continue
+            except BaseException:
+                sock.close()
+                raise
+            self._conn = _TcpConnection(self, sock, self.PEER, loop)
+            return self._conn.closed
+        raise error
 
-    def _peer_up(self, proto: _StreamProtocol) -> None:
-        pass
-
-    def _peer_down(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+    def _peer_down(self, conn: _TcpConnection, exc: Exception | None) -> None:
         if exc is not None:
             self.stats.last_error = str(exc)
 
     def send(self, data: bytes, peer: PeerKey | None) -> None:
-        if self._proto is None or not self.up:
+        if self._conn is None or not self.up:
             self.stats.send_dropped += 1
             return
-        self._proto.write(data, self.stats)
+        self._conn.write(data, self.stats)
 
     async def close(self) -> None:
-        if self._proto is not None and self._proto.transport is not None:
-            self._proto.transport.close()
+        if self._conn is not None:
+            self._conn.close()
         await super().close()
 
 
@@ -690,6 +850,8 @@ class SerialTransport(_Reconnecting):
         super().__init__(endpoint, sink, **kw)
         self._fd: int | None = None
         self._pending = bytearray()
+        self._partial = False
+        """The sink holds a partial frame from the device (see :class:`_TcpConnection`)."""
         self._lost: asyncio.Event | None = None
         self._speed = baud_constant(endpoint.baud)
 
@@ -708,6 +870,7 @@ class SerialTransport(_Reconnecting):
             ) from None
         self._fd = fd
         self._pending.clear()
+        self._partial = False  # the sink forgot the last connection's bytes (on_peer_closed)
         self._lost = asyncio.Event()
         asyncio.get_running_loop().add_reader(fd, self._readable)
         return self._lost
@@ -739,7 +902,13 @@ class SerialTransport(_Reconnecting):
             self._drop_fd("device closed")
             return
         self.stats.bytes_in += len(data)
-        self.sink.on_bytes(self, self.PEER, data, False)
+        sink, peer = self.sink, self.PEER
+        reply = None if self._partial else offer_stream_chunk(sink.raw_takers, self, peer, data)
+        if reply is None:
+            sink.on_bytes(self, peer, data, False)
+            self._partial = sink.stream_pending(self, peer)
+        elif reply:
+            self.send(reply, peer)
 
     def _flush(self) -> None:
         if self._fd is None:

@@ -224,7 +224,11 @@ def test_tcp_client_reconnects_with_backoff():
             assert v.autopilot == mav2.MAV_AUTOPILOT_ARDUPILOTMEGA and v.mode == "GUIDED"
             await next_event(events, "link_down")
             await next_event(events, "link_up")
-            assert len(accepted) >= 2 and conn.transports[0].stats.reconnects >= 1
+            assert conn.transports[0].stats.reconnects >= 1
+            # our side is up once the kernel accepted; the server's callback runs later
+            async with asyncio.timeout(2.0):
+                while len(accepted) < 2:
+                    await asyncio.sleep(0.01)
 
     run(main())
 
