@@ -250,6 +250,24 @@ async def mavsdk_transfers(url: str, items: list[MavsdkItem], meter: Meter) -> N
         await meter.measure("mavsdk down", down)
 
 
+def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float]:
+    """A distribution-free confidence interval for the median of ``values``: the order
+    statistics whose ranks a Binomial(n, 1/2) count puts just outside ``level`` (the sign
+    test's interval; at least ``level`` coverage). The whole range when n is too small."""
+    ordered = sorted(values)
+    n = len(ordered)
+    tail, below = (1.0 - level) / 2.0, 0.0
+    j = 0  # P(Binomial(n, 1/2) <= j - 1) <= tail
+    for k in range(n // 2):
+        below += math.comb(n, k) / 2.0**n
+        if below > tail:
+            break
+        j = k + 1
+    if j == 0:
+        return ordered[0], ordered[-1]
+    return ordered[j - 1], ordered[n - j]
+
+
 def _ms(values: list[float]) -> str:
     return f"{statistics.median(values) * 1e3:8.1f}"
 
@@ -302,6 +320,15 @@ def main() -> None:
         print(
             f"ours / mavsdk {kind:7} time: {statistics.median(ours) / statistics.median(theirs):.2f} "
             f"(medians), {min(ours) / min(theirs):.2f} (minimums); below 1: ours is faster"
+        )
+    print("paired, per repetition (both clients measured back to back):")
+    for kind in order:
+        ratios = [a / b for a, b in zip(wall[f"ours {kind}"], wall[f"mavsdk {kind}"], strict=True)]
+        low, high = median_ci(ratios)
+        faster = sum(r < 1.0 for r in ratios)
+        print(
+            f"ours / mavsdk {kind:7} median ratio {statistics.median(ratios):.2f}, 95% CI "
+            f"[{low:.2f}, {high:.2f}]; ours faster in {faster} of {len(ratios)}"
         )
 
 
