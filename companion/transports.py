@@ -4,10 +4,11 @@ Each transport moves raw bytes between asyncio and its :class:`Sink` (the connec
 owns framing and parsing. A transport knows its *peers* (UDP source addresses, TCP clients,
 the one serial device) so that replies go where a vehicle was heard from. No transport ever
 blocks the event loop on a send: sends that cannot be queued (a TCP peer that stopped reading,
-a full serial buffer) are dropped and counted. The one wait is a UDP reader's for an answer
-while the sink asks for it (``Sink.answer_wait_now``: during a mission transfer, the vehicle's
-next request is about 0.1 ms away): no new wait starts after :data:`MAX_ANSWER_WAITS_S` in one
-read, and one wait lasts at most the larger of the sink's wait and one kernel timer tick.
+a full serial buffer) are dropped and counted. The one wait is a UDP or TCP reader's for an
+answer while the sink asks for it (``Sink.answer_wait_now``: during a mission transfer, the
+vehicle's next request is about 0.1 ms away): no new wait starts after
+:data:`MAX_ANSWER_WAITS_S` in one read, and one wait lasts at most the larger of the sink's
+wait and one kernel timer tick.
 
 TCP clients (``tcpout``) and serial ports reconnect after a failure with exponential backoff
 and jitter: the n-th consecutive failure waits ``min(backoff_max_s, backoff_min_s * 2**n)``
@@ -43,7 +44,7 @@ UDP_RECV_BUFFER = 65535
 MAX_DATAGRAMS_PER_READ = 64
 """Datagrams read per wake-up of a UDP socket before other work gets its turn."""
 MAX_ANSWER_WAITS_S = 0.005
-"""Time (s) after which one read of a UDP socket starts no new wait for an answer (see
+"""Time (s) after which one read of a socket starts no new wait for an answer (see
 ``Sink.answer_wait_now``): the event loop is held up by a read for at most this plus one
 wait."""
 TCP_RECV_BUFFER = 65536
