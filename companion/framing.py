@@ -196,18 +196,11 @@ def parse_frames(codec: mavlink.MAVLink, data: bytes | bytearray) -> list[Messag
 def frame_key(data: bytes) -> int:
     """``system id << 24 | message id`` when ``data`` is exactly one unsigned MAVLink 2 frame
     by its header (the checksum is not checked: the raw takers do that), else -1. The
-    common datagram of a request/answer link, looked at without decoding."""
+    common datagram (or stream chunk) of a request/answer link, looked at without decoding."""
     n = len(data)
     if n < OVERHEAD_V2 or data[0] != MARKER_V2 or data[2] or data[1] + OVERHEAD_V2 != n:
         return -1
     return data[5] << 24 | data[7] | data[8] << 8 | data[9] << 16
-
-
-def single_frame(data: bytes) -> tuple[int, int, int] | None:
-    """``(system id, component id, message id)`` when ``data`` is exactly one unsigned
-    MAVLink 2 frame by its header (see :func:`frame_key`), else ``None``."""
-    key = frame_key(data)
-    return None if key < 0 else (key >> 24, data[6], key & 0xFFFFFF)
 
 
 # -- encoding -----------------------------------------------------------------------------------

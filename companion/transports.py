@@ -33,7 +33,7 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.framing import MARKER_V2, OVERHEAD_V2
+from companion.framing import MARKER_V2, OVERHEAD_V2, frame_key
 from companion.urls import Endpoint, LinkUrlError
 
 PeerKey = Hashable
@@ -108,16 +108,7 @@ def offer_stream_chunk(
     ``None``: none took it (the bytes are for ``Sink.on_bytes``). Only for a chunk that
     follows no partial frame (``Sink.stream_pending``). On a request/answer link (a mission
     transfer) nearly every chunk is one frame."""
-    n = len(data)
-    if (
-        not takers
-        or n < OVERHEAD_V2
-        or data[0] != MARKER_V2
-        or data[2]
-        or data[1] + OVERHEAD_V2 != n
-    ):
-        return None
-    take = takers.get(data[5] << 24 | data[7] | data[8] << 8 | data[9] << 16)
+    take = takers.get(frame_key(data)) if takers else None
     return None if take is None else take(transport, peer, data)
 
 

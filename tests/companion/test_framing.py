@@ -18,7 +18,6 @@ from companion.framing import (
     packed,
     parse_frames,
     payload_of,
-    single_frame,
 )
 
 CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda c: c.id)
@@ -104,7 +103,6 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(zero_fraction):
             assert decoded is not None, cls.msgname
             assert_same_message(decoded, decoder.decode(bytearray(ref)))
             # the raw path: header fields, checked full-length payload, Packed framing
-            assert single_frame(mine) == (245, 191, cls.id)
             assert frame_key(mine) == 245 << 24 | cls.id
             full = payload_of(msg)
             packer.seq = seq
@@ -129,10 +127,8 @@ def test_frames_the_short_path_leaves_to_pymavlink():
     for frame in (bad_crc, unknown, frame_v1, signed, good[:-1]):
         assert decode_frame(bytearray(frame)) is None
     for frame in (frame_v1, signed, good[:-1], good + good, b"\xfd" + good):
-        assert single_frame(bytes(frame)) is None  # only exactly one unsigned v2 frame
-        assert frame_key(bytes(frame)) == -1
-    assert single_frame(bytes(unknown)) == (1, 1, 12345)  # ids are read, not judged
-    assert frame_key(bytes(unknown)) == 1 << 24 | 12345
+        assert frame_key(bytes(frame)) == -1  # only exactly one unsigned v2 frame
+    assert frame_key(bytes(unknown)) == 1 << 24 | 12345  # ids are read, not judged
     assert frame_length(frame_v1) == len(frame_v1)
     assert frame_length(signed) == len(signed)
     assert frame_length(b"\xfd\x09\x02") == 0  # unknown incompat flag
