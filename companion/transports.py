@@ -206,12 +206,21 @@ class _AnswerWait:
         self._poller.register(sock.fileno(), select.POLLIN)
         self._until = 0.0  # no new wait after this (time.monotonic); 0: none started yet
         self._end = 0.0  # when the current wait ends
+        self.flags = DONTWAIT
+        """The flags of the next read: ``MSG_DONTWAIT``, or 0 while a wait blocks it."""
+        self.waiting = False
+        """A wait is on and its answer not read yet (it may have left the blocking read for
+        ``poll``)."""
         self.waits = 0
         """Waits started in this read."""
+        self.answered = 0
+        """Waits of this read that got their answer."""
 
     def new_read(self) -> None:
         self._until = 0.0
-        self.waits = 0
+        self.waits = self.answered = 0
+        self.flags = DONTWAIT
+        self.waiting = False
 
     def arm(self, wait_s: float) -> bool:
         """A reply went out and the sink asks for a wait of ``wait_s``: True when the next
@@ -229,13 +238,31 @@ class _AnswerWait:
             return False
         self.waits += 1
         self._end = now + wait_s
+        self.flags = 0
+        self.waiting = True
         return True
 
-    def rest(self) -> bool:
-        """After a blocking read timed out: wait in ``poll`` until the wait's end; True when
-        data came."""
+    def nothing_read(self) -> bool:
+        """A read found nothing: True when the read is to try again (a blocking read that the
+        kernel ended at a timer tick before the wait's end, and data came while ``poll``
+        waited out the rest), False when the read is over."""
+        if self.flags:
+            return False  # a non-blocking read: nothing pending
+        self.flags = DONTWAIT
         left = self._end - time.monotonic()
         return left > 0 and bool(self._poller.poll(left * 1e3))
+
+    def got_data(self) -> None:
+        """A read returned data: the wait, if one was on, got its answer."""
+        if self.waiting:
+            self.answered += 1
+            self.waiting = False
+            self.flags = DONTWAIT
+
+    def stop(self) -> None:
+        """End the wait that is on without an answer (a read error)."""
+        self.waiting = False
+        self.flags = DONTWAIT
 
 
 class _UdpBase(Transport):
@@ -315,32 +342,22 @@ class _UdpBase(Transport):
         takers = sink.raw_takers
         fixed, heard, wait = self._fixed_peer, self._heard, self._wait
         wait.new_read()
-        waiting = False  # a wait for an answer is on (for ``answers_in_wait``)
-        block = False  # the next read blocks, for at most SO_RCVTIMEO
-        bytes_in = answered = 0  # added to ``stats`` on the way out
+        bytes_in = 0  # added to ``stats`` on the way out
         try:
             for _ in range(MAX_DATAGRAMS_PER_READ):
                 try:
-                    n, addr = sock.recvfrom_into(buf, 0, 0 if block else DONTWAIT)
+                    n, addr = sock.recvfrom_into(buf, 0, wait.flags)
                 except (BlockingIOError, InterruptedError):
-                    if not block:
-                        return  # nothing pending
-                    # The kernel counts the receive timeout in timer ticks, so it may have
-                    # ended early: wait out the rest in poll (rare: an answer takes about
-                    # 0.1 ms).
-                    block = False
-                    if not wait.rest():
-                        return
-                    continue
+                    if wait.nothing_read():
+                        continue
+                    return
                 except OSError as exc:
                     # ICMP port unreachable and the like: the peer is not there (yet).
                     stats.send_errors += 1
                     stats.last_error = str(exc)
-                    waiting = block = False
+                    wait.stop()
                     continue
-                if waiting:
-                    answered += 1
-                    waiting = block = False
+                wait.got_data()
                 bytes_in += n
                 data = bytes(view[:n])
                 if fixed is None:
@@ -377,11 +394,10 @@ class _UdpBase(Transport):
                 # this again.
                 if self._sock is None or not wait.arm(sink.answer_wait_now()):
                     return
-                waiting = block = True
         finally:
             stats.bytes_in += bytes_in
             stats.answer_waits += wait.waits
-            stats.answers_in_wait += answered
+            stats.answers_in_wait += wait.answered
 
     def _sendto(self, data: bytes, addr: tuple[str, int] | None) -> None:
         sock = self._sock
@@ -510,37 +526,29 @@ class _TcpConnection:
             return
         stats, sink, wait = self.owner.stats, self.owner.sink, self._wait
         wait.new_read()
-        block = False  # the next read blocks, for at most SO_RCVTIMEO: an answer wait
-        answered = 0  # added to ``stats`` on the way out
         try:
             while True:
                 try:
-                    n = sock.recv_into(self._buffer, TCP_RECV_BUFFER, 0 if block else DONTWAIT)
+                    n = sock.recv_into(self._buffer, TCP_RECV_BUFFER, wait.flags)
                 except (BlockingIOError, InterruptedError):
-                    if not block:
-                        return  # nothing pending
-                    block = False
-                    if not wait.rest():
-                        return
-                    continue
+                    if wait.nothing_read():
+                        continue
+                    return
                 except OSError as exc:
                     self.close(exc)
                     return
                 if n == 0:
                     self.close(None)  # the peer closed the connection
                     return
-                if block:
-                    answered += 1
-                    block = False
+                wait.got_data()
                 if not self._deliver(n):
                     return
                 # A reply went out: wait for the answer in the next read (see _UdpBase).
                 if self._sock is None or not wait.arm(sink.answer_wait_now()):
                     return
-                block = True
         finally:
             stats.answer_waits += wait.waits
-            stats.answers_in_wait += answered
+            stats.answers_in_wait += wait.answered
 
     def _deliver(self, nbytes: int) -> bool:
         """Hand the ``nbytes`` just read into the buffer on: to a raw taker, whose answer goes
