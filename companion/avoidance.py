@@ -18,7 +18,9 @@ It mirrors the episode logic of the offline simulation (:mod:`mission.flight`):
 - **Avoid.** Every ``binn.period_s`` the BINN step (:func:`mission.binn.binn_step`) is run from
   the vehicle's current position towards a rejoin point ``rejoin_lookahead_cells`` steps ahead on
   the route, with the route stretch up to it enhanced and the visible obstacles and the static
-  world (terrain clearance, threats, space) as inputs. Its winning direction becomes the setpoint
+  world (terrain clearance, threats, space) as inputs; the target candidate's way is judged to
+  the rejoin point and on along the route at the cruise speed, as the autopilot will fly it
+  (``BinnParams.target_way`` with ``onward``). Its winning direction becomes the setpoint
   segment: for the step taken at ``t_k`` from ``p_k`` with velocity ``v_k`` the setpoint at time
   ``t`` is the position ``p_k + v_k (t - t_k + setpoint_lead_s)`` with the velocity ``v_k`` as
   feed-forward, so the vehicle flies the segment at the cruise speed instead of stopping at the
@@ -363,6 +365,10 @@ class AvoidanceSupervisor:
         lookahead = p.rejoin_lookahead_cells * p.step
         s_target = min(self.progress + lookahead, self.route.length)
         _, path_points = self.route.between(self.progress, s_target)
+        # Beyond the rejoin point the autopilot flies the route at the cruise speed: that is the
+        # target candidate's way on (BinnParams.target_way), over the whole reference window.
+        window_s = 2.0 * p.binn.period_s + p.binn.reference_horizon_s
+        _, onward = self.route.between(s_target, s_target + p.speed * window_s)
         mask = visible(self.position, obstacles, p.binn)
         nearby = Obstacles(
             obstacles.positions[mask], obstacles.velocities[mask], obstacles.radii[mask]
@@ -374,6 +380,8 @@ class AvoidanceSupervisor:
             target=self.route.at(s_target),
             path_points=path_points,
             world=self.world,
+            onward=onward[1:],
+            onward_speed=p.speed,
         )
         self._segment = (float(now_s), self.position.copy(), step.velocity.copy())
         episode.steps.append([float(now_s), *self.position.tolist(), *step.next_position.tolist()])

@@ -575,24 +575,71 @@ def _time_factor(start: np.ndarray, params: BinnParams) -> np.ndarray:
 
 
 def _way_severity(
-    start: np.ndarray, target: np.ndarray, speed: float, obstacles: Obstacles, params: BinnParams
+    start: np.ndarray,
+    target: np.ndarray,
+    speed: float,
+    obstacles: Obstacles,
+    params: BinnParams,
+    onward: np.ndarray | None = None,
+    onward_speed: float | None = None,
 ) -> float:
     """Reference severity (see :func:`_obstacle_conflicts`) of the flight that reaches
-    ``start`` at the end of the step (T) and then heads straight for ``target`` and on at
-    ``speed`` units/s; a target reached already leaves the UAV holding there."""
-    way = np.asarray(target, dtype=float) - start
-    length = math.sqrt(float(way @ way))
-    velocity = way * (speed / length) if length > 1e-9 else np.zeros(3)
-    # The line start + v (t - T) is the line (start - v T) + v t: the same closed form.
-    _, severity, _ = _obstacle_conflicts(
-        start - velocity * params.period_s,
-        velocity[None],
-        obstacles.positions,
-        obstacles.velocities,
-        obstacles.radii,
-        params,
-    )
-    return float(severity[0])
+    ``start`` at the end of the step (T) and then heads straight for ``target`` at ``speed``
+    units/s. Without ``onward`` it goes straight on past the target (a target reached already
+    leaves the UAV holding there); with ``onward`` (W, 3) it follows those points from the
+    target at ``onward_speed`` (default ``speed``) and holds at the last one."""
+    if onward is None:
+        way = np.asarray(target, dtype=float) - start
+        length = math.sqrt(float(way @ way))
+        velocity = way * (speed / length) if length > 1e-9 else np.zeros(3)
+        # The line start + v (t - T) is the line (start - v T) + v t: the same closed form.
+        _, severity, _ = _obstacle_conflicts(
+            start - velocity * params.period_s,
+            velocity[None],
+            obstacles.positions,
+            obstacles.velocities,
+            obstacles.radii,
+            params,
+        )
+        return float(severity[0])
+    points = np.vstack([start, target, np.asarray(onward, dtype=float).reshape(-1, 3)])
+    legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    leg_speed = np.full(len(legs), float(onward_speed or speed))
+    leg_speed[0] = speed
+    times = params.period_s + np.concatenate([[0.0], np.cumsum(legs / leg_speed)])
+    return _track_severity(points, times, obstacles, params)
+
+
+def _track_severity(
+    points: np.ndarray, times: np.ndarray, obstacles: Obstacles, params: BinnParams
+) -> float:
+    """Reference severity of the timed track through ``points`` (S, 3) at ``times`` (S,)
+    (seconds from now, increasing), linear between them and holding at the last point, over
+    the reference window [T, 2T + H]: the largest over its legs and the obstacles of
+    (time factor of the entry into the reach) x (depth), as :func:`_obstacle_conflicts`."""
+    period = params.period_s
+    end = 2.0 * period + params.reference_horizon_s
+    # Legs (and the hold after the last point, to the window's end).
+    starts = np.append(times[:-1], times[-1])
+    stops = np.append(times[1:], max(end, times[-1]))
+    span = np.maximum(stops - starts, 1e-12)
+    velocity = np.vstack([np.diff(points, axis=0), np.zeros((1, 3))]) / span[:, None]
+    lo = np.maximum(starts, period)[:, None]
+    hi = np.minimum(stops, end)[:, None]
+    origin = points - velocity * starts[:, None]  # where each leg's line is at t = 0
+    reach = obstacles.radii + params.safety_margin
+    rel0 = origin[:, None, :] - obstacles.positions[None]  # (L, K, 3)
+    rel_v = velocity[:, None, :] - obstacles.velocities[None]
+    a = np.maximum((rel_v * rel_v).sum(-1), 1e-12)
+    b = (rel0 * rel_v).sum(-1)
+    d0 = (rel0 * rel0).sum(-1)
+    t_cpa = np.minimum(np.maximum(-b / a, lo), hi)
+    closest = np.sqrt(np.maximum(d0 + t_cpa * (2.0 * b + a * t_cpa), 0.0))
+    depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
+    disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
+    t_in = np.maximum((-b - np.sqrt(disc)) / a, lo)
+    severity = np.where(hi > lo, depth * _time_factor(t_in, params), 0.0)
+    return float(severity.max()) if severity.size else 0.0
 
 
 _BACK_FRACTIONS = np.array([0.5, 1.0])
@@ -692,6 +739,8 @@ def binn_step(
     threats: Sequence[Threat] = (),
     space: Space | None = None,
     kernel: str | None = "numpy",
+    onward: np.ndarray | None = None,
+    onward_speed: float | None = None,
 ) -> BinnStep:
     """One BINN update: choose the next step of the UAV among the 17 candidates.
 
@@ -706,6 +755,10 @@ def binn_step(
     default because the companion calls this in its control loop, where the first use of the
     compiled kernels (loading numba and them, about 1 s, or compiling them) would delay a
     step; the offline flights ask for them once per flight (:func:`step_kernels`).
+    ``onward`` (W, 3), with ``target_way``: the global path beyond the target, which the UAV
+    follows once there at ``onward_speed`` units/s (default ``state.speed``; the companion
+    gives the cruise speed of the mission it rejoins); the target candidate's way is judged
+    to the target and on along it instead of straight on past the target.
     """
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if path_points is not None:
@@ -718,6 +771,8 @@ def binn_step(
         path_points,
         static,
         step_kernels(kernel),
+        onward=None if onward is None else np.ascontiguousarray(onward, dtype=float),
+        onward_speed=onward_speed,
     )
     return BinnStep(
         next_position=cand[chosen],
@@ -777,6 +832,9 @@ def _step(
     path_points: np.ndarray | None,
     static: StaticWorld | None,
     nb=None,
+    *,
+    onward: np.ndarray | None = None,
+    onward_speed: float | None = None,
 ) -> tuple[
     int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray
 ]:
@@ -824,7 +882,9 @@ def _step(
     to_target = tgt - p
     target_index = int((dirs @ to_target).argmax()) if to_target @ to_target > 1e-18 else 0
     if params.target_way and len(obstacles.radii):
-        severity[target_index] = _way_severity(cand[target_index], tgt, speed, obstacles, params)
+        severity[target_index] = _way_severity(
+            cand[target_index], tgt, speed, obstacles, params, onward, onward_speed
+        )
     if static is not None:
         # The target candidate's continuation is the way to the target (on the feasible global
         # path), not the straight line beyond it: checked at its middle and its end instead.

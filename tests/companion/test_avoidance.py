@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision, Phase
-from mission.binn import Obstacles, StaticWorld
+from mission.binn import Obstacles, StaticWorld, UavState, binn_step
 from mission.scenario import Space, Threat
 
 ROUTE = np.array([[0.0, 50.0, 10.0], [40.0, 50.0, 10.0], [80.0, 50.0, 10.0], [120.0, 50.0, 10.0]])
@@ -128,6 +128,40 @@ def test_planned_track_goes_straight_to_the_next_vertex_from_off_the_route() -> 
     assert np.allclose(track[1, 1:], ROUTE[1])
     assert track[1, 0] == pytest.approx(np.hypot(10.0, 2.0) / 2.0)
     assert track[-1, 0] == pytest.approx(12.0)  # cut at the horizon
+
+
+def test_the_step_judges_the_way_on_along_the_route_beyond_the_rejoin_point() -> None:
+    # The route turns south at x = 45, just past the rejoin point; a sphere sits on the leg
+    # after the turn. Straight on past the rejoin point is clear, so judged that way the
+    # target candidate (straight ahead to the corner) wins; the route on from the rejoin point
+    # (what the autopilot will fly) runs into the sphere, and the step keeps away instead.
+    route = np.array([[0.0, 50.0, 10.0], [45.0, 50.0, 10.0], [45.0, 0.0, 10.0]])
+    world = StaticWorld(space=Space((150.0, 100.0, 30.0)))
+    params = AvoidanceParams(speed=1.7, separation=2.0)
+    sup = AvoidanceSupervisor(route, params, world)
+    velocity = np.array([1.7, 0.0, 0.0])
+    for k in range(23):
+        sup.observe(float(k), np.array([1.7 * k, 50.0, 10.0]), velocity)
+        assert sup.check(float(k), Obstacles.none(), []) is Decision.NONE
+    position = np.array([38.0, 50.0, 10.0])
+    sup.observe(22.4, position, velocity)
+    sphere = Obstacles(np.array([[45.0, 38.0, 10.0]]), np.zeros((1, 3)), np.array([3.0]))
+    assert sup.check(22.4, sphere, ["o"]) is Decision.START
+    taken = np.array(sup.episodes[0].steps[0][4:7])
+    s_target = sup.progress + params.rejoin_lookahead_cells * params.step
+    _, path_points = sup.route.between(sup.progress, s_target)
+    state = UavState(position, velocity, params.speed * params.avoid_speed_factor)
+    target = sup.route.at(s_target)
+    assert np.allclose(target, [43.1, 50.0, 10.0])
+    common = dict(target=target, path_points=path_points, world=world)
+    straight = binn_step(state, sphere, params.binn, **common)
+    routed = binn_step(
+        state, sphere, params.binn, **common, onward=route[1:], onward_speed=params.speed
+    )
+    assert straight.chosen == 0 and np.allclose(straight.next_position, [40.55, 50.0, 10.0])
+    assert routed.reference_inputs[0] < -params.binn.E
+    assert np.allclose(taken, routed.next_position)
+    assert taken[1] > 50.0  # away from the sphere's side
 
 
 def test_rejoining_waits_until_the_leg_to_the_vertex_misses_the_threat_zones() -> None:

@@ -245,6 +245,60 @@ def test_target_way_judges_the_target_candidate_on_the_way_to_the_target() -> No
     assert free.chosen == 0 and free.reference_inputs[0] == 2 * PARAMS.E
 
 
+def _diving_case(y0: float):
+    """A UAV 3.5 units above its rejoin point 5 units ahead; the route goes on level from
+    there; a sphere (radius 8, centre 13 units up, reach down to 3.5) crosses northwards
+    7 units beyond the target. Flat ground at 0.5 with a 5-unit clearance, a 20-unit ceiling:
+    neither under nor over it is a way, and the straight continuation past the lower target
+    dives into the ground, under the sphere."""
+    st = UavState(np.array([40.0, 50.0, 9.5]), np.array([2.55, 0.0, 0.0]), 2.55)
+    target = np.array([45.0, 50.0, 6.0])
+    onward = np.array([[80.0, 50.0, 6.0]])
+    world = StaticWorld(
+        terrain=Terrain.peaks(0.5, []), min_clearance=5.0, space=Space((150.0, 100.0, 20.0))
+    )
+    ob = _one((52.0, y0, 13.0), velocity=(0.0, 3.0, 0.0), radius=8.0)
+    return st, target, onward, world, ob
+
+
+@pytest.mark.parametrize("y0", [20.0, 30.0])
+def test_target_way_follows_the_route_beyond_the_target(y0: float) -> None:
+    st, target, onward, world, ob = _diving_case(y0)
+    params = BinnParams(target_way=True)
+    straight = binn_step(st, ob, params, target=target, world=world)
+    routed = binn_step(st, ob, params, target=target, world=world, onward=onward, onward_speed=1.7)
+    t = int((straight.directions @ (target - st.position)).argmax())
+    assert straight.gaps[t] > 0  # the step itself is free
+    assert straight.reference_inputs[t] == 2 * params.E  # straight on dives under the sphere
+    assert straight.chosen == t
+    assert routed.reference_inputs[t] < -0.4 * params.E  # level along the route runs into it
+    assert routed.chosen != t
+    # Only the target candidate's reference neuron is judged differently.
+    assert np.array_equal(
+        np.delete(routed.reference_inputs, t), np.delete(straight.reference_inputs, t)
+    )
+
+
+def test_an_onward_path_straight_on_is_the_straight_way() -> None:
+    # The route beyond the target continuing the way at the same speed is the straight
+    # continuation: the same severity, whatever the obstacle.
+    st = _state()
+    target = st.position + np.array([5.0, 1.5, 0.0])
+    params = BinnParams(target_way=True)
+    judged = []
+    for offset in ([11.0, 4.5, 0.0], [9.0, 2.0, 1.0], [14.0, 3.0, -2.0]):
+        ob = _one(st.position + np.array(offset), velocity=(0.0, -0.5, 0.0), radius=2.0)
+        straight = binn_step(st, ob, params, target=target)
+        # The UAV flies from the target candidate's cell towards the target, not from its
+        # position: continue that leg's own direction.
+        cell = straight.candidates[0]
+        leg = (target - cell) / np.linalg.norm(target - cell)
+        routed = binn_step(st, ob, params, target=target, onward=[target + 40.0 * leg])
+        assert routed.reference_inputs == pytest.approx(straight.reference_inputs, abs=1e-9)
+        judged.append(straight.reference_inputs[0])
+    assert min(judged) < -0.5 * params.E  # conflicts were judged, not only free ways
+
+
 def test_all_blocked_takes_the_least_bad_step() -> None:
     st = _state()
     # The UAV is inside a sphere centred 1 unit behind it, which drifts north.
