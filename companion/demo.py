@@ -25,6 +25,7 @@ import contextlib
 import importlib.util
 import json
 import os
+import random
 import signal
 import socket
 import sys
@@ -73,14 +74,42 @@ class DemoConfig:
             raise ValueError(f"--autopilot must be px4 or ardupilot, got {self.autopilot!r}")
 
 
-def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct UDP ports free on 127.0.0.1 right now."""
-    socks = []
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+"""Where Linux keeps the range it draws ephemeral (client) ports from."""
+
+
+def ephemeral_port_range() -> tuple[int, int]:
+    """The kernel's ephemeral port range, inclusive (Linux's default where it cannot be read)."""
     try:
-        for _ in range(count):
+        low, high = (int(v) for v in EPHEMERAL_RANGE_FILE.read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_udp_ports(count: int, *, rng: random.Random | None = None) -> list[int]:
+    """``count`` distinct UDP ports free on 127.0.0.1 right now, below the ephemeral range.
+
+    The companion binds them a moment after the emulator has opened its own client sockets;
+    a port from the ephemeral range could meanwhile be handed to one of those (seen once in
+    about 200 demo runs: "cannot bind UDP port: Address already in use")."""
+    rng = rng or random.Random()
+    low, _ = ephemeral_port_range()
+    pool = range(10000, low) if low > 10000 + 4 * count else range(1024, 65536)
+    socks: list[socket.socket] = []
+    try:
+        for port in rng.sample(pool, min(len(pool), 50 * count)):
+            if len(socks) == count:
+                break
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                continue
             socks.append(s)
+        if len(socks) < count:
+            raise OSError(f"found only {len(socks)} of {count} free UDP ports on 127.0.0.1")
         return [s.getsockname()[1] for s in socks]
     finally:
         for s in socks:

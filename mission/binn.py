@@ -604,7 +604,7 @@ def _way_severity(
         return float(severity[0])
     points = np.vstack([start, target, np.asarray(onward, dtype=float).reshape(-1, 3)])
     legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    leg_speed = np.full(len(legs), float(onward_speed or speed))
+    leg_speed = np.full(len(legs), float(speed if onward_speed is None else onward_speed))
     leg_speed[0] = speed
     times = params.period_s + np.concatenate([[0.0], np.cumsum(legs / leg_speed)])
     return _track_severity(points, times, obstacles, params)
@@ -763,6 +763,12 @@ def binn_step(
     static = _world_arrays(world, terrain, min_clearance, threats, space)
     if path_points is not None:
         path_points = np.ascontiguousarray(path_points, dtype=float).reshape(-1, 3)
+    if onward is not None:
+        onward = np.ascontiguousarray(onward, dtype=float)
+        if onward.ndim != 2 or onward.shape[1] != 3 or not np.all(np.isfinite(onward)):
+            raise ValueError(f"onward must be (W, 3) finite points, got shape {onward.shape}")
+    if onward_speed is not None and not (math.isfinite(onward_speed) and onward_speed > 0):
+        raise ValueError(f"onward_speed must be positive, got {onward_speed!r}")
     chosen, cand, dirs, activities, inputs, reference, occupied, blocked, gap = _step(
         state,
         obstacles,
@@ -771,7 +777,7 @@ def binn_step(
         path_points,
         static,
         step_kernels(kernel),
-        onward=None if onward is None else np.ascontiguousarray(onward, dtype=float),
+        onward=onward,
         onward_speed=onward_speed,
     )
     return BinnStep(

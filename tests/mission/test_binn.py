@@ -299,6 +299,28 @@ def test_an_onward_path_straight_on_is_the_straight_way() -> None:
     assert min(judged) < -0.5 * params.E  # conflicts were judged, not only free ways
 
 
+@pytest.mark.parametrize(
+    ("onward", "speed", "match"),
+    [
+        (np.zeros((2, 2)), None, "onward must be"),
+        (np.array([[1.0, np.nan, 0.0]]), None, "onward must be"),
+        (np.zeros((1, 3)), 0.0, "onward_speed"),
+        (np.zeros((1, 3)), -1.0, "onward_speed"),
+    ],
+)
+def test_a_bad_onward_path_is_refused(onward, speed, match) -> None:
+    st = _state()
+    with pytest.raises(ValueError, match=match):
+        binn_step(
+            st,
+            Obstacles.none(),
+            BinnParams(target_way=True),
+            target=_east(st, 5.0),
+            onward=onward,
+            onward_speed=speed,
+        )
+
+
 def test_all_blocked_takes_the_least_bad_step() -> None:
     st = _state()
     # The UAV is inside a sphere centred 1 unit behind it, which drifts north.
