@@ -11,8 +11,11 @@ hand-back.
   ``prestream_s`` vehicle seconds of setpoints (PX4 OFFBOARD, which refuses the switch without a
   stream; ArduPilot GUIDED).
 - ``END``: the current mission item becomes the one of the resume vertex
-  (``MISSION_SET_CURRENT``), then the mission mode (PX4 MISSION, ArduPilot AUTO) is set; the
-  stream continues along the route until a HEARTBEAT confirms it.
+  (``MISSION_SET_CURRENT``), then the mission mode (PX4 MISSION, ArduPilot AUTO) is commanded; the
+  stream continues along the route until the autopilot ACKs the command as ACCEPTED, which is when
+  it has switched. The supervisor follows (and watches for threats) again from that ACK, not from
+  the next HEARTBEAT, which only shows the mode up to a second later; that HEARTBEAT is still
+  awaited, and its absence noted in the episode.
 
 Mode switches of one vehicle never overlap (a lock). A refused or unanswered switch is retried
 (``mode_retries`` times, while still relevant) and noted in the episode. Waits are in vehicle
@@ -33,9 +36,9 @@ from companion.avoidance import AvoidanceSupervisor, Decision, Phase
 from companion.connection import MavlinkConnection
 from companion.local_frame import Linearization, LocalFrame
 from companion.protocols.base import ProtocolError
-from companion.protocols.command import CommandRefused
+from companion.protocols.command import CommandRefused, CommandSender
 from companion.protocols.mission import MissionTransferError, SetCurrentItem
-from companion.protocols.modes import ROLE_MODES, set_mode
+from companion.protocols.modes import ROLE_MODES, mode_shown, set_mode, set_mode_command
 from companion.setpoints import position_target
 from companion.vehicle import Vehicle
 from companion.vehicle_clock import VehicleClock
@@ -200,6 +203,7 @@ class VehicleAvoidance:
         vertex = episode.resume_vertex if episode.resume_vertex is not None else 1
         seq = self.resume_seq(max(vertex, 1))
         addr = self.conn.addressing(self.vehicle)
+        mode = self.modes["mission"]
         async with self._mode_lock:
             for _ in range(self.mode_retries + 1):
                 if self.supervisor.phase is not Phase.RESUMING:
@@ -209,11 +213,29 @@ class VehicleAvoidance:
                 except (ProtocolError, MissionTransferError, CommandRefused) as exc:
                     episode.notes.append(f"hand-back: set current item {seq} failed ({exc})")
                     continue
-                if await self._switch(self.modes["mission"], "hand-back"):
-                    self.supervisor.handed_back(self.clock.now())
-                    return
-            episode.notes.append("hand-back failed; the vehicle was left to its autopilot")
-            self.supervisor.handed_back(self.clock.now())
+                try:
+                    command = set_mode_command(self.vehicle.autopilot, mode)
+                    await self.conn.run(CommandSender(command, addr), self.vehicle)
+                except (ProtocolError, CommandRefused) as exc:
+                    note = f"hand-back: {mode} failed ({exc})"
+                    log.warning("vehicle %d: %s", self.sysid, note)
+                    episode.notes.append(note)
+                    continue
+                self.supervisor.handed_back(self.clock.now())
+                break
+            else:
+                episode.notes.append("hand-back failed; the vehicle was left to its autopilot")
+                self.supervisor.handed_back(self.clock.now())
+                return
+        # Outside the lock: a new episode's take-over must not wait for this HEARTBEAT.
+        try:
+            await self.conn.run(mode_shown(self.vehicle.autopilot, mode, addr), self.vehicle)
+        except ProtocolError as exc:
+            if self.supervisor.episodes[-1] is not episode:
+                return  # a new episode took the vehicle over meanwhile
+            note = f"hand-back: {mode} was accepted but no HEARTBEAT showed it ({exc})"
+            log.warning("vehicle %d: %s", self.sysid, note)
+            episode.notes.append(note)
 
     # -- shutdown ----------------------------------------------------------------------------
 

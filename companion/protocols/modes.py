@@ -183,14 +183,22 @@ def set_mode(
 ) -> Chain:
     """Command the mode, then wait for a HEARTBEAT showing it (at most ``confirm_timeout_s``)."""
     command = set_mode_command(autopilot, mode)
-    confirmed = _heartbeat_from(addr, lambda hb: in_mode(autopilot, hb.custom_mode, mode))
     return Chain(
         [
             lambda _: CommandSender(command, addr, **command_options),
-            lambda _: WaitFor({"HEARTBEAT"}, confirmed, timeout_s=confirm_timeout_s,
-                              what=f"HEARTBEAT showing mode {mode.upper()}"),
+            lambda _: mode_shown(autopilot, mode, addr, timeout_s=confirm_timeout_s),
         ]
-    )  # fmt: skip
+    )
+
+
+def mode_shown(autopilot: int, mode: str, addr: Addressing, *, timeout_s: float = 3.0) -> WaitFor:
+    """Waits for a HEARTBEAT of ``addr`` showing ``mode`` (at most ``timeout_s``). The
+    autopilot has switched when it ACKs ``MAV_CMD_DO_SET_MODE`` as ACCEPTED; its next
+    HEARTBEAT (1 Hz) only shows it."""
+    shown = _heartbeat_from(addr, lambda hb: in_mode(autopilot, hb.custom_mode, mode))
+    return WaitFor(
+        {"HEARTBEAT"}, shown, timeout_s=timeout_s, what=f"HEARTBEAT showing mode {mode.upper()}"
+    )
 
 
 def arm(addr: Addressing, *, confirm_timeout_s: float = 3.0, **command_options: Any) -> Chain:

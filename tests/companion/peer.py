@@ -2,8 +2,10 @@
 pymavlink's own codec; nothing from ``companion``.
 
 It plays a minimal vehicle: HEARTBEATs from one or more system ids, HOME_POSITION, a mission
-server (MISSION_COUNT/REQUEST_INT/ITEM_INT/ACK, REQUEST_LIST, CLEAR_ALL) that can be told to
-refuse uploads, and COMMAND_ACK for every command. It records everything it receives.
+server (MISSION_COUNT/REQUEST_INT/ITEM_INT/ACK, REQUEST_LIST, CLEAR_ALL, SET_CURRENT) that can be
+told to refuse uploads, and COMMAND_ACK for every command. Its HEARTBEATs show custom mode 0
+unless ``state.show_modes``, when they show the last ``MAV_CMD_DO_SET_MODE``'s (PX4 packing). It
+records everything it receives.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ class PeerState:
     mission: list = field(default_factory=list)
     refuse_upload: int | None = None
     heartbeats: bool = True
+    show_modes: bool = False
+    custom_mode: int = 0
 
 
 class VehiclePeer(threading.Thread):
@@ -74,7 +78,7 @@ class VehiclePeer(threading.Thread):
             mav2.MAV_TYPE_QUADROTOR,
             self.autopilot,
             mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            0,
+            self.state.custom_mode,
             mav2.MAV_STATE_STANDBY,
             3,
         )
@@ -158,7 +162,11 @@ class VehiclePeer(threading.Thread):
                 mav2.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, 0),
                 sysid,
             )
+        elif kind == "MISSION_SET_CURRENT":
+            self.send(mav2.MAVLink_mission_current_message(msg.seq), sysid)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.command == mav2.MAV_CMD_DO_SET_MODE and st.show_modes:
+                st.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
             self.send(
                 mav2.MAVLink_command_ack_message(
                     msg.command, 0, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
