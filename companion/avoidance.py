@@ -89,8 +89,10 @@ def companion_binn() -> BinnParams:
     """The BINN parameters the companion flies with: the defaults, with the target
     candidate's way judged against the moving obstacles (``BinnParams.target_way``) and
     blocked escapes that tie going to the one that ends farthest away
-    (``BinnParams.escape_ties``: vehicles of the fleet that block each other move apart)."""
-    return BinnParams(target_way=True, escape_ties=True)
+    (``BinnParams.escape_ties``: vehicles of the fleet that block each other move apart) and
+    continuations that level off above the ground instead of passing under an obstacle
+    through it (``BinnParams.level_continuations``)."""
+    return BinnParams(target_way=True, escape_ties=True, level_continuations=True)
 
 
 @dataclass(frozen=True)

@@ -129,11 +129,19 @@ class BinnParams:
     :data:`CANDIDATE_CELLS` order, straight ahead, which keeps two vehicles that avoid each
     other side by side (both climbing, say) for as long as nothing else breaks the tie; the
     semantics of the committed offline flights. On: the companion's choice."""
+    level_continuations: bool = False
+    """Judge each candidate's continuation (its reference window) against the moving obstacles
+    as levelling off where it would leave the height band the UAV can fly in -- the ground
+    under its reference cell plus the world's ``min_clearance``, up to the space's ceiling --
+    and going on horizontally, instead of straight on into the ground or through the ceiling.
+    Needs a static world. Off: the straight continuation, which can pass under (or over) an
+    obstacle through the ground and so make a descending candidate look free; the semantics
+    of the committed offline flights. On: the companion's choice."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("target_way", "escape_ties"):
+            if f.name in ("target_way", "escape_ties", "level_continuations"):
                 if not isinstance(value, bool):
                     raise ValueError(f"BinnParams.{f.name} must be True or False, got {value!r}")
                 continue
@@ -307,6 +315,19 @@ class StaticWorld:
             inside = np.minimum.reduce(np.minimum(pts, self._size - pts), axis=1)
             margin = inside if margin is None else np.minimum(margin, inside)
         return np.full(len(pts), np.inf) if margin is None else margin
+
+    def height_band(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest height (units, (N,) each) a UAV may fly at above the ``(N, 3)``
+        points' horizontal positions: the ground plus ``min_clearance`` (without terrain the
+        space's floor 0, or -inf without a space either) and the space's ceiling (inf
+        without a space)."""
+        pts = np.asarray(points, dtype=float)
+        if self.terrain is not None:
+            low = self.terrain.height(pts[:, 0], pts[:, 1]) + self.min_clearance
+        else:
+            low = np.full(len(pts), -np.inf if self._size is None else 0.0)
+        high = np.full(len(pts), np.inf if self._size is None else float(self._size[2]))
+        return low, high
 
     def violations(self, points: np.ndarray, threat_margin: float = 0.0) -> np.ndarray:
         """Boolean mask of the ``(N, 3)`` points whose :meth:`margins` are negative."""
@@ -624,9 +645,27 @@ def _track_severity(
     stops = np.append(times[1:], max(end, times[-1]))
     span = np.maximum(stops - starts, 1e-12)
     velocity = np.vstack([np.diff(points, axis=0), np.zeros((1, 3))]) / span[:, None]
-    lo = np.maximum(starts, period)[:, None]
-    hi = np.minimum(stops, end)[:, None]
     origin = points - velocity * starts[:, None]  # where each leg's line is at t = 0
+    severity = _leg_severities(
+        origin, velocity, np.maximum(starts, period), np.minimum(stops, end), obstacles, params
+    )
+    return float(severity.max()) if severity.size else 0.0
+
+
+def _leg_severities(
+    origin: np.ndarray,
+    velocity: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    obstacles: Obstacles,
+    params: BinnParams,
+) -> np.ndarray:
+    """Severity (L,) of each leg ``origin + velocity t`` (L, 3 each) flown over ``[lo, hi]``
+    (L,) s from now: the largest over the obstacles of (time factor of the entry into the
+    reach, not before ``lo``) x (depth of the closest approach within the leg's window); 0 for
+    an empty window. The closed form of :func:`_obstacle_conflicts`."""
+    lo = lo[:, None]
+    hi = hi[:, None]
     reach = obstacles.radii + params.safety_margin
     rel0 = origin[:, None, :] - obstacles.positions[None]  # (L, K, 3)
     rel_v = velocity[:, None, :] - obstacles.velocities[None]
@@ -639,7 +678,51 @@ def _track_severity(
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, lo)
     severity = np.where(hi > lo, depth * _time_factor(t_in, params), 0.0)
-    return float(severity.max()) if severity.size else 0.0
+    return severity.max(axis=1) if severity.shape[1] else np.zeros(len(origin))
+
+
+def _levelled_severity(
+    p: np.ndarray,
+    velocities: np.ndarray,
+    reference_points: np.ndarray,
+    severity: np.ndarray,
+    obstacles: Obstacles,
+    world: StaticWorld,
+    params: BinnParams,
+) -> np.ndarray:
+    """The reference severities (N,) of the flights ``p + velocities[n] t`` with each
+    continuation levelling off where it leaves the height band over its reference point
+    (``reference_points`` (N, 3), :meth:`StaticWorld.height_band`) and going on with the
+    horizontal part of its velocity (:attr:`BinnParams.level_continuations`); ``severity``
+    holds the straight ones, kept for continuations that stay in the band."""
+    period = params.period_s
+    end = 2.0 * period + params.reference_horizon_s
+    low, high = world.height_band(reference_points)
+    vz = velocities[:, 2]
+    rise = np.where(vz < 0, low, high) - p[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_out = np.where(vz != 0, rise / vz, np.inf)
+    t_out = np.where(np.isnan(t_out), np.inf, t_out)
+    t_level = np.maximum(t_out, period)
+    bent = np.flatnonzero(t_level < end)
+    if not len(bent):
+        return severity
+    v = velocities[bent]
+    t_knee = t_level[bent]
+    flat = v * np.array([1.0, 1.0, 0.0])
+    knee = p + v * t_knee[:, None]
+    count = len(bent)
+    legs = _leg_severities(
+        np.vstack([np.broadcast_to(p, v.shape), knee - flat * t_knee[:, None]]),
+        np.vstack([v, flat]),
+        np.concatenate([np.full(count, period), t_knee]),
+        np.concatenate([t_knee, np.full(count, end)]),
+        obstacles,
+        params,
+    )
+    out = severity.copy()
+    out[bent] = np.maximum(legs[:count], legs[count:])
+    return out
 
 
 _BACK_FRACTIONS = np.array([0.5, 1.0])
@@ -811,7 +894,9 @@ def binn_next_position(
     ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
     a (3,) float array, all contiguous; ``nb`` the compiled step of :func:`step_kernels` (None:
     numpy). Same result as :func:`binn_step`, bit for bit."""
-    if nb is not None and not (params.target_way or params.escape_ties):
+    if nb is not None and not (
+        params.target_way or params.escape_ties or params.level_continuations
+    ):
         tables = world._kernel_tables if world is not None else _NO_WORLD
         if tables is not None:
             return nb.binn_next(
@@ -852,7 +937,9 @@ def _step(
     speed = state.speed
     step = speed * params.period_s
     frame = grid_frame(state.velocity, tgt - p)
-    if nb is not None and not (params.target_way or params.escape_ties):
+    if nb is not None and not (
+        params.target_way or params.escape_ties or params.level_continuations
+    ):
         tables = _NO_WORLD if static is None else static._kernel_tables
         if tables is not None:
             return nb.binn_step(
@@ -885,6 +972,10 @@ def _step(
         gap = np.full(CANDIDATE_COUNT, np.inf)
         severity = np.zeros(CANDIDATE_COUNT)
         escape = gap
+    if params.level_continuations and static is not None and len(obstacles.radii):
+        severity = _levelled_severity(
+            p, dirs * speed, along[1], severity, obstacles, static, params
+        )
     to_target = tgt - p
     target_index = int((dirs @ to_target).argmax()) if to_target @ to_target > 1e-18 else 0
     if params.target_way and len(obstacles.radii):
