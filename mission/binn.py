@@ -646,24 +646,26 @@ def _track_severity(
     span = np.maximum(stops - starts, 1e-12)
     velocity = np.vstack([np.diff(points, axis=0), np.zeros((1, 3))]) / span[:, None]
     origin = points - velocity * starts[:, None]  # where each leg's line is at t = 0
-    severity = _leg_severities(
-        origin, velocity, np.maximum(starts, period), np.minimum(stops, end), obstacles, params
-    )
+    lo = np.maximum(starts, period)
+    hi = np.minimum(stops, end)
+    depth, t_in = _leg_conflicts(origin, velocity, lo, hi, obstacles, params)
+    severity = np.where(hi[:, None] > lo[:, None], depth * _time_factor(t_in, params), 0.0)
     return float(severity.max()) if severity.size else 0.0
 
 
-def _leg_severities(
+def _leg_conflicts(
     origin: np.ndarray,
     velocity: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
     obstacles: Obstacles,
     params: BinnParams,
-) -> np.ndarray:
-    """Severity (L,) of each leg ``origin + velocity t`` (L, 3 each) flown over ``[lo, hi]``
-    (L,) s from now: the largest over the obstacles of (time factor of the entry into the
-    reach, not before ``lo``) x (depth of the closest approach within the leg's window); 0 for
-    an empty window. The closed form of :func:`_obstacle_conflicts`."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Depth and entry time (L, K each) of each leg ``origin + velocity t`` (L, 3 each) flown
+    over ``[lo, hi]`` (L,) s from now against each obstacle's reach: how far inside it the
+    closest approach within the window comes (over ``depth_scale``, in [0, 1]) and when the
+    leg's line enters it (not before ``lo``; meaningless where the depth is 0). The closed
+    form of :func:`_obstacle_conflicts`."""
     lo = lo[:, None]
     hi = hi[:, None]
     reach = obstacles.radii + params.safety_margin
@@ -677,8 +679,7 @@ def _leg_severities(
     depth = np.minimum(np.maximum((reach - closest) / params.depth_scale, 0.0), 1.0)
     disc = np.maximum(b * b - a * (d0 - reach * reach), 0.0)
     t_in = np.maximum((-b - np.sqrt(disc)) / a, lo)
-    severity = np.where(hi > lo, depth * _time_factor(t_in, params), 0.0)
-    return severity.max(axis=1) if severity.shape[1] else np.zeros(len(origin))
+    return depth, t_in
 
 
 def _levelled_severity(
@@ -712,7 +713,7 @@ def _levelled_severity(
     flat = v * np.array([1.0, 1.0, 0.0])
     knee = p + v * t_knee[:, None]
     count = len(bent)
-    legs = _leg_severities(
+    depth, t_in = _leg_conflicts(
         np.vstack([np.broadcast_to(p, v.shape), knee - flat * t_knee[:, None]]),
         np.vstack([v, flat]),
         np.concatenate([np.full(count, period), t_knee]),
@@ -720,8 +721,13 @@ def _levelled_severity(
         obstacles,
         params,
     )
+    # Per obstacle: the deeper of the two legs, entered when the first leg that enters does.
+    first = depth[:count] > 0
+    entry = np.where(first, t_in[:count], t_in[count:])
+    deepest = np.maximum(depth[:count], depth[count:])
+    bent_severity = (deepest * _time_factor(entry, params)).max(axis=1)
     out = severity.copy()
-    out[bent] = np.maximum(legs[:count], legs[count:])
+    out[bent] = bent_severity
     return out
 
 

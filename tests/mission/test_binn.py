@@ -279,6 +279,80 @@ def test_target_way_follows_the_route_beyond_the_target(y0: float) -> None:
     )
 
 
+def _levelled_reference(st: UavState, direction: np.ndarray, ob: Obstacles, low: float,
+                        high: float, params: BinnParams) -> float:
+    """The reference input of a candidate by brute force: its flight sampled every 5 ms over
+    the reference window with the height clipped into [low, high], against the sphere."""
+    period = params.period_s
+    end = 2 * period + params.reference_horizon_s
+    t = np.arange(period, end + 1e-9, 0.005)
+    way = st.position + np.outer(t, direction * st.speed)
+    way[:, 2] = np.clip(way[:, 2], low, high)
+    centre = ob.positions[0] + np.outer(t, ob.velocities[0])
+    dist = np.linalg.norm(way - centre, axis=1)
+    reach = ob.radii[0] + params.safety_margin
+    if dist.min() >= reach:
+        return 0.0
+    depth = min((reach - dist.min()) / params.depth_scale, 1.0)
+    entry = t[np.argmax(dist < reach)]
+    factor = params.reference_floor + (1 - params.reference_floor) * (end - entry) / (end - period)
+    return -2 * params.E * depth * factor
+
+
+@pytest.mark.parametrize("y0", [20.0, 30.0])
+def test_a_continuation_levels_off_above_the_ground_instead_of_passing_under(y0: float) -> None:
+    # The sphere reaches down to 3.5, the floor (ground 0.5 + clearance 5) is at 5.5 and the
+    # ceiling at 20 under its top (22.5): there is no way under or over it. Straight
+    # continuations that dive through the ground (or climb through the ceiling) can pass it
+    # and look free; levelled at the band they are judged as flown.
+    st, target, _, world, ob = _diving_case(y0)
+    straight = binn_step(st, ob, PARAMS, target=target, world=world)
+    params = BinnParams(level_continuations=True)
+    level = binn_step(st, ob, params, target=target, world=world)
+    t = int((straight.directions @ (target - st.position)).argmax())
+    expected = np.array(
+        [_levelled_reference(st, d, ob, 5.5, 20.0, params) for d in straight.directions]
+    )
+    # As before, a continuation that breaks the band at 2 T or 3 T is occupied by the ground
+    # (or the ceiling) from then on.
+    for n, d in enumerate(straight.directions):
+        z = st.position[2] + d[2] * st.speed * np.array([2.0, 3.0])
+        broken = (z < 5.5) | (z > 20.0)
+        if broken.any() and n != t:
+            first = 2.0 + float(np.argmax(broken))
+            factor = params.reference_floor + (1 - params.reference_floor) * (12 - first) / 11
+            expected[n] = min(expected[n], -2 * params.E * factor)
+    expected[t] = 2 * params.E if expected[t] == 0 else expected[t]  # the target candidate
+    assert level.reference_inputs == pytest.approx(expected, abs=0.02 * params.E)
+    fooled = (straight.reference_inputs > -0.1 * params.E) & (expected < -0.4 * params.E)
+    assert fooled.any()  # straight on, these passed under (or over) the sphere as if free
+    assert np.array_equal(level.gaps, straight.gaps)  # the step itself is not changed
+
+
+def test_continuations_inside_the_band_are_the_straight_ones() -> None:
+    # Far from the ground and the ceiling nothing levels off: the same bits, whatever the
+    # obstacle.
+    st = _state(position=(50.0, 50.0, 100.0))
+    world = StaticWorld(terrain=Terrain.peaks(0.0, []), min_clearance=1.0,
+                        space=Space((200.0, 200.0, 200.0)))  # fmt: skip
+    level_params = BinnParams(level_continuations=True)
+    judged = []
+    for offset in ([11.0, 4.5, 0.0], [9.0, 2.0, 1.0], [14.0, 3.0, -2.0]):
+        ob = _one(st.position + np.array(offset), velocity=(0.0, -0.5, 0.0), radius=2.0)
+        target = _east(st, 5.0)
+        straight = binn_step(st, ob, PARAMS, target=target, world=world)
+        level = binn_step(st, ob, level_params, target=target, world=world)
+        assert np.array_equal(level.reference_inputs, straight.reference_inputs)
+        assert level.chosen == straight.chosen
+        judged.append(straight.reference_inputs.min())
+    assert min(judged) < -0.5 * PARAMS.E  # conflicts were judged, not only free ways
+
+
+def test_level_continuations_must_be_a_bool() -> None:
+    with pytest.raises(ValueError, match="level_continuations"):
+        BinnParams(level_continuations=1)
+
+
 def test_an_onward_path_straight_on_is_the_straight_way() -> None:
     # The route beyond the target continuing the way at the same speed is the straight
     # continuation: the same severity, whatever the obstacle.
