@@ -122,7 +122,7 @@ class AvoidanceParams:
     prestream_s: float = 0.25
     start_tolerance: float = 1.0
     goal_radius: float = 1.0
-    avoid_speed_factor: float = 1.5
+    avoid_speed_factor: float = 2.0
     enabled: bool = True
 
     def __post_init__(self) -> None:
