@@ -83,7 +83,7 @@ class RunConfig:
     range_sensor: bool = True
     threat_buffer: float = DEFAULT_THREAT_BUFFER
     reflections: bool | None = None
-    avoid_speed_factor: float = 1.5
+    avoid_speed_factor: float = 2.0
     binn: BinnParams = field(default_factory=companion_binn)
     extra_meta: dict[str, Any] = field(default_factory=dict)
     fleet_size: int | None = None

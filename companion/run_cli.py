@@ -99,7 +99,7 @@ def register_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--avoid-speed-factor",
         type=float,
-        default=1.5,
+        default=2.0,
         metavar="F",
         help="fly avoidance steps at F times the cruise speed (default 1.5)",
     )
