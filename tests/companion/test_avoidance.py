@@ -16,6 +16,7 @@ import pytest
 from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision, Phase
 from mission.binn import Obstacles, StaticWorld, UavState, binn_step
 from mission.scenario import Space, Threat
+from mission.terrain import Terrain
 
 ROUTE = np.array([[0.0, 50.0, 10.0], [40.0, 50.0, 10.0], [80.0, 50.0, 10.0], [120.0, 50.0, 10.0]])
 SPEED = 1.7
@@ -35,9 +36,16 @@ def obstacle_at(t: float) -> Obstacles:
     )
 
 
-def fly(params: AvoidanceParams, seconds: float = 90.0):
-    sup = AvoidanceSupervisor(ROUTE, params, WORLD)
-    pos = ROUTE[0].copy()
+def fly(
+    params: AvoidanceParams,
+    seconds: float = 90.0,
+    *,
+    obstacle_at=obstacle_at,
+    route: np.ndarray = ROUTE,
+    world: StaticWorld = WORLD,
+):
+    sup = AvoidanceSupervisor(route, params, world)
+    pos = route[0].copy()
     vel = np.zeros(3)
     decisions = []
     handback_at = math.inf
@@ -61,14 +69,13 @@ def fly(params: AvoidanceParams, seconds: float = 90.0):
             if np.linalg.norm(vel) > cap:
                 vel *= cap / np.linalg.norm(vel)
         elif sup.phase is not Phase.DONE:
-            to = ROUTE[sup.resume_vertex()] - pos
+            to = route[sup.resume_vertex()] - pos
             vel = to / max(np.linalg.norm(to), 1e-9) * SPEED
         else:
             vel = np.zeros(3)
         pos = pos + vel * DT
-        closest = min(
-            closest, float(np.linalg.norm(pos - obstacle_at(t + DT).positions[0])) - RADIUS
-        )
+        ahead = obstacle_at(t + DT)
+        closest = min(closest, float(np.linalg.norm(pos - ahead.positions[0]) - ahead.radii[0]))
     return sup, decisions, closest, pos
 
 
@@ -94,6 +101,39 @@ def test_without_avoidance_the_same_flight_hits_the_obstacle() -> None:
     assert decisions == [] and sup.episodes == []
     assert sup.threats_seen >= 1 and sup.first_threat[1] == "obstacle 1"
     assert closest < 0.0
+
+
+CORRIDOR_ROUTE = np.array([[0.0, 4.0, 10.0], [100.0, 4.0, 10.0], [200.0, 4.0, 10.0]])
+CORRIDOR = StaticWorld(
+    terrain=Terrain.peaks(0.0, []), min_clearance=5.0, space=Space((250.0, 8.0, 14.0))
+)
+"""A corridor 8 units wide and 14 high over flat ground with a 5-unit clearance: an obstacle of
+radius 4 flying down it at 10 units up (reach 5.5 with the safety margin) leaves no way
+past it -- beside, over or under."""
+
+
+def overtaking_obstacle(t: float) -> Obstacles:
+    """A sphere 14 units behind the start, flying down the corridor at 3 units/s."""
+    x = -14.0 + OBSTACLE_SPEED * t
+    return Obstacles(
+        np.array([[x, 4.0, 10.0]]), np.array([[OBSTACLE_SPEED, 0.0, 0.0]]), np.array([RADIUS])
+    )
+
+
+@pytest.mark.parametrize(("factor", "outruns"), [(None, True), (1.5, False)])
+def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool) -> None:
+    # The default avoidance speed (2 x 1.7 = 3.4 units/s) outruns the paper's obstacles
+    # (3 units/s) where nothing else is free; 1.5 x (2.55 units/s) is caught.
+    extra = {} if factor is None else {"avoid_speed_factor": factor}
+    params = AvoidanceParams(speed=SPEED, separation=2.0, **extra)
+    sup, decisions, closest, end = fly(
+        params, 40.0, obstacle_at=overtaking_obstacle, route=CORRIDOR_ROUTE, world=CORRIDOR
+    )
+    assert decisions and decisions[0][1] is Decision.START  # it saw the obstacle coming
+    if outruns:
+        assert closest > 0.5 and end[0] > 100.0  # kept ahead all the way, well past x = 100
+    else:
+        assert closest < 0.0
 
 
 @pytest.mark.parametrize("lead", [0.0, 1.0])
