@@ -126,7 +126,7 @@ def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool)
     # (3 units/s) where nothing else is free; 1.5 x (2.55 units/s) is caught.
     extra = {} if factor is None else {"avoid_speed_factor": factor}
     params = AvoidanceParams(speed=SPEED, separation=2.0, **extra)
-    sup, decisions, closest, end = fly(
+    _, decisions, closest, end = fly(
         params, 40.0, obstacle_at=overtaking_obstacle, route=CORRIDOR_ROUTE, world=CORRIDOR
     )
     assert decisions and decisions[0][1] is Decision.START  # it saw the obstacle coming

@@ -279,8 +279,9 @@ def test_target_way_follows_the_route_beyond_the_target(y0: float) -> None:
     )
 
 
-def _levelled_reference(st: UavState, direction: np.ndarray, ob: Obstacles, low: float,
-                        high: float, params: BinnParams) -> float:
+def _levelled_reference(
+    st: UavState, direction: np.ndarray, ob: Obstacles, low: float, high: float, params: BinnParams
+) -> float:
     """The reference input of a candidate by brute force: its flight sampled every 5 ms over
     the reference window with the height clipped into [low, high], against the sphere."""
     period = params.period_s
