@@ -105,9 +105,14 @@ class AvoidanceParams:
     ``separation + uav_avoid_margin``: wider, because both may turn within a step.
     ``avoid_speed_factor``: the local steps are flown at this multiple of the cruise speed
     (1.5: an obstacle sweeping along the route at 3 units/s must not simply overtake a UAV that
-    cruises at 1.7; multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its
-    MPC_XY_CRUISE by default, the emulator's 2.5 times). ``enabled`` False only watches (threats
-    are counted, never acted on: ``--no-avoidance``).
+    cruises at 1.7); ``outrun_speed_factor``: at this one (2.0: 3.4 units/s; never less) when an
+    obstacle that threatens at the update is faster than that, so that a UAV with no way
+    beside, over or under an obstacle coming along its route can stay ahead of it. Not always:
+    between vehicles of the fleet (at the cruise speed) the faster steps only carry a vehicle
+    further into its neighbours (its goal overshot, the turn lagging behind the step).
+    Multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its MPC_XY_CRUISE by
+    default, the emulator's limit 2.5 times. ``enabled`` False only watches (threats are
+    counted, never acted on: ``--no-avoidance``).
     """
 
     speed: float
@@ -122,7 +127,8 @@ class AvoidanceParams:
     prestream_s: float = 0.25
     start_tolerance: float = 1.0
     goal_radius: float = 1.0
-    avoid_speed_factor: float = 2.0
+    avoid_speed_factor: float = 1.5
+    outrun_speed_factor: float = 2.0
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -135,6 +141,7 @@ class AvoidanceParams:
             "start_tolerance",
             "goal_radius",
             "avoid_speed_factor",
+            "outrun_speed_factor",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -354,12 +361,9 @@ class AvoidanceSupervisor:
         episode = self.episodes[-1]
         self._next_update_s = now_s + p.binn.period_s
         off = self._advance()
+        threats = self._threats(obstacles, futures)
         if rejoin:
-            if (
-                off <= max(p.step, p.local_step)
-                and not self._threats(obstacles, futures).any()
-                and self.rejoin_leg_clear()
-            ):
+            if off <= max(p.step, p.local_step) and not threats.any() and self.rejoin_leg_clear():
                 return self._end(now_s, rejoined=True)
             if now_s - episode.start_s >= p.max_episode_s:
                 episode.notes.append(f"gave up after {p.max_episode_s:g} s without rejoining")
@@ -376,7 +380,7 @@ class AvoidanceSupervisor:
             obstacles.positions[mask], obstacles.velocities[mask], obstacles.radii[mask]
         )
         step = binn_step(
-            UavState(self.position, self.velocity, p.speed * p.avoid_speed_factor),
+            UavState(self.position, self.velocity, self.local_speed(obstacles, threats)),
             nearby,
             p.binn,
             target=self.route.at(s_target),
@@ -390,6 +394,18 @@ class AvoidanceSupervisor:
         if step.blocked:
             episode.notes.append(f"t={now_s:.2f}: every candidate blocked")
         return Decision.NONE
+
+    def local_speed(self, obstacles: Obstacles, threats: np.ndarray) -> float:
+        """The speed (units/s) of the next local step: ``avoid_speed_factor`` times the cruise
+        speed, or ``outrun_speed_factor`` times it when an obstacle that threatens (``threats``,
+        a mask over ``obstacles``) is faster than that."""
+        p = self.params
+        speed = p.speed * p.avoid_speed_factor
+        if threats.any():
+            fastest = float(np.sqrt((obstacles.velocities[threats] ** 2).sum(-1)).max())
+            if fastest > speed:
+                return p.speed * max(p.outrun_speed_factor, p.avoid_speed_factor)
+        return speed
 
     def _end(self, now_s: float, *, rejoined: bool) -> Decision:
         episode = self.episodes[-1]

@@ -83,7 +83,8 @@ class RunConfig:
     range_sensor: bool = True
     threat_buffer: float = DEFAULT_THREAT_BUFFER
     reflections: bool | None = None
-    avoid_speed_factor: float = 2.0
+    avoid_speed_factor: float = 1.5
+    outrun_speed_factor: float = 2.0
     binn: BinnParams = field(default_factory=companion_binn)
     extra_meta: dict[str, Any] = field(default_factory=dict)
     fleet_size: int | None = None
@@ -256,6 +257,7 @@ async def run_fleet(
             binn=config.binn,
             enabled=config.avoidance,
             avoid_speed_factor=config.avoid_speed_factor,
+            outrun_speed_factor=config.outrun_speed_factor,
         )
         flight = FleetFlight(
             conn,

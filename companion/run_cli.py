@@ -99,9 +99,16 @@ def register_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--avoid-speed-factor",
         type=float,
-        default=2.0,
+        default=1.5,
         metavar="F",
         help="fly avoidance steps at F times the cruise speed (default 1.5)",
+    )
+    p.add_argument(
+        "--outrun-speed-factor",
+        type=float,
+        default=2.0,
+        metavar="F",
+        help="... at F times it when a threatening obstacle is faster than that (default 2.0)",
     )
     p.add_argument(
         "--threat-buffer",
@@ -223,6 +230,7 @@ def run_command_handler(args: argparse.Namespace) -> int:
             range_sensor=not args.no_range_sensor,
             threat_buffer=args.threat_buffer,
             avoid_speed_factor=args.avoid_speed_factor,
+            outrun_speed_factor=args.outrun_speed_factor,
             reflections=False if args.no_reflections else None,
             binn=companion_binn(),
         )

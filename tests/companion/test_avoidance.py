@@ -122,9 +122,9 @@ def overtaking_obstacle(t: float) -> Obstacles:
 
 @pytest.mark.parametrize(("factor", "outruns"), [(None, True), (1.5, False)])
 def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool) -> None:
-    # The default avoidance speed (2 x 1.7 = 3.4 units/s) outruns the paper's obstacles
-    # (3 units/s) where nothing else is free; 1.5 x (2.55 units/s) is caught.
-    extra = {} if factor is None else {"avoid_speed_factor": factor}
+    # The default outrun speed (2 x 1.7 = 3.4 units/s) outruns the paper's obstacles
+    # (3 units/s) where nothing else is free; the 1.5x steps (2.55 units/s) are caught.
+    extra = {} if factor is None else {"outrun_speed_factor": factor}
     params = AvoidanceParams(speed=SPEED, separation=2.0, **extra)
     _, decisions, closest, end = fly(
         params, 40.0, obstacle_at=overtaking_obstacle, route=CORRIDOR_ROUTE, world=CORRIDOR
@@ -134,6 +134,23 @@ def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool)
         assert closest > 0.5 and end[0] > 100.0  # kept ahead all the way, well past x = 100
     else:
         assert closest < 0.0
+
+
+def test_the_local_steps_speed_up_only_to_outrun_a_faster_threat() -> None:
+    sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=SPEED, separation=2.0), WORLD)
+    positions = np.array([[60.0, 50.0, 10.0], [70.0, 50.0, 10.0]])
+    radii = np.array([RADIUS, 2.0])
+    fast = Obstacles(positions, np.array([[-3.0, 0, 0], [0.0, 0, 0]]), radii)
+    fleet = Obstacles(positions, np.array([[-1.7, 0, 0], [-2.5, 0, 0]]), radii)
+    both, first, none = np.array([True, True]), np.array([False, True]), np.zeros(2, bool)
+    assert sup.local_speed(fast, both) == pytest.approx(2.0 * SPEED)  # 3 units/s > 2.55
+    assert sup.local_speed(fast, first) == pytest.approx(1.5 * SPEED)  # the fast one is past
+    assert sup.local_speed(fleet, both) == pytest.approx(1.5 * SPEED)  # vehicles of the fleet
+    assert sup.local_speed(fast, none) == pytest.approx(1.5 * SPEED)
+    slow = AvoidanceSupervisor(
+        ROUTE, AvoidanceParams(speed=SPEED, separation=2.0, avoid_speed_factor=2.5), WORLD
+    )
+    assert slow.local_speed(fast, both) == pytest.approx(2.5 * SPEED)  # never below the base
 
 
 @pytest.mark.parametrize("lead", [0.0, 1.0])
@@ -148,7 +165,9 @@ def test_the_setpoint_moves_along_the_binn_step(lead: float) -> None:
     )
     assert sup.check(10.0, near, ["o"]) is Decision.START
     first = sup.setpoint(10.0)
-    dash = SPEED * params.avoid_speed_factor  # local steps fly faster than the cruise
+    # Local steps fly faster than the cruise: here at the outrun speed, the obstacle (3 units/s)
+    # being faster than the 1.5x steps.
+    dash = SPEED * params.outrun_speed_factor
     assert np.linalg.norm(first - pos) == pytest.approx(dash * lead)  # a lead ahead, if any
     velocity = sup.setpoint_velocity(10.0)
     assert np.linalg.norm(velocity) == pytest.approx(dash)  # the step's feed-forward
