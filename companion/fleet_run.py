@@ -121,6 +121,12 @@ class RunConfig:
                 raise ValueError(
                     f"--vehicles {self.vehicles} differs from the {len(self.uavs)} UAVs of --uavs"
                 )
+        for option, factor in (
+            ("--avoid-speed-factor", self.avoid_speed_factor),
+            ("--outrun-speed-factor", self.outrun_speed_factor),
+        ):
+            if not (math.isfinite(factor) and factor > 0):
+                raise ValueError(f"{option} must be positive, got {factor}")
         if not (math.isfinite(self.fleet_start_timeout_s) and self.fleet_start_timeout_s > 0):
             raise ValueError(
                 f"--fleet-start-timeout-s must be positive, got {self.fleet_start_timeout_s}"

@@ -34,6 +34,9 @@ def test_uav_lists():
         ({"mqtt": parse_broker_url("mqtt://h/p"), "mqtt_fleet_rate_hz": 0.0}, "rate"),
         ({"fleet_start_timeout_s": 0.0}, "--fleet-start-timeout-s must be positive"),
         ({"fleet_start_timeout_s": float("nan")}, "--fleet-start-timeout-s must be positive"),
+        ({"avoid_speed_factor": 0.0}, "--avoid-speed-factor must be positive"),
+        ({"outrun_speed_factor": float("nan")}, "--outrun-speed-factor must be positive"),
+        ({"outrun_speed_factor": -2.0}, "--outrun-speed-factor must be positive"),
     ],
 )
 def test_bad_split_and_mqtt_options_are_refused(changes, words):
