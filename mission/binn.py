@@ -698,36 +698,35 @@ def _levelled_severity(
     holds the straight ones, kept for continuations that stay in the band."""
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
-    low, high = world.height_band(reference_points)
-    vz = velocities[:, 2]
-    rise = np.where(vz < 0, low, high) - p[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_out = np.where(vz != 0, rise / vz, np.inf)
-    t_out = np.where(np.isnan(t_out), np.inf, t_out)
-    t_level = np.maximum(t_out, period)
-    bent = np.flatnonzero(t_level < end)
-    if not len(bent):
+    climbing = np.flatnonzero(velocities[:, 2])  # only these can leave the band
+    if not len(climbing):
         return severity
+    low, high = world.height_band(reference_points[climbing])
+    vz = velocities[climbing, 2]
+    # A bound of -inf or inf (no floor, no ceiling) gives inf: never reached.
+    t_level = np.maximum((np.where(vz < 0, low, high) - p[2]) / vz, period)
+    leaves = t_level < end
+    if not leaves.any():
+        return severity
+    bent = climbing[leaves]
+    t_knee = t_level[leaves]
     v = velocities[bent]
-    t_knee = t_level[bent]
-    flat = v * np.array([1.0, 1.0, 0.0])
-    knee = p + v * t_knee[:, None]
+    flat = v.copy()
+    flat[:, 2] = 0.0
     count = len(bent)
     depth, t_in = _leg_conflicts(
-        np.vstack([np.broadcast_to(p, v.shape), knee - flat * t_knee[:, None]]),
-        np.vstack([v, flat]),
+        np.concatenate([np.broadcast_to(p, v.shape), p + (v - flat) * t_knee[:, None]]),
+        np.concatenate([v, flat]),
         np.concatenate([np.full(count, period), t_knee]),
         np.concatenate([t_knee, np.full(count, end)]),
         obstacles,
         params,
     )
     # Per obstacle: the deeper of the two legs, entered when the first leg that enters does.
-    first = depth[:count] > 0
-    entry = np.where(first, t_in[:count], t_in[count:])
+    entry = np.where(depth[:count] > 0, t_in[:count], t_in[count:])
     deepest = np.maximum(depth[:count], depth[count:])
-    bent_severity = (deepest * _time_factor(entry, params)).max(axis=1)
     out = severity.copy()
-    out[bent] = bent_severity
+    out[bent] = (deepest * _time_factor(entry, params)).max(axis=1)
     return out
 
 
