@@ -84,6 +84,7 @@ class RunConfig:
     threat_buffer: float = DEFAULT_THREAT_BUFFER
     reflections: bool | None = None
     avoid_speed_factor: float = 1.5
+    outrun_speed_factor: float = 2.0
     binn: BinnParams = field(default_factory=companion_binn)
     extra_meta: dict[str, Any] = field(default_factory=dict)
     fleet_size: int | None = None
@@ -120,6 +121,12 @@ class RunConfig:
                 raise ValueError(
                     f"--vehicles {self.vehicles} differs from the {len(self.uavs)} UAVs of --uavs"
                 )
+        for option, factor in (
+            ("--avoid-speed-factor", self.avoid_speed_factor),
+            ("--outrun-speed-factor", self.outrun_speed_factor),
+        ):
+            if not (math.isfinite(factor) and factor > 0):
+                raise ValueError(f"{option} must be positive, got {factor}")
         if not (math.isfinite(self.fleet_start_timeout_s) and self.fleet_start_timeout_s > 0):
             raise ValueError(
                 f"--fleet-start-timeout-s must be positive, got {self.fleet_start_timeout_s}"
@@ -256,6 +263,7 @@ async def run_fleet(
             binn=config.binn,
             enabled=config.avoidance,
             avoid_speed_factor=config.avoid_speed_factor,
+            outrun_speed_factor=config.outrun_speed_factor,
         )
         flight = FleetFlight(
             conn,

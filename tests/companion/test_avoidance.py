@@ -16,6 +16,7 @@ import pytest
 from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision, Phase
 from mission.binn import Obstacles, StaticWorld, UavState, binn_step
 from mission.scenario import Space, Threat
+from mission.terrain import Terrain
 
 ROUTE = np.array([[0.0, 50.0, 10.0], [40.0, 50.0, 10.0], [80.0, 50.0, 10.0], [120.0, 50.0, 10.0]])
 SPEED = 1.7
@@ -35,9 +36,16 @@ def obstacle_at(t: float) -> Obstacles:
     )
 
 
-def fly(params: AvoidanceParams, seconds: float = 90.0):
-    sup = AvoidanceSupervisor(ROUTE, params, WORLD)
-    pos = ROUTE[0].copy()
+def fly(
+    params: AvoidanceParams,
+    seconds: float = 90.0,
+    *,
+    obstacle_at=obstacle_at,
+    route: np.ndarray = ROUTE,
+    world: StaticWorld = WORLD,
+):
+    sup = AvoidanceSupervisor(route, params, world)
+    pos = route[0].copy()
     vel = np.zeros(3)
     decisions = []
     handback_at = math.inf
@@ -61,14 +69,13 @@ def fly(params: AvoidanceParams, seconds: float = 90.0):
             if np.linalg.norm(vel) > cap:
                 vel *= cap / np.linalg.norm(vel)
         elif sup.phase is not Phase.DONE:
-            to = ROUTE[sup.resume_vertex()] - pos
+            to = route[sup.resume_vertex()] - pos
             vel = to / max(np.linalg.norm(to), 1e-9) * SPEED
         else:
             vel = np.zeros(3)
         pos = pos + vel * DT
-        closest = min(
-            closest, float(np.linalg.norm(pos - obstacle_at(t + DT).positions[0])) - RADIUS
-        )
+        ahead = obstacle_at(t + DT)
+        closest = min(closest, float(np.linalg.norm(pos - ahead.positions[0]) - ahead.radii[0]))
     return sup, decisions, closest, pos
 
 
@@ -96,6 +103,56 @@ def test_without_avoidance_the_same_flight_hits_the_obstacle() -> None:
     assert closest < 0.0
 
 
+CORRIDOR_ROUTE = np.array([[0.0, 4.0, 10.0], [100.0, 4.0, 10.0], [200.0, 4.0, 10.0]])
+CORRIDOR = StaticWorld(
+    terrain=Terrain.peaks(0.0, []), min_clearance=5.0, space=Space((250.0, 8.0, 14.0))
+)
+"""A corridor 8 units wide and 14 high over flat ground with a 5-unit clearance: an obstacle of
+radius 4 flying down it at 10 units up (reach 5.5 with the safety margin) leaves no way
+past it -- beside, over or under."""
+
+
+def overtaking_obstacle(t: float) -> Obstacles:
+    """A sphere 14 units behind the start, flying down the corridor at 3 units/s."""
+    x = -14.0 + OBSTACLE_SPEED * t
+    return Obstacles(
+        np.array([[x, 4.0, 10.0]]), np.array([[OBSTACLE_SPEED, 0.0, 0.0]]), np.array([RADIUS])
+    )
+
+
+@pytest.mark.parametrize(("factor", "outruns"), [(None, True), (1.5, False)])
+def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool) -> None:
+    # The default outrun speed (2 x 1.7 = 3.4 units/s) outruns the paper's obstacles
+    # (3 units/s) where nothing else is free; the 1.5x steps (2.55 units/s) are caught.
+    extra = {} if factor is None else {"outrun_speed_factor": factor}
+    params = AvoidanceParams(speed=SPEED, separation=2.0, **extra)
+    _, decisions, closest, end = fly(
+        params, 40.0, obstacle_at=overtaking_obstacle, route=CORRIDOR_ROUTE, world=CORRIDOR
+    )
+    assert decisions and decisions[0][1] is Decision.START  # it saw the obstacle coming
+    if outruns:
+        assert closest > 0.5 and end[0] > 100.0  # kept ahead all the way, well past x = 100
+    else:
+        assert closest < 0.0
+
+
+def test_the_local_steps_speed_up_only_to_outrun_a_faster_threat() -> None:
+    sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=SPEED, separation=2.0), WORLD)
+    positions = np.array([[60.0, 50.0, 10.0], [70.0, 50.0, 10.0]])
+    radii = np.array([RADIUS, 2.0])
+    fast = Obstacles(positions, np.array([[-3.0, 0, 0], [0.0, 0, 0]]), radii)
+    fleet = Obstacles(positions, np.array([[-1.7, 0, 0], [-2.5, 0, 0]]), radii)
+    both, first, none = np.array([True, True]), np.array([False, True]), np.zeros(2, bool)
+    assert sup.local_speed(fast, both) == pytest.approx(2.0 * SPEED)  # 3 units/s > 2.55
+    assert sup.local_speed(fast, first) == pytest.approx(1.5 * SPEED)  # the fast one is past
+    assert sup.local_speed(fleet, both) == pytest.approx(1.5 * SPEED)  # vehicles of the fleet
+    assert sup.local_speed(fast, none) == pytest.approx(1.5 * SPEED)
+    slow = AvoidanceSupervisor(
+        ROUTE, AvoidanceParams(speed=SPEED, separation=2.0, avoid_speed_factor=2.5), WORLD
+    )
+    assert slow.local_speed(fast, both) == pytest.approx(2.5 * SPEED)  # never below the base
+
+
 @pytest.mark.parametrize("lead", [0.0, 1.0])
 def test_the_setpoint_moves_along_the_binn_step(lead: float) -> None:
     params = AvoidanceParams(speed=SPEED, separation=2.0, setpoint_lead_s=lead)
@@ -108,7 +165,9 @@ def test_the_setpoint_moves_along_the_binn_step(lead: float) -> None:
     )
     assert sup.check(10.0, near, ["o"]) is Decision.START
     first = sup.setpoint(10.0)
-    dash = SPEED * params.avoid_speed_factor  # local steps fly faster than the cruise
+    # Local steps fly faster than the cruise: here at the outrun speed, the obstacle (3 units/s)
+    # being faster than the 1.5x steps.
+    dash = SPEED * params.outrun_speed_factor
     assert np.linalg.norm(first - pos) == pytest.approx(dash * lead)  # a lead ahead, if any
     velocity = sup.setpoint_velocity(10.0)
     assert np.linalg.norm(velocity) == pytest.approx(dash)  # the step's feed-forward
