@@ -342,7 +342,7 @@ class AvoidanceSupervisor:
             Episode(len(self.episodes) + 1, float(now_s), reason, self.position.copy())
         )
         self.phase = Phase.AVOIDING
-        self.update(now_s, obstacles, rejoin=False)
+        self.update(now_s, obstacles, rejoin=False, futures=futures, threats=mask)
         return Decision.START
 
     def update(
@@ -352,16 +352,19 @@ class AvoidanceSupervisor:
         *,
         rejoin: bool = True,
         futures: Mapping[int, np.ndarray | None] | None = None,
+        threats: np.ndarray | None = None,
     ) -> Decision:
         """One BINN update (avoiding only): end the episode if the vehicle has rejoined, else
-        choose the next step. Returns END when the episode ended."""
+        choose the next step. Returns END when the episode ended. ``threats``: the threat mask
+        over ``obstacles`` when the caller has just computed it (the episode's start)."""
         if self.phase is not Phase.AVOIDING or self.position is None:
             return Decision.NONE
         p = self.params
         episode = self.episodes[-1]
         self._next_update_s = now_s + p.binn.period_s
         off = self._advance()
-        threats = self._threats(obstacles, futures)
+        if threats is None:
+            threats = self._threats(obstacles, futures)
         if rejoin:
             if off <= max(p.step, p.local_step) and not threats.any() and self.rejoin_leg_clear():
                 return self._end(now_s, rejoined=True)
