@@ -698,17 +698,17 @@ def _levelled_severity(
     holds the straight ones, kept for continuations that stay in the band."""
     period = params.period_s
     end = 2.0 * period + params.reference_horizon_s
-    climbing = np.flatnonzero(velocities[:, 2])  # only these can leave the band
-    if not len(climbing):
+    sloped = np.flatnonzero(velocities[:, 2])  # only these can leave the band
+    if not len(sloped):
         return severity
-    low, high = world.height_band(reference_points[climbing])
-    vz = velocities[climbing, 2]
+    low, high = world.height_band(reference_points[sloped])
+    vz = velocities[sloped, 2]
     # A bound of -inf or inf (no floor, no ceiling) gives inf: never reached.
     t_level = np.maximum((np.where(vz < 0, low, high) - p[2]) / vz, period)
     leaves = t_level < end
     if not leaves.any():
         return severity
-    bent = climbing[leaves]
+    bent = sloped[leaves]
     t_knee = t_level[leaves]
     v = velocities[bent]
     flat = v.copy()
