@@ -76,7 +76,8 @@ def test_the_vehicle_is_followed_again_from_the_mode_ack(shows_mode: bool) -> No
                 assert [(m.param2, m.param3) for m in modes] == [(4.0, 4.0)]  # PX4 MISSION
                 assert episode.handback_s is not None
                 if shows_mode:
-                    await asyncio.sleep(2.0)  # the HEARTBEAT showing MISSION has come
+                    # The hand-back's task ends when a HEARTBEAT shows MISSION (or notes none).
+                    await wait_until(lambda: not link._tasks, 5.0, "the hand-back done")
                     assert not any("HEARTBEAT" in note for note in episode.notes)
                 else:
                     await wait_until(
