@@ -31,8 +31,9 @@ It mirrors the episode logic of the offline simulation (:mod:`mission.flight`):
   threatens its planned track from there, and the straight leg the autopilot will fly to the
   next route vertex keeps out of the threat zones and above the ground
   (:meth:`AvoidanceSupervisor.rejoin_leg_clear`) ends the episode (:attr:`Decision.END` with the route
-  vertex to resume at: the first one beyond its progress). So does ``max_episode_s`` (not
-  rejoined). While the caller hands the vehicle back, setpoints continue along the route.
+  vertex to resume at: the first one beyond its progress, or the next one when the vehicle is
+  already abreast of it, :meth:`AvoidanceSupervisor.handback_vertex`). So does
+  ``max_episode_s`` (not rejoined). While the caller hands the vehicle back, setpoints continue along the route.
 
 Progress along the route (arc length ``s``) only grows: it is the projection of the vehicle's
 position onto the stretch ``[s, s + 2 lookahead + step]``.
@@ -110,6 +111,10 @@ class AvoidanceParams:
     beside, over or under an obstacle coming along its route can stay ahead of it. Not always:
     between vehicles of the fleet (at the cruise speed) the faster steps only carry a vehicle
     further into its neighbours (its goal overshot, the turn lagging behind the step).
+    Within ``goal_approach_cells`` cruise steps of its goal (5.1 units by default; 0: never)
+    the steps slow to the cruise speed, unless outrunning: the goals of a fleet are as little as
+    1.5 separations apart, and a vehicle handed back there at the local speed overshoots its
+    goal into its neighbour's.
     Multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its MPC_XY_CRUISE by
     default, the emulator's limit 2.5 times. ``enabled`` False only watches (threats are
     counted, never acted on: ``--no-avoidance``).
@@ -129,6 +134,7 @@ class AvoidanceParams:
     goal_radius: float = 1.0
     avoid_speed_factor: float = 1.5
     outrun_speed_factor: float = 2.0
+    goal_approach_cells: float = 3.0
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -146,7 +152,13 @@ class AvoidanceParams:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"AvoidanceParams.{name} must be positive, got {value!r}")
-        for name in ("uav_margin", "uav_avoid_margin", "setpoint_lead_s", "prestream_s"):
+        for name in (
+            "uav_margin",
+            "uav_avoid_margin",
+            "setpoint_lead_s",
+            "prestream_s",
+            "goal_approach_cells",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"AvoidanceParams.{name} must be >= 0, got {value!r}")
@@ -401,20 +413,27 @@ class AvoidanceSupervisor:
     def local_speed(self, obstacles: Obstacles, threats: np.ndarray) -> float:
         """The speed (units/s) of the next local step: ``avoid_speed_factor`` times the cruise
         speed, or ``outrun_speed_factor`` times it when an obstacle that threatens (``threats``,
-        a mask over ``obstacles``) is faster than that."""
+        a mask over ``obstacles``) is faster than that; else the cruise speed within
+        ``goal_approach_cells`` cruise steps of the goal."""
         p = self.params
         speed = p.speed * p.avoid_speed_factor
         if threats.any():
             fastest = float(np.sqrt((obstacles.velocities[threats] ** 2).sum(-1)).max())
             if fastest > speed:
                 return p.speed * max(p.outrun_speed_factor, p.avoid_speed_factor)
+        if self.position is not None:
+            to_goal = float(np.linalg.norm(self.route.points[-1] - self.position))
+            if to_goal <= p.goal_approach_cells * p.step:
+                return min(p.speed, speed)
         return speed
 
     def _end(self, now_s: float, *, rejoined: bool) -> Decision:
         episode = self.episodes[-1]
         episode.end_s = float(now_s)
         episode.rejoined = rejoined
-        episode.resume_vertex = self.resume_vertex()
+        episode.resume_vertex = self.handback_vertex()
+        # A vertex skipped by the hand-back counts as reached.
+        self.progress = max(self.progress, float(self.route.arc[max(episode.resume_vertex - 1, 0)]))
         self.phase = Phase.RESUMING
         self._next_update_s = math.inf
         self._resume_start = (float(now_s), self.progress)
@@ -430,12 +449,15 @@ class AvoidanceSupervisor:
             self._segment = None
 
     def rejoin_leg_clear(self) -> bool:
-        """Does the straight leg the autopilot will fly from here to the resume vertex keep out
-        of every threat zone (by the BINN's ``threat_margin``), above the ground (by its
-        ``emergency_clearance``) and inside the space?"""
+        """Does the straight leg the autopilot will fly from here to the hand-back vertex
+        (:meth:`handback_vertex`) keep out of every threat zone (by the BINN's
+        ``threat_margin``), above the ground (by its ``emergency_clearance``) and inside the
+        space?"""
+        return self._leg_clear(self.route.points[self.handback_vertex()])
+
+    def _leg_clear(self, target: np.ndarray) -> bool:
         if self.world is None or self.position is None:
             return True
-        target = self.route.points[self.resume_vertex()]
         length = float(np.linalg.norm(target - self.position))
         count = max(2, math.ceil(length / REJOIN_SAMPLE) + 1)
         samples = self.position + (target - self.position) * np.linspace(0.0, 1.0, count)[:, None]
@@ -449,6 +471,21 @@ class AvoidanceSupervisor:
         """Index of the first route vertex beyond the vehicle's progress (the goal at most)."""
         ahead = np.flatnonzero(self.route.arc > self.progress + 1e-9)
         return int(ahead[0]) if len(ahead) else len(self.route.arc) - 1
+
+    def handback_vertex(self) -> int:
+        """The route vertex an episode that ends now hands back at: the first beyond the
+        progress (:meth:`resume_vertex`), or the one after it when the vehicle is already
+        abreast of that one (within one local step of it horizontally) and the leg to the next
+        is clear (:meth:`rejoin_leg_clear`'s test). An autopilot sent to a vertex it is abreast
+        of stops over it to make up the height or turns back to it, in the way of the vehicles
+        that follow; the mission's acceptance radius (the emulator's 1 unit, PX4's
+        NAV_ACC_RAD) is smaller than a local step."""
+        j = self.resume_vertex()
+        if j + 1 < len(self.route.points) and self.position is not None:
+            abreast = np.hypot(*(self.route.points[j][:2] - self.position[:2]))
+            if abreast <= self.params.local_step and self._leg_clear(self.route.points[j + 1]):
+                return j + 1
+        return j
 
     # -- setpoints -----------------------------------------------------------------------------
 
@@ -488,18 +525,20 @@ class AvoidanceSupervisor:
 
     # -- threat model --------------------------------------------------------------------------
 
-    def planned_track(self, horizon_s: float) -> np.ndarray:
+    def planned_track(self, horizon_s: float, position: np.ndarray | None = None) -> np.ndarray:
         """Rows ``[t, x, y, z]`` (t from now) of the flight the autopilot would make from the
-        current position: straight to the next route vertex, then along the route, at the
-        cruise speed, over ``horizon_s``."""
-        assert self.position is not None
-        j = self.resume_vertex()
-        pts = np.vstack([self.position, self.route.points[j:]])
+        current position (or ``position``, units): straight to the next route vertex (while
+        avoiding, the one it would be handed back at: :meth:`handback_vertex`), then along the
+        route, at the cruise speed, over ``horizon_s``; held at the goal after it."""
+        here = self.position if position is None else np.asarray(position, dtype=float)
+        assert here is not None
+        j = self.handback_vertex() if self.phase is Phase.AVOIDING else self.resume_vertex()
+        pts = np.vstack([here, self.route.points[j:]])
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         keep = np.concatenate([[True], legs > 1e-9])
         pts = pts[keep]
         if len(pts) < 2:
-            return np.array([[0.0, *self.position]])
+            return np.array([[0.0, *here]])
         ahead = Polyline.through(pts)
         arcs, points = ahead.between(0.0, self.params.speed * horizon_s)
         return np.column_stack([arcs / self.params.speed, points])

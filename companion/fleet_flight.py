@@ -275,8 +275,10 @@ class FleetFlight:
                     if planned is None:
                         continue  # off its plan (avoiding, taking off): constant velocity
                     # On its plan: a lower-priority vehicle gives way to us; we give way to a
-                    # higher-priority one, judged on where its plan takes it.
-                    futures[len(found) + k] = None if s > sysid else planned
+                    # higher-priority one, judged on where its plan takes it. One that lands
+                    # at its goal gives way to nobody.
+                    landing = self.supervisors[s].phase is Phase.DONE
+                    futures[len(found) + k] = None if s > sysid and not landing else planned
                 found = found.concat(fleet)
                 labels = labels + [f"uav {s}" for s, _ in others]
             if self.remote:
@@ -317,18 +319,22 @@ class FleetFlight:
         return track.velocity
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
-        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan
-        (None while it takes off or avoids); computed once per vehicle and time."""
+        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan or
+        lands at its goal (:func:`landing_track`); None while it takes off or avoids. Computed
+        once per vehicle and time."""
         key = (sysid, now_s)
         if key not in self._planned_cache:
             if len(self._planned_cache) > 64:
                 self._planned_cache.clear()
             sup = self.supervisors[sysid]
-            self._planned_cache[key] = (
-                sup.planned_track(self.params.binn.threat_horizon_s)
-                if sup.phase is Phase.FOLLOW and sup.position is not None
-                else None
-            )
+            horizon = self.params.binn.threat_horizon_s
+            track = self.tracks[sysid]
+            planned = None
+            if sup.phase is Phase.FOLLOW and sup.position is not None:
+                planned = sup.planned_track(horizon)
+            elif sup.phase is Phase.DONE and track.position is not None:
+                planned = landing_track(sup, track.position_at(now_s), track.velocity, horizon)
+            self._planned_cache[key] = planned
         return self._planned_cache[key]
 
     def _record_obstacle(self, track_id: str, source: str, now_s: float) -> None:
@@ -519,3 +525,18 @@ class FleetFlight:
                 changed = True
         if changed:
             self._check_following()
+
+
+def landing_track(
+    supervisor: AvoidanceSupervisor, position: np.ndarray, velocity: np.ndarray, horizon_s: float
+) -> np.ndarray:
+    """Rows ``[t, x, y, z]`` (t from now, units) of a vehicle past its last route vertex (its
+    supervisor done) over ``horizon_s``: from ``position`` straight to its goal at the cruise
+    speed, then over it, sinking all along at the rate ``velocity`` shows (units/s; none while
+    it climbs or holds)."""
+    track = supervisor.planned_track(horizon_s, position=position)
+    if track[-1, 0] < horizon_s:
+        track = np.vstack([track, [horizon_s, *track[-1, 1:]]])
+    sink = min(float(velocity[2]), 0.0)
+    track[:, 3] += sink * track[:, 0]
+    return track

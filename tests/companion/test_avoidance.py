@@ -136,7 +136,7 @@ def test_an_obstacle_overtaking_along_the_route_is_outrun(factor, outruns: bool)
         assert closest < 0.0
 
 
-def test_the_local_steps_speed_up_only_to_outrun_a_faster_threat() -> None:
+def test_the_local_steps_speed_up_only_to_outrun_a_faster_threat_and_slow_at_the_goal() -> None:
     sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=SPEED, separation=2.0), WORLD)
     positions = np.array([[60.0, 50.0, 10.0], [70.0, 50.0, 10.0]])
     radii = np.array([RADIUS, 2.0])
@@ -151,6 +151,18 @@ def test_the_local_steps_speed_up_only_to_outrun_a_faster_threat() -> None:
         ROUTE, AvoidanceParams(speed=SPEED, separation=2.0, avoid_speed_factor=2.5), WORLD
     )
     assert slow.local_speed(fast, both) == pytest.approx(2.5 * SPEED)  # never below the base
+    # Within three cruise steps (5.1 units) of the goal (120, 50, 10): the cruise speed, unless
+    # outrunning.
+    sup.observe(0.0, ROUTE[0], np.zeros(3))
+    for x, expected in ((114.8, 1.5), (115.0, 1.0), (119.0, 1.0)):
+        sup.observe(1.0, np.array([x, 50.0, 10.0]), np.zeros(3))
+        assert sup.local_speed(fleet, both) == pytest.approx(expected * SPEED)
+    assert sup.local_speed(fast, both) == pytest.approx(2.0 * SPEED)
+    never = AvoidanceSupervisor(
+        ROUTE, AvoidanceParams(speed=SPEED, separation=2.0, goal_approach_cells=0.0), WORLD
+    )
+    never.observe(1.0, np.array([119.0, 50.0, 10.0]), np.zeros(3))
+    assert never.local_speed(fleet, both) == pytest.approx(1.5 * SPEED)
 
 
 @pytest.mark.parametrize("lead", [0.0, 1.0])
@@ -260,3 +272,45 @@ def test_bad_params_name_the_field(field: str, value: float) -> None:
     kwargs = {"speed": 1.0, "separation": 2.0, field: value}
     with pytest.raises(ValueError, match=field):
         AvoidanceParams(**kwargs)
+
+
+BENT_ROUTE = np.array(
+    [[10.0, 50.0, 10.0], [40.0, 50.0, 10.0], [80.0, 90.0, 10.0], [120.0, 90.0, 10.0]]
+)
+"""East to vertex 1 at (40, 50, 10), then north-east."""
+
+
+def _avoiding_near_vertex_1(world: StaticWorld) -> AvoidanceSupervisor:
+    """A supervisor that started an episode on BENT_ROUTE at x = 30.6 (a sphere ahead)."""
+    sup = AvoidanceSupervisor(BENT_ROUTE, AvoidanceParams(speed=SPEED, separation=2.0), world)
+    velocity = np.array([SPEED, 0.0, 0.0])
+    for t in range(13):
+        sup.observe(float(t), np.array([10.0 + SPEED * t, 50.0, 10.0]), velocity)
+        sup.check(float(t), Obstacles.none(), [])
+    sup.observe(13.0, np.array([30.6, 50.0, 10.0]), velocity)
+    sphere = Obstacles(np.array([[36.0, 50.0, 10.0]]), np.zeros((1, 3)), np.array([2.0]))
+    assert sup.check(13.0, sphere, ["o"]) is Decision.START
+    return sup
+
+
+@pytest.mark.parametrize(
+    ("threats", "vertex"),
+    [((), 2), ((Threat((45.0, 66.0, 0.0), 11.5),), 1)],
+    ids=["skips the vertex it is abreast of", "not across a threat zone"],
+)
+def test_the_hand_back_skips_a_vertex_the_vehicle_is_abreast_of(threats, vertex: int) -> None:
+    # The episode ends beside vertex 1, 1.8 units to the north and 1 below: sent there, an
+    # autopilot would turn back to it (or stop over it to make up the height) in the way of
+    # whoever follows. It is handed back at the next vertex unless the straight leg there cuts
+    # a threat zone that the route itself misses (the zone at (45, 66): -0.56 and +0.92 units).
+    world = StaticWorld(threats=threats, space=Space((150.0, 100.0, 30.0)))
+    sup = _avoiding_near_vertex_1(world)
+    sup.observe(16.0, np.array([39.0, 51.8, 9.0]), np.array([SPEED, 0.0, 0.0]))
+    assert sup.handback_vertex() == vertex
+    assert np.allclose(sup.planned_track(60.0)[1, 1:], BENT_ROUTE[vertex])
+    assert sup.check(16.0, Obstacles.none(), []) is Decision.END
+    assert sup.episodes[0].resume_vertex == vertex and sup.resume_vertex() == vertex
+    # Far from any vertex nothing is skipped.
+    sup = _avoiding_near_vertex_1(world)
+    sup.observe(15.0, np.array([34.0, 51.0, 10.0]), np.array([SPEED, 0.0, 0.0]))
+    assert sup.handback_vertex() == 1

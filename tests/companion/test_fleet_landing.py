@@ -1,0 +1,110 @@
+"""A vehicle of the fleet that lands at its goal, without sockets: the others judge it on where
+it lands (straight to its goal, then held there), like a vehicle on its plan, and it gives way
+to nobody. Judged at constant velocity instead, its reach (the separation plus the local
+margin, 3.5 units) covers a neighbour's goal 3 units away (the demo's goal ring), and the
+neighbour circles around its own goal until the landing is over."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from companion.avoidance import AvoidanceParams, Phase
+from companion.connection import MavlinkConnection
+from companion.dialect import mavlink
+from companion.fleet_flight import FleetFlight
+from companion.fleet_setup import VehicleMission
+from companion.items import GeoPoint
+from companion.vehicle import Vehicle
+from tests.companion.test_fleet_flight import FRAME, HOME
+
+GOAL_1 = np.array([50.0, 50.0, 10.0])
+
+
+def _heartbeat(sysid: int) -> mavlink.MAVLink_message:
+    hb = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_PX4,
+        mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        (4 << 16) | (4 << 24),
+        mavlink.MAV_STATE_ACTIVE,
+        3,
+    )
+    hb.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+    return hb
+
+
+def _position(sysid: int, t_s: float, p: np.ndarray, v: np.ndarray) -> mavlink.MAVLink_message:
+    lat, lon, alt = FRAME.to_geodetic(np.asarray(p, dtype=float))
+    msg = mavlink.MAVLink_global_position_int_message(
+        int(t_s * 1000), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+        round((alt - HOME.alt_m) * 1000), round(v[1] * 100), round(v[0] * 100),
+        round(-v[2] * 100), 9000,
+    )  # fmt: skip
+    msg.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+    return msg
+
+
+def _flight(routes: dict[int, np.ndarray]) -> FleetFlight:
+    conn = MavlinkConnection("udpin://127.0.0.1:0")
+    vehicles = [Vehicle(_heartbeat(s), 0.0) for s in routes]
+    home = GeoPoint(HOME.lat, HOME.lon, HOME.alt_m)
+    px4 = mavlink.MAV_AUTOPILOT_PX4
+    missions = [VehicleMission(s, s, px4, r, (), home, 10.0, r, 0.0) for s, r in routes.items()]
+    return FleetFlight(
+        conn, vehicles, missions, frame=FRAME,
+        params=AvoidanceParams(speed=1.7, separation=2.0), world=None, obstacle_radius=4.0,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("lander", "lane_y", "lander_z", "sink", "avoids"),
+    [
+        (1, 53.0, 10.0, 0.0, False),  # its goal 3 units from the lander: not a threat
+        (2, 53.0, 10.0, 0.0, False),  # the same with the lander of lower priority
+        (2, 51.8, 10.0, 0.0, True),  # 1.8 units: a lander of lower priority does not give way
+        (2, 51.8, 6.5, -0.6, False),  # ... but it is sinking, already 3.5 units below
+    ],
+)
+def test_a_landing_vehicle_is_judged_on_where_it_lands(
+    lander: int, lane_y: float, lander_z: float, sink: float, avoids: bool
+) -> None:
+    approacher = 3 - lander
+    routes = {
+        lander: np.array([[0.0, 50.0, 10.0], GOAL_1]),
+        approacher: np.array([[38.0, lane_y, 10.0], [50.0, lane_y, 10.0]]),
+    }
+
+    async def main() -> None:
+        flight = _flight(routes)
+        for s in routes:
+            flight.handle(_heartbeat(s))
+        east = np.array([1.7, 0.0, 0.0])
+        # The lander reaches its goal (its supervisor is done) while the other still climbs
+        # below the start of its route; then the lander hovers or sinks over its goal and the
+        # other cruises east to its goal beside the lander's.
+        for k, x in enumerate(np.arange(0.0, 50.01, 1.7)):
+            t = 10.0 + k
+            flight.handle(_position(approacher, t, [38.0, lane_y, 5.0], np.zeros(3)))
+            flight.handle(_position(lander, t, [x, 50.0, 10.0], east))
+            flight.decide()
+        assert flight.supervisors[lander].phase is Phase.DONE
+        sup = flight.supervisors[approacher]
+        for k in range(15):
+            t2 = t + 1.0 + 0.5 * k
+            z = lander_z + sink * 0.5 * k
+            flight.handle(_position(lander, t2, [50.0, 50.0, z], [0.0, 0.0, sink]))
+            here = [min(38.0 + 0.85 * k, 50.0), lane_y, 10.0]
+            flight.handle(_position(approacher, t2, here, east))
+            flight.decide()
+            assert flight.tracks[lander].airborne
+            if sup.phase is not Phase.FOLLOW:
+                break
+        assert (sup.phase is Phase.AVOIDING) is avoids
+        if avoids:
+            assert sup.episodes[0].reason == f"uav {lander}"
+        await flight.close()
+
+    asyncio.run(main())
