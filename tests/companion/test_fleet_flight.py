@@ -24,7 +24,8 @@ FRAME = LocalFrame(HOME, unit_m=1.0)
 ROUTE = np.array([[0.0, 50.0, 10.0], [100.0, 50.0, 10.0], [200.0, 50.0, 10.0]])
 
 
-def _vehicle() -> tuple[Vehicle, mavlink.MAVLink_message]:
+def heartbeat(sysid: int = 1) -> mavlink.MAVLink_message:
+    """An armed PX4 vehicle's HEARTBEAT in a mission (AUTO.MISSION)."""
     hb = mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR,
         mavlink.MAV_AUTOPILOT_PX4,
@@ -33,7 +34,12 @@ def _vehicle() -> tuple[Vehicle, mavlink.MAVLink_message]:
         mavlink.MAV_STATE_ACTIVE,
         3,
     )
-    hb.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    hb.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+    return hb
+
+
+def _vehicle() -> tuple[Vehicle, mavlink.MAVLink_message]:
+    hb = heartbeat()
     return Vehicle(hb, 0.0), hb
 
 

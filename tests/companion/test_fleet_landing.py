@@ -18,22 +18,9 @@ from companion.fleet_flight import FleetFlight
 from companion.fleet_setup import VehicleMission
 from companion.items import GeoPoint
 from companion.vehicle import Vehicle
-from tests.companion.test_fleet_flight import FRAME, HOME
+from tests.companion.test_fleet_flight import FRAME, HOME, heartbeat
 
 GOAL_1 = np.array([50.0, 50.0, 10.0])
-
-
-def _heartbeat(sysid: int) -> mavlink.MAVLink_message:
-    hb = mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_QUADROTOR,
-        mavlink.MAV_AUTOPILOT_PX4,
-        mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-        (4 << 16) | (4 << 24),
-        mavlink.MAV_STATE_ACTIVE,
-        3,
-    )
-    hb.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
-    return hb
 
 
 def _position(sysid: int, t_s: float, p: np.ndarray, v: np.ndarray) -> mavlink.MAVLink_message:
@@ -49,7 +36,7 @@ def _position(sysid: int, t_s: float, p: np.ndarray, v: np.ndarray) -> mavlink.M
 
 def _flight(routes: dict[int, np.ndarray]) -> FleetFlight:
     conn = MavlinkConnection("udpin://127.0.0.1:0")
-    vehicles = [Vehicle(_heartbeat(s), 0.0) for s in routes]
+    vehicles = [Vehicle(heartbeat(s), 0.0) for s in routes]
     home = GeoPoint(HOME.lat, HOME.lon, HOME.alt_m)
     px4 = mavlink.MAV_AUTOPILOT_PX4
     missions = [VehicleMission(s, s, px4, r, (), home, 10.0, r, 0.0) for s, r in routes.items()]
@@ -80,7 +67,7 @@ def test_a_landing_vehicle_is_judged_on_where_it_lands(
     async def main() -> None:
         flight = _flight(routes)
         for s in routes:
-            flight.handle(_heartbeat(s))
+            flight.handle(heartbeat(s))
         east = np.array([1.7, 0.0, 0.0])
         # The lander reaches its goal (its supervisor is done) while the other still climbs
         # below the start of its route; then the lander hovers or sinks over its goal and the
