@@ -453,7 +453,9 @@ class AvoidanceSupervisor:
         (:meth:`handback_vertex`) keep out of every threat zone (by the BINN's
         ``threat_margin``), above the ground (by its ``emergency_clearance``) and inside the
         space?"""
-        return self._leg_clear(self.route.points[self.handback_vertex()])
+        j = self.handback_vertex()
+        # A vertex further than the first is chosen only with its leg checked.
+        return j != self.resume_vertex() or self._leg_clear(self.route.points[j])
 
     def _leg_clear(self, target: np.ndarray) -> bool:
         if self.world is None or self.position is None:
