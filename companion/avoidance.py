@@ -530,11 +530,17 @@ class AvoidanceSupervisor:
     def planned_track(self, horizon_s: float, position: np.ndarray | None = None) -> np.ndarray:
         """Rows ``[t, x, y, z]`` (t from now) of the flight the autopilot would make from the
         current position (or ``position``, units): straight to the next route vertex (while
-        avoiding, the one it would be handed back at: :meth:`handback_vertex`), then along the
-        route, at the cruise speed, over ``horizon_s``; held at the goal after it."""
+        avoiding, the one it would be handed back at: :meth:`handback_vertex`; while taking
+        off, the route's start), then along the route, at the cruise speed, over
+        ``horizon_s``; held at the goal after it."""
         here = self.position if position is None else np.asarray(position, dtype=float)
         assert here is not None
-        j = self.handback_vertex() if self.phase is Phase.AVOIDING else self.resume_vertex()
+        if self.phase is Phase.WAITING:
+            j = 0  # climbing to the start of the route
+        elif self.phase is Phase.AVOIDING:
+            j = self.handback_vertex()
+        else:
+            j = self.resume_vertex()
         pts = np.vstack([here, self.route.points[j:]])
         legs = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         keep = np.concatenate([[True], legs > 1e-9])

@@ -273,12 +273,12 @@ class FleetFlight:
                 for k, (s, _) in enumerate(others):
                     planned = self._planned_track(s, now_s)
                     if planned is None:
-                        continue  # off its plan (avoiding, taking off): constant velocity
+                        continue  # off its plan (avoiding, handing back): constant velocity
                     # On its plan: a lower-priority vehicle gives way to us; we give way to a
-                    # higher-priority one, judged on where its plan takes it. One that lands
-                    # at its goal gives way to nobody.
-                    landing = self.supervisors[s].phase is Phase.DONE
-                    futures[len(found) + k] = None if s > sysid and not landing else planned
+                    # higher-priority one, judged on where its plan takes it. One that takes
+                    # off or lands gives way to nobody.
+                    bound = self.supervisors[s].phase in (Phase.WAITING, Phase.DONE)
+                    futures[len(found) + k] = None if s > sysid and not bound else planned
                 found = found.concat(fleet)
                 labels = labels + [f"uav {s}" for s, _ in others]
             if self.remote:
@@ -319,9 +319,9 @@ class FleetFlight:
         return track.velocity
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
-        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan or
-        lands at its goal (:func:`landing_track`); None while it takes off or avoids. Computed
-        once per vehicle and time."""
+        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan,
+        takes off (up to the start of its route, then along it) or lands at its goal
+        (:func:`landing_track`); None while it avoids. Computed once per vehicle and time."""
         key = (sysid, now_s)
         if key not in self._planned_cache:
             if len(self._planned_cache) > 64:
@@ -330,7 +330,7 @@ class FleetFlight:
             horizon = self.params.binn.threat_horizon_s
             track = self.tracks[sysid]
             planned = None
-            if sup.phase is Phase.FOLLOW and sup.position is not None:
+            if sup.phase in (Phase.FOLLOW, Phase.WAITING) and sup.position is not None:
                 planned = sup.planned_track(horizon)
             elif sup.phase is Phase.DONE and track.position is not None:
                 planned = landing_track(sup, track.position_at(now_s), track.velocity, horizon)

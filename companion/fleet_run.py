@@ -37,6 +37,7 @@ from companion.fleet_setup import (
     build_missions,
     discover_fleet,
     plan_fleet,
+    separation_margin_for,
     start_all,
     upload_all,
 )
@@ -212,7 +213,19 @@ async def run_fleet(
                 f"found {len(vehicles)} vehicle(s) for the {len(flying)} planned UAV(s) "
                 f"{list(flying)} of a fleet of {fleet_size}: use --vehicles, --fleet-size, --uavs"
             )
+        flown_scenario = scenario.with_uav_count(fleet_size)
+        params = AvoidanceParams(
+            speed=flown_scenario.uavs.speed,
+            separation=flown_scenario.uavs.separation,
+            binn=config.binn,
+            enabled=config.avoidance,
+            avoid_speed_factor=config.avoid_speed_factor,
+            outrun_speed_factor=config.outrun_speed_factor,
+        )
         t0 = time.monotonic()
+        # Planned as far apart as the local steps keep two vehicles (separation +
+        # uav_avoid_margin), as the take-off and landing points allow: planned at the
+        # separation, the closest pairs of a plan start episodes the moment both fly it.
         fleet_plan = await plan_fleet(
             scenario,
             fleet_size,
@@ -220,8 +233,8 @@ async def run_fleet(
             seed=config.seed,
             iterations=config.iterations,
             threat_buffer=config.threat_buffer,
+            separation_margin=separation_margin_for(flown_scenario, params.uav_avoid_margin),
         )
-        flown_scenario = scenario.with_uav_count(fleet_size)
         meta["planning"] = {
             "wall_time_s": round(time.monotonic() - t0, 3),
             "feasible": fleet_plan.feasible,
@@ -257,14 +270,6 @@ async def run_fleet(
             else any(o.motion == "sweep" for o in flown_scenario.obstacles)
         )
         meta["reflections"] = reflect
-        params = AvoidanceParams(
-            speed=flown_scenario.uavs.speed,
-            separation=flown_scenario.uavs.separation,
-            binn=config.binn,
-            enabled=config.avoidance,
-            avoid_speed_factor=config.avoid_speed_factor,
-            outrun_speed_factor=config.outrun_speed_factor,
-        )
         flight = FleetFlight(
             conn,
             vehicles,

@@ -21,6 +21,7 @@ mission, then start them all.
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -42,7 +43,7 @@ from companion.protocols.modes import start_mission
 from companion.vehicle import Vehicle
 from mission.fleet import landing_points, spawn_points
 from mission.planning import Plan, UavPlan, plan
-from mission.scenario import Scenario
+from mission.scenario import Scenario, UavSpec
 
 TAKEOFF_ITEMS = 2
 """Mission items before the first waypoint: take-off and the speed change."""
@@ -124,19 +125,57 @@ DEFAULT_THREAT_BUFFER = 1.0
 """Units added to every threat radius for planning (the emulator's acceptance radius)."""
 
 
-def planning_scenario(scenario: Scenario, threat_buffer: float) -> Scenario:
+def planning_scenario(
+    scenario: Scenario, threat_buffer: float, separation_margin: float = 0.0
+) -> Scenario:
     """``scenario`` with every threat radius grown by ``threat_buffer`` units, but never so
-    much that a UAV's start or goal falls inside it."""
-    if threat_buffer < 0 or not np.isfinite(threat_buffer):
-        raise ValueError(f"threat_buffer must be >= 0, got {threat_buffer!r}")
+    much that a UAV's start or goal falls inside it, and the separation the plan keeps grown by
+    ``separation_margin`` units, its take-off and landing points where they were (the rings
+    :func:`mission.fleet.spawn_points` spreads by the separation, pinned, since the vehicles
+    are already standing there)."""
+    for name, value in (("threat_buffer", threat_buffer), ("separation_margin", separation_margin)):
+        if value < 0 or not np.isfinite(value):
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    starts, goals = spawn_points(scenario), landing_points(scenario)
+    if separation_margin > 0:
+        u = scenario.uavs
+        pinned = UavSpec(
+            u.count,
+            tuple(map(tuple, starts.tolist())),
+            tuple(map(tuple, goals.tolist())),
+            u.separation + separation_margin,
+            u.speed,
+        )
+        scenario = replace(scenario, uavs=pinned)
     if threat_buffer == 0 or not scenario.threats:
         return scenario
-    ends = np.vstack([spawn_points(scenario), landing_points(scenario)])
+    ends = np.vstack([starts, goals])
     grown = []
     for t in scenario.threats:
         room = float(np.linalg.norm(ends - np.asarray(t.center), axis=1).min()) - t.radius
         grown.append(replace(t, radius=t.radius + max(min(threat_buffer, 0.9 * room), 0.0)))
     return replace(scenario, threats=tuple(grown))
+
+
+ENDPOINT_ROOM = 0.97
+"""Fraction of the distance between the closest two take-off (or landing) points that the
+planned separation may take up: the planner wants its separation strictly kept."""
+
+
+def separation_margin_for(scenario: Scenario, wanted: float) -> float:
+    """The separation margin (units) to plan ``scenario``'s fleet with: ``wanted``, or less when
+    the take-off and landing points are closer than the separation plus ``wanted`` (their
+    closest pair's distance times :data:`ENDPOINT_ROOM`, less the separation; never below 0).
+    0 for a single UAV: nothing to keep apart."""
+    if scenario.uavs.count < 2:
+        return 0.0
+    closest = math.inf
+    for points in (spawn_points(scenario), landing_points(scenario)):
+        if len(points) > 1:
+            gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+            closest = min(closest, float(gaps[np.triu_indices(len(points), 1)].min()))
+    room = ENDPOINT_ROOM * closest - scenario.uavs.separation
+    return max(min(wanted, room), 0.0)
 
 
 async def plan_fleet(
@@ -147,10 +186,13 @@ async def plan_fleet(
     seed: int,
     iterations: int | None = None,
     threat_buffer: float = DEFAULT_THREAT_BUFFER,
+    separation_margin: float = 0.0,
 ) -> Plan:
     """:func:`mission.planning.plan` for ``count`` UAVs around threats grown by
-    ``threat_buffer`` units, in a worker thread. The plan's ``scenario`` is the grown one."""
-    grown = planning_scenario(scenario.with_uav_count(count), threat_buffer)
+    ``threat_buffer`` units, apart by the separation plus ``separation_margin`` units
+    (:func:`planning_scenario`), in a worker thread. The plan's ``scenario`` is the grown
+    one."""
+    grown = planning_scenario(scenario.with_uav_count(count), threat_buffer, separation_margin)
     return await asyncio.to_thread(
         plan, grown, algorithm=algorithm, seed=seed, iterations=iterations
     )

@@ -1,8 +1,9 @@
-"""A vehicle of the fleet that lands at its goal, without sockets: the others judge it on where
-it lands (straight to its goal, then held there), like a vehicle on its plan, and it gives way
-to nobody. Judged at constant velocity instead, its reach (the separation plus the local
-margin, 3.5 units) covers a neighbour's goal 3 units away (the demo's goal ring), and the
-neighbour circles around its own goal until the landing is over."""
+"""Vehicles of the fleet that take off or land, without sockets: the others judge one that lands
+on where it lands (straight to its goal, then over it) and one that takes off on its climb to
+the start of its route and the route on, like a vehicle on its plan; neither gives way.
+Judged at constant velocity instead, their reach (the separation plus the local margin, 3.5
+units) covers the neighbouring points of the demo's start and goal rings (3 units apart), and
+a neighbour there dodges around its own goal or start until the landing or take-off is over."""
 
 from __future__ import annotations
 
@@ -69,15 +70,16 @@ def test_a_landing_vehicle_is_judged_on_where_it_lands(
         for s in routes:
             flight.handle(heartbeat(s))
         east = np.array([1.7, 0.0, 0.0])
-        # The lander reaches its goal (its supervisor is done) while the other still climbs
-        # below the start of its route; then the lander hovers or sinks over its goal and the
-        # other cruises east to its goal beside the lander's.
+        # The lander reaches its goal (its supervisor is done) while the other still stands
+        # on the ground below the start of its route; then the lander hovers or sinks over its
+        # goal and the other cruises east to its goal beside the lander's.
         for k, x in enumerate(np.arange(0.0, 50.01, 1.7)):
             t = 10.0 + k
-            flight.handle(_position(approacher, t, [38.0, lane_y, 5.0], np.zeros(3)))
+            flight.handle(_position(approacher, t, [38.0, lane_y, 0.2], np.zeros(3)))
             flight.handle(_position(lander, t, [x, 50.0, 10.0], east))
             flight.decide()
         assert flight.supervisors[lander].phase is Phase.DONE
+        assert not flight.tracks[approacher].airborne
         sup = flight.supervisors[approacher]
         for k in range(15):
             t2 = t + 1.0 + 0.5 * k
@@ -92,6 +94,45 @@ def test_a_landing_vehicle_is_judged_on_where_it_lands(
         assert (sup.phase is Phase.AVOIDING) is avoids
         if avoids:
             assert sup.episodes[0].reason == f"uav {lander}"
+        await flight.close()
+
+    asyncio.run(main())
+
+
+@pytest.mark.parametrize(
+    ("lane_y", "avoids"),
+    [
+        (53.0, False),  # it climbs 3 units beside the route, then flies parallel: no threat
+        (51.5, True),  # its route runs 1.5 units from ours: it does not give way
+    ],
+)
+def test_a_vehicle_taking_off_is_judged_on_its_climb_and_route(lane_y: float, avoids) -> None:
+    # Vehicle 1 cruises east along y = 50 from x = 0; vehicle 2 (lower priority) climbs at
+    # 1 unit/s to the start of its route at (5, lane_y, 10) just as vehicle 1 passes. At
+    # constant velocity it would rise into vehicle 1's way (3.2 units at the pass, inside the
+    # 3.5-unit reach); on its climb and route it is 3 units beside it.
+    routes = {
+        1: np.array([[0.0, 50.0, 10.0], [50.0, 50.0, 10.0]]),
+        2: np.array([[5.0, lane_y, 10.0], [50.0, lane_y, 10.0]]),
+    }
+
+    async def main() -> None:
+        flight = _flight(routes)
+        for s in routes:
+            flight.handle(heartbeat(s))
+        east, up = np.array([1.7, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        sup = flight.supervisors[1]
+        for k in range(6):
+            t = 10.0 + 0.5 * k
+            flight.handle(_position(1, t, [0.85 * k, 50.0, 10.0], east))
+            flight.handle(_position(2, t, [5.0, lane_y, 6.0 + 0.5 * k], up))
+            flight.decide()
+            assert flight.supervisors[2].phase is Phase.WAITING and flight.tracks[2].airborne
+            if sup.phase is not Phase.FOLLOW:
+                break
+        assert (sup.phase is Phase.AVOIDING) is avoids
+        if avoids:
+            assert sup.episodes[0].reason == "uav 2"
         await flight.close()
 
     asyncio.run(main())
