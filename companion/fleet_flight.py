@@ -23,7 +23,9 @@ judged on its planned track (its supervisor's
 predicting it at constant velocity would raise false alarms wherever routes bend. Right of way
 follows the planner's priorities (UAV 1 planned first): between two vehicles that both fly
 their plans, only the one with the higher system id starts an episode, so they never dodge each
-other at the same time; a vehicle off its plan (avoiding) is everybody's obstacle.
+other at the same time; a vehicle taking off or landing is judged on its climb to its route or
+its way down to its goal (:meth:`FleetFlight.known_track`) and gives way to nobody; a vehicle
+off its plan (avoiding) is everybody's obstacle.
 
 Other sources feed the same flight: :meth:`FleetFlight.add_observation` takes obstacle
 observations (an MQTT feed's tracks go into the same tracker as the MAVLink ones, so one id from
@@ -277,7 +279,7 @@ class FleetFlight:
                     # On its plan: a lower-priority vehicle gives way to us; we give way to a
                     # higher-priority one, judged on where its plan takes it. One that takes
                     # off or lands gives way to nobody.
-                    bound = self.supervisors[s].phase in (Phase.WAITING, Phase.DONE)
+                    bound = self.gives_way_to_nobody(s)
                     futures[len(found) + k] = None if s > sysid and not bound else planned
                 found = found.concat(fleet)
                 labels = labels + [f"uav {s}" for s, _ in others]
@@ -319,23 +321,33 @@ class FleetFlight:
         return track.velocity
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
-        """Where vehicle ``sysid`` will fly over the threat horizon if it follows its plan,
-        takes off (up to the start of its route, then along it) or lands at its goal
-        (:func:`landing_track`); None while it avoids. Computed once per vehicle and time."""
+        """:meth:`known_track` over the threat horizon, computed once per vehicle and time."""
         key = (sysid, now_s)
         if key not in self._planned_cache:
             if len(self._planned_cache) > 64:
                 self._planned_cache.clear()
-            sup = self.supervisors[sysid]
             horizon = self.params.binn.threat_horizon_s
-            track = self.tracks[sysid]
-            planned = None
-            if sup.phase in (Phase.FOLLOW, Phase.WAITING) and sup.position is not None:
-                planned = sup.planned_track(horizon)
-            elif sup.phase is Phase.DONE and track.position is not None:
-                planned = landing_track(sup, track.position_at(now_s), track.velocity, horizon)
-            self._planned_cache[key] = planned
+            self._planned_cache[key] = self.known_track(sysid, now_s, horizon)
         return self._planned_cache[key]
+
+    def known_track(self, sysid: int, now_s: float, horizon_s: float) -> np.ndarray | None:
+        """Where vehicle ``sysid`` will fly over ``horizon_s`` (vehicle s) if it follows its
+        plan, takes off (up to the start of its route, then along it) or lands at its goal
+        (:func:`landing_track`): rows ``[t, x, y, z]``, t from ``now_s``, scenario units.
+        None while it avoids or hands back (its future is then the setpoints we stream)."""
+        sup = self.supervisors[sysid]
+        track = self.tracks[sysid]
+        if sup.phase in (Phase.FOLLOW, Phase.WAITING) and sup.position is not None:
+            planned = sup.planned_track(horizon_s)
+            planned[:, 0] -= now_s - sup.state_time_s  # from its last report to now
+            return planned
+        if sup.phase is Phase.DONE and track.position is not None:
+            return landing_track(sup, track.position_at(now_s), track.velocity, horizon_s)
+        return None
+
+    def gives_way_to_nobody(self, sysid: int) -> bool:
+        """Does vehicle ``sysid`` take off or land (it then gives way to no other vehicle)?"""
+        return self.supervisors[sysid].phase in (Phase.WAITING, Phase.DONE)
 
     def _record_obstacle(self, track_id: str, source: str, now_s: float) -> None:
         self.obstacle_sources.setdefault(track_id, set()).add(source)

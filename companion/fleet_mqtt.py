@@ -21,9 +21,12 @@
   default) each airborne vehicle is published on ``P/fleet/{companion}/uav{N}`` (``N`` its
   planned UAV number, also its right-of-way ``priority``): its position and velocity (the
   velocity of the setpoints streamed while it avoids: its intention), the keep-out radius (the
-  fleet's separation), and while it follows its mission the remaining planned trajectory (the
-  route from where it is, at the cruise speed, over ``horizon_s``). Vehicles on the ground or
-  lost are not published, so they go stale at the receivers.
+  fleet's separation), and, unless it avoids, where it will fly over :data:`HORIZON_S`
+  (:meth:`FleetFlight.known_track`: the route from where it is at the cruise speed, the climb
+  to the route while it takes off, the way down to its goal while it lands). While it takes
+  off or lands the priority is left out: it gives way to nobody, so the receivers judge it on
+  that trajectory, as this companion's own vehicles do. Vehicles on the ground or lost are not
+  published, so they go stale at the receivers.
 
 Before the flight exists (discovery, planning, upload), events are kept only by the feed; from
 :meth:`FleetMqtt.attach` on they go to the flight. Times: the feed runs on the flight's
@@ -42,7 +45,6 @@ from typing import Any
 
 import numpy as np
 
-from companion.avoidance import Phase
 from companion.fleet_flight import FleetFlight
 from companion.mqtt import (
     BrokerSettings,
@@ -206,22 +208,20 @@ class FleetMqtt:
                 or not flight.vehicles[sysid].connected
             ):
                 continue
-            sup = flight.supervisors[sysid]
             position = track.position_at(now)
             velocity = flight.intended_velocity(sysid, track, now)
             plan = np.zeros((0, 4))
-            if sup.phase is Phase.FOLLOW and sup.position is not None:
-                ahead = sup.planned_track(HORIZON_S)
-                ahead[:, 0] -= now - sup.state_time_s
-                ahead = ahead[ahead[:, 0] > 0.0]
-                plan = np.vstack([[0.0, *position], ahead])
+            ahead = flight.known_track(sysid, now, HORIZON_S)
+            if ahead is not None:
+                plan = np.vstack([[0.0, *position], ahead[ahead[:, 0] > 0.0]])
+            uav_id = flight.missions[sysid].uav_id
             yield VehicleState(
-                vehicle_name(flight.missions[sysid].uav_id),
+                vehicle_name(uav_id),
                 tuple(float(c) for c in position),
                 tuple(float(c) for c in velocity),
                 keep_out,
                 plan,
-                priority=flight.missions[sysid].uav_id,
+                priority=None if flight.gives_way_to_nobody(sysid) else uav_id,
             )
 
     # -- the report ----------------------------------------------------------------------------

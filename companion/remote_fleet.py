@@ -1,9 +1,9 @@
 """Vehicles flown by *other* companions, as this companion's flight sees them.
 
 Another companion publishes each of its vehicles (over MQTT, :mod:`companion.fleet_mqtt`): the
-position and velocity, the keep-out radius, the remaining planned trajectory while the vehicle
-flies its plan (empty while it avoids, takes off or lands; its velocity is then the intended
-one), and a right-of-way rank, its planned UAV number. :class:`RemoteVehicle` is that state on
+position and velocity, the keep-out radius, where it will fly while it flies its plan, takes off
+or lands (empty while it avoids; its velocity is then the intended one), and a right-of-way
+rank, its planned UAV number (none while it takes off or lands: it gives way to nobody). :class:`RemoteVehicle` is that state on
 this companion's clock and frame (scenario ENU units, vehicle seconds).
 
 Right of way mirrors the one between the vehicles of one companion

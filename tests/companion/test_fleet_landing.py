@@ -16,9 +16,12 @@ from companion.avoidance import AvoidanceParams, Phase
 from companion.connection import MavlinkConnection
 from companion.dialect import mavlink
 from companion.fleet_flight import FleetFlight
+from companion.fleet_mqtt import FleetMqtt
 from companion.fleet_setup import VehicleMission
 from companion.items import GeoPoint
+from companion.mqtt import parse_broker_url
 from companion.vehicle import Vehicle
+from mission.scenario import load_scenario
 from tests.companion.test_fleet_flight import FRAME, HOME, heartbeat
 
 GOAL_1 = np.array([50.0, 50.0, 10.0])
@@ -133,6 +136,64 @@ def test_a_vehicle_taking_off_is_judged_on_its_climb_and_route(lane_y: float, av
         assert (sup.phase is Phase.AVOIDING) is avoids
         if avoids:
             assert sup.episodes[0].reason == "uav 2"
+        await flight.close()
+
+    asyncio.run(main())
+
+
+def test_other_companions_hear_a_take_off_and_a_landing_as_tracks_without_a_rank() -> None:
+    """What the MQTT bridge publishes for a vehicle taking off (its climb to the route, then
+    the route) and for one landing (straight to its goal, sinking): the same tracks this
+    companion judges them on, without a right-of-way rank, so the receivers give way."""
+    routes = {
+        1: np.array([[0.0, 50.0, 10.0], GOAL_1]),
+        2: np.array([[5.0, 53.0, 10.0], [50.0, 53.0, 10.0]]),
+    }
+
+    async def main() -> None:
+        flight = _flight(routes)
+        bridge = FleetMqtt.for_scenario(
+            parse_broker_url("mqtt://127.0.0.1:1/test"),  # never entered: no connection
+            companion_id="c1",
+            scenario=load_scenario("paper:dynamic-1"),
+            unit_m=1.0,
+            clock=flight.clock,
+        )
+        bridge.attach(flight)
+        for s in routes:
+            flight.handle(heartbeat(s))
+        east, up = np.array([1.7, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        for k in range(4):
+            t = 10.0 + 0.5 * k
+            flight.handle(_position(1, t, [0.85 * k, 50.0, 10.0], east))
+            flight.handle(_position(2, t, [5.0, 53.0, 6.0 + 0.5 * k], up))
+            flight.decide()
+        assert flight.supervisors[1].phase is Phase.FOLLOW
+        assert flight.supervisors[2].phase is Phase.WAITING
+        states = {s.vehicle_id: s for s in bridge.vehicle_states()}
+        assert states["uav1"].priority == 1 and states["uav2"].priority is None
+        climb = states["uav2"].trajectory
+        np.testing.assert_allclose(climb[0, 1:], states["uav2"].position)
+        assert np.all(np.diff(climb[:, 0]) > 0)
+        # up to the start of its route at the cruise speed (2.5 units), then east along it
+        np.testing.assert_allclose(climb[1, 1:], routes[2][0], atol=1e-6)
+        assert climb[1, 0] == pytest.approx(2.5 / 1.7, abs=0.05)
+        assert climb[-1, 1] > 40.0 and np.allclose(climb[1:, 2:], [53.0, 10.0])
+
+        for k, x in enumerate(np.arange(3.4, 50.01, 1.7)):
+            t = 12.0 + k
+            flight.handle(_position(1, t, [x, 50.0, 10.0], east))
+            flight.handle(_position(2, t, [5.0 + 0.6 * k, 53.0, 10.0], 0.6 * east))
+            flight.decide()
+            assert flight.supervisors[2].phase is Phase.FOLLOW
+        flight.handle(_position(1, t + 1.0, [50.0, 50.0, 9.0], [0.0, 0.0, -0.5]))
+        flight.decide()
+        assert flight.supervisors[1].phase is Phase.DONE
+        states = {s.vehicle_id: s for s in bridge.vehicle_states()}
+        assert states["uav1"].priority is None and states["uav2"].priority == 2
+        down = states["uav1"].trajectory
+        np.testing.assert_allclose(down[-1, 1:3], GOAL_1[:2], atol=1e-6)
+        assert down[-1, 3] < 9.0 - 0.5 * 0.9 * down[-1, 0]  # sinking at its reported rate
         await flight.close()
 
     asyncio.run(main())
