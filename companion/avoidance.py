@@ -568,18 +568,20 @@ class AvoidanceSupervisor:
                     continue
                 # Both fly plans: a threat when they would come within the separation plus the
                 # margin (the same reach the local steps keep from other vehicles).
-                gap = timed_min_distance(future, theirs)
+                gap = timed_min_distance(future, theirs, until_s=binn.threat_horizon_s)
                 mask[i] = bool(seen[i]) and gap < self.params.separation + self.params.uav_margin
         return mask
 
 
-def timed_min_distance(a: np.ndarray, b: np.ndarray) -> float:
+def timed_min_distance(a: np.ndarray, b: np.ndarray, until_s: float = math.inf) -> float:
     """Smallest distance between two timed tracks (rows ``[t, x, y, z]``, linear between
-    rows, holding after their last row) over the times both cover from their common start."""
+    rows, holding after their last row) from their common start to the later end, or to
+    ``until_s`` (same clock) when that comes first: a track that ends early at its goal holds
+    there, but one that goes on past the other's horizon must not meet it where it ends."""
     t0 = max(a[0, 0], b[0, 0])
-    t1 = max(a[-1, 0], b[-1, 0])
+    t1 = max(min(max(a[-1, 0], b[-1, 0]), until_s), t0)
     t = np.union1d(a[:, 0], b[:, 0])
-    t = np.union1d(t[(t >= t0) & (t <= t1)], [t0])
+    t = np.union1d(t[(t >= t0) & (t <= t1)], [t0, t1])
     pa = np.stack([np.interp(t, a[:, 0], a[:, k]) for k in (1, 2, 3)], axis=-1)
     pb = np.stack([np.interp(t, b[:, 0], b[:, k]) for k in (1, 2, 3)], axis=-1)
     r = pa - pb

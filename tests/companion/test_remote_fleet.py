@@ -68,6 +68,33 @@ def test_right_of_way_with_another_companions_vehicle(priority, on_plan, avoids)
     asyncio.run(main())
 
 
+@pytest.mark.parametrize(
+    ("crossing_x", "crossing_s", "avoids"),
+    [
+        (15.13, 8.0, True),  # it crosses our route where we will be 8 s from now
+        (21.9, 20.0, False),  # where our 12-s threat horizon ends, but 8 s after it
+    ],
+)
+def test_a_published_trajectory_is_judged_over_the_threat_horizon_only(
+    crossing_x: float, crossing_s: float, avoids: bool
+) -> None:
+    """Another companion publishes 60 s ahead; our planned track covers the 12-s threat
+    horizon and holds where it ends. A crossing there after the horizon is no threat."""
+
+    async def main() -> None:
+        flight = _flight(uav_id=2)  # at x = 1.53 flying east at 1.7 units/s
+        now = flight.clock.now()
+        south = np.array([0.0, -1.0, 0.0])
+        start = np.array([crossing_x, 50.0 + crossing_s, 10.0])
+        rows = np.array([[now + t, *(start + south * t)] for t in np.arange(0.0, 60.1, 5.0)])
+        remote = RemoteVehicle("fleet:c2:uav1", "c2", now, start, south, 2.0, rows, priority=1)
+        flight.set_remote_vehicle(remote)
+        assert (flight.supervisors[1].phase is Phase.AVOIDING) is avoids
+        await flight.close()
+
+    asyncio.run(main())
+
+
 def test_a_lost_feed_track_leaves_the_tracker_only_if_the_feed_gave_its_newest_report() -> None:
     async def main() -> None:
         flight = _flight()
