@@ -238,6 +238,7 @@ async def run_fleet(
         meta["planning"] = {
             "wall_time_s": round(time.monotonic() - t0, 3),
             "feasible": fleet_plan.feasible,
+            "planned_separation": fleet_plan.scenario.uavs.separation,
             "min_separation": fleet_plan.min_separation
             if math.isfinite(fleet_plan.min_separation)
             else None,
@@ -246,7 +247,8 @@ async def run_fleet(
         }
         say(
             f"companion: planned {len(fleet_plan.uavs)} UAV(s) with {config.algorithm} "
-            f"in {time.monotonic() - t0:.1f} s (feasible: {fleet_plan.feasible})"
+            f"in {time.monotonic() - t0:.1f} s (feasible: {fleet_plan.feasible}; "
+            f"{fleet_plan.scenario.uavs.separation:.2f} units apart)"
             + (f"; flying UAV(s) {', '.join(map(str, flying))}" if config.uavs else "")
         )
         fingerprint = plan_fingerprint(

@@ -190,12 +190,21 @@ async def plan_fleet(
 ) -> Plan:
     """:func:`mission.planning.plan` for ``count`` UAVs around threats grown by
     ``threat_buffer`` units, apart by the separation plus ``separation_margin`` units
-    (:func:`planning_scenario`), in a worker thread. The plan's ``scenario`` is the grown
-    one."""
-    grown = planning_scenario(scenario.with_uav_count(count), threat_buffer, separation_margin)
-    return await asyncio.to_thread(
-        plan, grown, algorithm=algorithm, seed=seed, iterations=iterations
-    )
+    (:func:`planning_scenario`), in a worker thread. The margin is a preference: when no
+    feasible plan keeps it, the fleet is planned again at the separation itself and that plan
+    is returned if it is feasible. The plan's ``scenario`` is the one planned in (its
+    ``uavs.separation`` tells which)."""
+    fleet = scenario.with_uav_count(count)
+
+    def planned(margin: float) -> Plan:
+        grown = planning_scenario(fleet, threat_buffer, margin)
+        return plan(grown, algorithm=algorithm, seed=seed, iterations=iterations)
+
+    result = await asyncio.to_thread(planned, separation_margin)
+    if result.feasible or separation_margin == 0:
+        return result
+    fallback = await asyncio.to_thread(planned, 0.0)
+    return fallback if fallback.feasible else result
 
 
 async def current_position(

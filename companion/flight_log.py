@@ -6,7 +6,7 @@ named ``_m`` are metres. Layout::
 
     {"format": "companion-flight/1", "scenario", "scenario_ref", "algorithm", "seed", "unit_m",
      "avoidance", "exit_code", "outcome", "interrupted", "wall_time_s", "clock_rate",
-     "planning": {"wall_time_s", "feasible", "min_separation"},
+     "planning": {"wall_time_s", "feasible", "planned_separation", "min_separation", ...},
      "vehicles": [{"sysid", "uav_id", "autopilot", "reached_goal", "landed", "crashed",
         "last_item_reached", "goal", "final_position", "goal_distance_m", "distance_m",
         "flight_time_s", "threats_detected", "first_threat", "route", "trajectory", "track",

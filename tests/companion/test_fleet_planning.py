@@ -59,3 +59,20 @@ def test_the_fleet_is_planned_further_apart_than_the_supervisors_judge_it() -> N
 
     assert closest(0.0) < 2.0 + params.uav_margin
     assert closest(margin) >= 2.0 + margin > 2.0 + params.uav_margin
+
+
+def test_a_fleet_that_cannot_keep_the_margin_is_planned_at_the_separation() -> None:
+    # Seed 16 finds no feasible plan 2.91 units apart (its closest pair at 2.21); at the
+    # separation (2 units) it does.
+    margin = separation_margin_for(
+        SCENARIO, AvoidanceParams(speed=1.7, separation=2.0).uav_avoid_margin
+    )
+    fleet = asyncio.run(
+        plan_fleet(SCENARIO, 6, algorithm="hho-pd", seed=16, separation_margin=margin)
+    )
+    assert fleet.feasible and fleet.min_separation > 2.0
+    assert fleet.scenario.uavs.separation == pytest.approx(2.0)
+    kept = asyncio.run(
+        plan_fleet(SCENARIO, 6, algorithm="hho-pd", seed=1, separation_margin=margin)
+    )
+    assert kept.scenario.uavs.separation == pytest.approx(2.0 + margin)
