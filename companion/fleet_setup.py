@@ -21,11 +21,11 @@ mission, then start them all.
 from __future__ import annotations
 
 import asyncio
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from companion.connection import MavlinkConnection, NoVehicleError
 from companion.items import GeoPoint, MissionItem, stores_home_as_item0, to_wire
@@ -169,11 +169,7 @@ def separation_margin_for(scenario: Scenario, wanted: float) -> float:
     0 for a single UAV: nothing to keep apart."""
     if scenario.uavs.count < 2:
         return 0.0
-    closest = math.inf
-    for points in (spawn_points(scenario), landing_points(scenario)):
-        if len(points) > 1:
-            gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-            closest = min(closest, float(gaps[np.triu_indices(len(points), 1)].min()))
+    closest = min(float(pdist(p).min()) for p in (spawn_points(scenario), landing_points(scenario)))
     room = ENDPOINT_ROOM * closest - scenario.uavs.separation
     return max(min(wanted, room), 0.0)
 

@@ -16,13 +16,11 @@ from companion.avoidance import AvoidanceParams, Phase
 from companion.connection import MavlinkConnection
 from companion.dialect import mavlink
 from companion.fleet_flight import FleetFlight
-from companion.fleet_mqtt import FleetMqtt
 from companion.fleet_setup import VehicleMission
 from companion.items import GeoPoint
-from companion.mqtt import parse_broker_url
 from companion.vehicle import Vehicle
-from mission.scenario import load_scenario
 from tests.companion.test_fleet_flight import FRAME, HOME, heartbeat
+from tests.companion.test_remote_fleet import offline_bridge
 
 GOAL_1 = np.array([50.0, 50.0, 10.0])
 
@@ -152,14 +150,7 @@ def test_other_companions_hear_a_take_off_and_a_landing_as_tracks_without_a_rank
 
     async def main() -> None:
         flight = _flight(routes)
-        bridge = FleetMqtt.for_scenario(
-            parse_broker_url("mqtt://127.0.0.1:1/test"),  # never entered: no connection
-            companion_id="c1",
-            scenario=load_scenario("paper:dynamic-1"),
-            unit_m=1.0,
-            clock=flight.clock,
-        )
-        bridge.attach(flight)
+        bridge = offline_bridge(flight)
         for s in routes:
             flight.handle(heartbeat(s))
         east, up = np.array([1.7, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])

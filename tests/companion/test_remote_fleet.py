@@ -29,6 +29,20 @@ def _flight(uav_id: int = 2) -> FleetFlight:
     return flight
 
 
+def offline_bridge(flight: FleetFlight) -> FleetMqtt:
+    """An MQTT bridge attached to ``flight`` as companion ``c1``, never connected: what it
+    would publish and how it hands feed events over, without a broker."""
+    bridge = FleetMqtt.for_scenario(
+        parse_broker_url("mqtt://127.0.0.1:1/test"),
+        companion_id="c1",
+        scenario=load_scenario("paper:dynamic-1"),
+        unit_m=1.0,
+        clock=flight.clock,
+    )
+    bridge.attach(flight)
+    return bridge
+
+
 def _crossing(flight: FleetFlight, *, priority: int | None, on_plan: bool) -> RemoteVehicle:
     """A vehicle 12 units ahead flying west along our route: on a collision course."""
     now = flight.clock.now()
@@ -114,14 +128,7 @@ def test_a_lost_feed_track_leaves_the_tracker_only_if_the_feed_gave_its_newest_r
 def test_the_bridge_translates_feed_events_and_publishes_our_vehicles() -> None:
     async def main() -> None:
         flight = _flight(uav_id=2)
-        bridge = FleetMqtt.for_scenario(
-            parse_broker_url("mqtt://127.0.0.1:1/test"),  # never entered: no connection
-            companion_id="c1",
-            scenario=load_scenario("paper:dynamic-1"),
-            unit_m=1.0,
-            clock=flight.clock,
-        )
-        bridge.attach(flight)
+        bridge = offline_bridge(flight)
         now = flight.clock.now()
         track = ObstacleTrack(
             "fleet:c2:uav7", "c2", TrackOrigin.FLEET, now, (60.0, 80.0, 10.0), (0.0, 1.0, 0.0),
