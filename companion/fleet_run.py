@@ -83,6 +83,7 @@ class RunConfig:
     source_system: int = 245
     range_sensor: bool = True
     threat_buffer: float = DEFAULT_THREAT_BUFFER
+    plan_apart: bool = False
     reflections: bool | None = None
     avoid_speed_factor: float = 1.5
     outrun_speed_factor: float = 2.0
@@ -189,6 +190,7 @@ async def run_fleet(
         "avoidance": config.avoidance,
         "obstacle_radius": radius,
         "threat_buffer": config.threat_buffer,
+        "plan_apart": config.plan_apart,
         **config.extra_meta,
     }
     clock = VehicleClock()
@@ -223,8 +225,8 @@ async def run_fleet(
             outrun_speed_factor=config.outrun_speed_factor,
         )
         t0 = time.monotonic()
-        # Planned as far apart as the local steps keep two vehicles (separation +
-        # uav_avoid_margin), as the take-off and landing points allow: planned at the
+        # --plan-apart: as far apart as the local steps keep two vehicles (separation +
+        # uav_avoid_margin), as the take-off and landing points allow; planned at the
         # separation, the closest pairs of a plan start episodes the moment both fly it.
         fleet_plan = await plan_fleet(
             scenario,
@@ -233,7 +235,9 @@ async def run_fleet(
             seed=config.seed,
             iterations=config.iterations,
             threat_buffer=config.threat_buffer,
-            separation_margin=separation_margin_for(flown_scenario, params.uav_avoid_margin),
+            separation_margin=separation_margin_for(flown_scenario, params.uav_avoid_margin)
+            if config.plan_apart
+            else 0.0,
         )
         meta["planning"] = {
             "wall_time_s": round(time.monotonic() - t0, 3),

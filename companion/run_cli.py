@@ -117,6 +117,14 @@ def register_run(sub: argparse._SubParsersAction) -> None:
         metavar="U",
         help="units added to every threat radius for planning (default 1)",
     )
+    p.add_argument(
+        "--plan-apart",
+        action="store_true",
+        help="plan the fleet further apart than the separation: by the 1.5 units the local "
+        "steps keep from other vehicles, or what the take-off and landing rings leave room for "
+        "(2.91 units in all for the paper's); planned at the separation when no feasible plan "
+        "keeps that",
+    )
     p.add_argument("--source-system", type=int, default=245, metavar="N")
     split = p.add_argument_group(
         "a fleet split between companions",
@@ -229,6 +237,7 @@ def run_command_handler(args: argparse.Namespace) -> int:
             source_system=args.source_system,
             range_sensor=not args.no_range_sensor,
             threat_buffer=args.threat_buffer,
+            plan_apart=args.plan_apart,
             avoid_speed_factor=args.avoid_speed_factor,
             outrun_speed_factor=args.outrun_speed_factor,
             reflections=False if args.no_reflections else None,

@@ -7,6 +7,7 @@ import argparse
 
 import pytest
 
+from companion.cli import build_parser
 from companion.fleet_run import RunConfig
 from companion.mqtt import parse_broker_url
 from companion.run_cli import uav_list
@@ -51,3 +52,13 @@ def test_a_split_fleet_config():
         mqtt_id="c2",
     )  # fmt: skip
     assert config.mqtt.prefix == "site" and "pw" not in repr(config)
+
+
+def test_plan_apart_is_an_option_off_by_default():
+    base = ["run", "--connect", "udpin://127.0.0.1:14540", "--scenario", "paper:dynamic-1"]
+    assert build_parser().parse_args(base).plan_apart is False
+    assert build_parser().parse_args([*base, "--plan-apart"]).plan_apart is True
+    assert (
+        RunConfig(connect=("udpin://0.0.0.0:14540",), scenario="paper:dynamic-1").plan_apart
+        is False
+    )
