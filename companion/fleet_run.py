@@ -225,9 +225,9 @@ async def run_fleet(
             outrun_speed_factor=config.outrun_speed_factor,
         )
         t0 = time.monotonic()
-        # --plan-apart: as far apart as the local steps keep two vehicles (separation +
-        # uav_avoid_margin), as the take-off and landing points allow; planned at the
-        # separation, the closest pairs of a plan start episodes the moment both fly it.
+        # --plan-apart: plan the pairs as far apart as the local steps keep two vehicles
+        # (separation + uav_avoid_margin) or the take-off and landing rings allow; without it
+        # a plan's closest pairs (at the separation) start episodes as soon as both fly it.
         fleet_plan = await plan_fleet(
             scenario,
             fleet_size,
