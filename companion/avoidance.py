@@ -439,6 +439,19 @@ class AvoidanceSupervisor:
         self._resume_start = (float(now_s), self.progress)
         return Decision.END
 
+    def release(self, now_s: float) -> None:
+        """Somebody else took the vehicle during the episode (its mode changed): the episode
+        ends, not rejoined and with no hand-back, and the supervisor follows again."""
+        if self.phase is not Phase.AVOIDING:
+            return
+        episode = self.episodes[-1]
+        episode.end_s = float(now_s)
+        episode.rejoined = False
+        self.phase = Phase.FOLLOW
+        self._next_update_s = math.inf
+        self._segment = None
+        self._threat_active = False
+
     def handed_back(self, now_s: float) -> None:
         """The autopilot flies the mission again (the caller saw AUTO)."""
         if self.phase is Phase.RESUMING:

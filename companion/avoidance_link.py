@@ -17,6 +17,16 @@ hand-back.
   the next HEARTBEAT, which only shows the mode up to a second later; that HEARTBEAT is still
   awaited, and its absence noted in the episode.
 
+While it avoids, the vehicle's HEARTBEATs are watched (:meth:`VehicleAvoidance.on_heartbeat`):
+once one has shown the external-control mode, a later one showing another mode means control
+was taken away. The hold mode (PX4 Hold, ArduPilot LOITER) is where an autopilot's failsafe
+puts a vehicle whose setpoints stopped coming for a moment (PX4's COM_OF_LOSS_T: a stalled
+event loop or a lossy link is enough); the stream goes on, so control is taken back, at most
+``retakes`` times per episode. Any other mode is somebody else's choice (a pilot's, an RTL or
+land failsafe): the episode ends without a hand-back and the vehicle is left alone -- no new
+take-over -- until a HEARTBEAT shows it in its mission mode again. Both are noted in the
+episode.
+
 Mode switches of one vehicle never overlap (a lock). A refused or unanswered switch is retried
 (``mode_retries`` times, while still relevant) and noted in the episode. Waits are in vehicle
 time through :class:`~companion.vehicle_clock.VehicleClock`: at ``S`` times real time the stream
@@ -38,7 +48,13 @@ from companion.local_frame import Linearization, LocalFrame
 from companion.protocols.base import ProtocolError
 from companion.protocols.command import CommandRefused, CommandSender
 from companion.protocols.mission import MissionTransferError, SetCurrentItem
-from companion.protocols.modes import ROLE_MODES, mode_shown, set_mode, set_mode_command
+from companion.protocols.modes import (
+    ROLE_MODES,
+    mode_name,
+    mode_shown,
+    set_mode,
+    set_mode_command,
+)
 from companion.setpoints import position_target
 from companion.vehicle import Vehicle
 from companion.vehicle_clock import VehicleClock
@@ -72,6 +88,7 @@ class VehicleAvoidance:
         obstacles: ObstacleSource,
         resume_seq: Callable[[int], int],
         mode_retries: int = 3,
+        retakes: int = 5,
     ) -> None:
         self.conn = conn
         self.vehicle = vehicle
@@ -81,7 +98,15 @@ class VehicleAvoidance:
         self.obstacles = obstacles
         self.resume_seq = resume_seq
         self.mode_retries = mode_retries
+        self.retakes = retakes
         self.modes = ROLE_MODES[vehicle.autopilot]
+        self._controlled = False
+        """A HEARTBEAT has shown the external-control mode in the running episode."""
+        self._retaken = 0
+        """Take-backs after a failsafe hold in the running episode."""
+        self.released = False
+        """Control was taken away (not by a failsafe hold): no take-over until the vehicle is
+        seen in its mission mode again."""
         self.setpoints_sent = 0
         self.first_setpoint_wall_s: list[float] = []
         """Wall time (``time.monotonic``) of each episode's first setpoint (for benchmarks)."""
@@ -97,7 +122,7 @@ class VehicleAvoidance:
 
     def check(self, now_s: float) -> Decision:
         """Let the supervisor look at the newest information and act on its decision."""
-        if self.supervisor.phase not in (Phase.FOLLOW, Phase.AVOIDING):
+        if self.supervisor.phase not in (Phase.FOLLOW, Phase.AVOIDING) or self.released:
             return Decision.NONE
         obstacles, labels, futures = self.obstacles(now_s)
         decision = self.supervisor.check(now_s, obstacles, labels, futures)
@@ -111,6 +136,8 @@ class VehicleAvoidance:
                 "vehicle %d: avoidance episode %d at t=%.2f s (%s)",
                 self.sysid, episode.index, now_s, episode.reason,
             )  # fmt: skip
+            self._controlled = False
+            self._retaken = 0
             self._send_setpoint(now_s)
             self.first_setpoint_wall_s.append(self.clock.wall())
             self._spawn(self._stream(), "setpoints")
@@ -169,6 +196,39 @@ class VehicleAvoidance:
             if next_s < now - period:
                 next_s = now + period  # fell behind by more than a slot: no burst of stale ones
 
+    # -- the vehicle's mode --------------------------------------------------------------------
+
+    def on_heartbeat(self, custom_mode: int, now_s: float) -> None:
+        """Watch the mode a HEARTBEAT of the vehicle shows (module docstring): take control back
+        from a failsafe hold, or let the vehicle go when somebody else took it."""
+        shown = mode_name(self.vehicle.autopilot, custom_mode)
+        if self.released:
+            if shown == self.modes["mission"]:
+                self.released = False
+            return
+        if self.supervisor.phase is not Phase.AVOIDING or self._mode_lock.locked():
+            return
+        takeover = self.modes["takeover"]
+        if shown == takeover:
+            self._controlled = True
+            return
+        if not self._controlled:
+            return  # not switched yet (or a HEARTBEAT from before the switch)
+        self._controlled = False
+        episode = self.supervisor.episodes[-1]
+        if shown == self.modes["hold"] and self._retaken < self.retakes:
+            self._retaken += 1
+            note = f"t={now_s:.2f}: the vehicle left {takeover} for {shown}; taking it back"
+            log.warning("vehicle %d: %s", self.sysid, note)
+            episode.notes.append(note)
+            self._spawn(self._take_over(wait=False), "take-back")
+            return
+        note = f"t={now_s:.2f}: the vehicle left {takeover} for {shown}; left to it"
+        log.warning("vehicle %d: %s", self.sysid, note)
+        episode.notes.append(note)
+        self.released = True
+        self.supervisor.release(now_s)
+
     # -- mode switches -----------------------------------------------------------------------
 
     async def _sleep_vehicle(self, seconds: float) -> None:
@@ -187,15 +247,23 @@ class VehicleAvoidance:
                 episode.notes.append(note)
             return False
 
-    async def _take_over(self) -> None:
-        await self._sleep_vehicle(self.supervisor.params.prestream_s)
+    async def _take_over(self, *, wait: bool = True) -> None:
+        """Switch to external control, after ``prestream_s`` of setpoints when ``wait``."""
+        if wait:
+            await self._sleep_vehicle(self.supervisor.params.prestream_s)
         async with self._mode_lock:
             for _ in range(self.mode_retries + 1):
                 if self.supervisor.phase is not Phase.AVOIDING:
                     return
                 if await self._switch(self.modes["takeover"], "take-over"):
                     episode = self.supervisor.episodes[-1]
-                    episode.takeover_s = self.clock.now()
+                    now = self.clock.now()
+                    if episode.takeover_s is None:  # a take-back keeps the first take-over
+                        episode.takeover_s = now
+                    log.info(
+                        "vehicle %d: in %s at t=%.2f s (episode %d)",
+                        self.sysid, self.modes["takeover"], now, episode.index,
+                    )  # fmt: skip
                     return
 
     async def _hand_back(self) -> None:

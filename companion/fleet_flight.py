@@ -481,6 +481,8 @@ class FleetFlight:
             if msg.get_srcComponent() != vehicle.compid:
                 return
             track.on_heartbeat(msg)
+            if self.clock.synced:
+                self.links[src].on_heartbeat(int(msg.custom_mode), self.clock.now())
             if track.finished:
                 self.supervisors[src].finish()
                 if self.all_finished:

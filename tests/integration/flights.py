@@ -8,9 +8,12 @@ companion as ``python -m companion run``; they meet only on UDP (PX4 personality
 from __future__ import annotations
 
 import json
+import selectors
 import socket
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -116,6 +119,24 @@ def fly(
         json.loads(referee_path.read_text()),
         out / "tlogs",
     )
+
+
+def lines_within(stream, timeout_s: float) -> Iterator[str]:
+    """The lines of a child's text ``stream`` (its stdout or stderr pipe) as they come, until
+    ``timeout_s`` (wall) has passed or the stream ends."""
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            if not sel.select(timeout=max(deadline - time.monotonic(), 0.0)):
+                continue
+            line = stream.readline()
+            if not line:
+                return
+            yield line
+    finally:
+        sel.close()
 
 
 def mavlogdump(path: Path, types: str) -> list[dict[str, Any]]:

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import selectors
 import signal
 import subprocess
 import time
@@ -13,28 +12,24 @@ import pytest
 
 from companion.protocols.modes import PX4_MODES, px4_custom_mode
 from simlink.process import SimlinkProcess
-from tests.integration.flights import ROOT, companion_args, link, mavlogdump, simlink_args
+from tests.integration.flights import (
+    ROOT,
+    companion_args,
+    lines_within,
+    link,
+    mavlogdump,
+    simlink_args,
+)
 
 SPEEDUP = 10.0
 
 
 def wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> str:
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
     seen = ""
-    deadline = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < deadline:
-            if not sel.select(timeout=max(deadline - time.monotonic(), 0.0)):
-                continue
-            line = proc.stdout.readline()
-            if not line:
-                break
-            seen += line
-            if text in line:
-                return seen
-    finally:
-        sel.close()
+    for line in lines_within(proc.stdout, timeout_s):
+        seen += line
+        if text in line:
+            return seen
     raise AssertionError(f"no {text!r} within {timeout_s} s; stdout so far:\n{seen}")
 
 
