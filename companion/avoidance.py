@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -116,8 +116,12 @@ class AvoidanceParams:
     1.5 separations apart, and a vehicle handed back there at the local speed overshoots its
     goal into its neighbour's.
     Multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its MPC_XY_CRUISE by
-    default, the emulator's limit 2.5 times. ``enabled`` False only watches (threats are
-    counted, never acted on: ``--no-avoidance``).
+    default, the emulator's limit 2.5 times. ``accel_per_speed``: the horizontal acceleration
+    the vehicles are assumed to change their velocity with, in cruise speeds per second (1.5:
+    the emulator's default envelope; PX4's MPC_ACC_HOR and ArduPilot's WPNAV_ACCEL hold a real
+    vehicle's), for the escape when every candidate is blocked
+    (:attr:`mission.binn.BinnParams.escape_accel`; 0: turns taken at once). ``enabled``
+    False only watches (threats are counted, never acted on: ``--no-avoidance``).
     """
 
     speed: float
@@ -135,6 +139,7 @@ class AvoidanceParams:
     avoid_speed_factor: float = 1.5
     outrun_speed_factor: float = 2.0
     goal_approach_cells: float = 3.0
+    accel_per_speed: float = 1.5
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -158,6 +163,7 @@ class AvoidanceParams:
             "setpoint_lead_s",
             "prestream_s",
             "goal_approach_cells",
+            "accel_per_speed",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -176,6 +182,14 @@ class AvoidanceParams:
     def local_step(self) -> float:
         """Length of one BINN step (units): the avoidance speed times the update period."""
         return self.speed * self.avoid_speed_factor * self.binn.period_s
+
+    @property
+    def step_binn(self) -> BinnParams:
+        """The BINN parameters of the local steps: ``binn`` with the escape's acceleration
+        (units/s^2) set from ``accel_per_speed`` (unless that is 0)."""
+        if self.accel_per_speed == 0:
+            return self.binn
+        return replace(self.binn, escape_accel=self.speed * self.accel_per_speed)
 
     @property
     def uav_radius(self) -> float:
@@ -235,6 +249,7 @@ class AvoidanceSupervisor:
     ) -> None:
         self.route = Polyline.through(route)
         self.params = params
+        self._step_binn = params.step_binn
         self.world = world
         self.phase = Phase.WAITING
         self.progress = 0.0
@@ -397,7 +412,7 @@ class AvoidanceSupervisor:
         step = binn_step(
             UavState(self.position, self.velocity, self.local_speed(obstacles, threats)),
             nearby,
-            p.binn,
+            self._step_binn,
             target=self.route.at(s_target),
             path_points=path_points,
             world=self.world,

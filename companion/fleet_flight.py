@@ -16,9 +16,10 @@ message at once (no queues between a report and the decision it triggers):
 
 Every vehicle avoids the tracked obstacles and the other airborne vehicles of the fleet (spheres
 of :attr:`~companion.avoidance.AvoidanceParams.uav_radius`, at their last reported position
-extrapolated with their velocity -- for a vehicle that avoids, the velocity of the setpoints
-streamed to it, its intention for the next second). Whether another vehicle that flies its mission threatens is
-judged on its planned track (its supervisor's
+extrapolated with their velocity -- for a vehicle that avoids, both the velocity of the
+setpoints streamed to it, its intention for the next second, and the one it reports: it lags
+its setpoints by a second or more while each BINN step may turn them). Whether another
+vehicle that flies its mission threatens is judged on its planned track (its supervisor's
 :meth:`~companion.avoidance.AvoidanceSupervisor.planned_track`), which the companion knows:
 predicting it at constant velocity would raise false alarms wherever routes bend. Right of way
 follows the planner's priorities (UAV 1 planned first): between two vehicles that both fly
@@ -158,7 +159,7 @@ class FleetFlight:
             self.clock.observe(latest.time_boot_ms)
         self._dirty: set[int] = set()
         self._checked: dict[int, float] = {}
-        self._planned_cache: dict[tuple[int, float], np.ndarray | None] = {}
+        self._planned_cache: dict[tuple[int, float, Phase], np.ndarray | None] = {}
         self._finished = asyncio.Event()
         self._decision_scheduled = False
         self._task: asyncio.Task | None = None
@@ -283,6 +284,23 @@ class FleetFlight:
                     futures[len(found) + k] = None if s > sysid and not bound else planned
                 found = found.concat(fleet)
                 labels = labels + [f"uav {s}" for s, _ in others]
+                # Off its plan a vehicle lags its setpoints by a second or more, and a BINN
+                # step may turn them by a right angle: it is avoided where its setpoints take
+                # it and where it is flying now, both at constant velocity.
+                lagging = [
+                    (s, t)
+                    for s, t in others
+                    if self.supervisors[s].phase in (Phase.AVOIDING, Phase.RESUMING)
+                ]
+                if lagging:
+                    found = found.concat(
+                        Obstacles(
+                            np.array([t.position_at(now_s) for _, t in lagging]),
+                            np.array([t.velocity for _, t in lagging]),
+                            np.full(len(lagging), self.params.uav_radius),
+                        )
+                    )
+                    labels = labels + [f"uav {s}" for s, _ in lagging]
             if self.remote:
                 found, labels = self._with_remote(sysid, now_s, found, labels, futures)
             return found, labels, futures
@@ -322,7 +340,8 @@ class FleetFlight:
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
         """:meth:`known_track` over the threat horizon, computed once per vehicle and time."""
-        key = (sysid, now_s)
+        # With the phase: a vehicle that starts an episode at this very time is off its plan.
+        key = (sysid, now_s, self.supervisors[sysid].phase)
         if key not in self._planned_cache:
             if len(self._planned_cache) > 64:
                 self._planned_cache.clear()

@@ -137,6 +137,21 @@ class BinnParams:
     Needs a static world. Off: the straight continuation, which can pass under (or over) an
     obstacle through the ground and so make a descending candidate look free; the semantics
     of the committed offline flights. On: the companion's choice."""
+    escape_accel: float = 0.0
+    """When every candidate is blocked, judge the escape's flights (units/s^2) as turning from
+    the UAV's current velocity to the candidate's at this acceleration, not at once: a
+    multirotor at the local speed needs well over a second for a right-angle turn, so the
+    straight flights overrate the candidates that turn hardest and the escape chosen against
+    them can run into the obstacle it meant to leave. 0 (the default): the straight flights,
+    the semantics of the committed offline flights; the companion gives the acceleration it
+    assumes its vehicles have (:attr:`companion.avoidance.AvoidanceParams.accel_per_speed`)."""
+
+    @property
+    def extended(self) -> bool:
+        """Is any of the companion's extensions on (then only the numpy step covers it)?"""
+        return (
+            self.target_way or self.escape_ties or self.level_continuations or self.escape_accel > 0
+        )
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -161,6 +176,7 @@ class BinnParams:
                 "safety_margin",
                 "threat_margin",
                 "emergency_clearance",
+                "escape_accel",
             )
             if (value < 0) if nonneg else (value <= 0):
                 kind = "non-negative" if nonneg else "positive"
@@ -899,9 +915,7 @@ def binn_next_position(
     ``positions``, ``velocities`` and ``radii`` float arrays of :class:`Obstacles`, ``target`` is
     a (3,) float array, all contiguous; ``nb`` the compiled step of :func:`step_kernels` (None:
     numpy). Same result as :func:`binn_step`, bit for bit."""
-    if nb is not None and not (
-        params.target_way or params.escape_ties or params.level_continuations
-    ):
+    if nb is not None and not params.extended:
         tables = world._kernel_tables if world is not None else _NO_WORLD
         if tables is not None:
             return nb.binn_next(
@@ -942,9 +956,7 @@ def _step(
     speed = state.speed
     step = speed * params.period_s
     frame = grid_frame(state.velocity, tgt - p)
-    if nb is not None and not (
-        params.target_way or params.escape_ties or params.level_continuations
-    ):
+    if nb is not None and not params.extended:
         tables = _NO_WORLD if static is None else static._kernel_tables
         if tables is not None:
             return nb.binn_step(
@@ -1030,9 +1042,16 @@ def _step(
         # Eq. 27 has no answer: take the direction that keeps farthest from a real contact over
         # this step and the next, with the margins dropped (obstacle radius only, emergency
         # clearance above the ground, threat radius).
-        hard = escape
+        if params.escape_accel > 0:
+            flights = _turning_flights(p, state.velocity, dirs * speed, params)
+            hard = _flight_clearance(flights, obstacles, params)
+            ends = flights[-1]
+            two = flights[[ESCAPE_SAMPLES // 2, -1]].reshape(-1, 3)
+        else:
+            hard = escape
+            ends = p + (dirs * speed) * (2.0 * params.period_s)
+            two = along[:2].reshape(-1, 3) if static is not None else None
         if static is not None:
-            two = along[:2].reshape(-1, 3)
             floor = static.margins(two, 0.0, clearance=params.emergency_clearance)
             hard = np.minimum(hard, floor.reshape(2, -1).min(axis=0))
         chosen = int(np.argmax(hard))
@@ -1040,9 +1059,7 @@ def _step(
             tied = hard >= hard[chosen] - ESCAPE_TIE
             if np.count_nonzero(tied) > 1:
                 chosen = int(
-                    np.argmax(
-                        np.where(tied, _escape_end(p, dirs * speed, obstacles, params), -np.inf)
-                    )
+                    np.argmax(np.where(tied, _escape_end(ends, obstacles, params), -np.inf))
                 )
     else:
         chosen = int(activities.argmax())
@@ -1053,17 +1070,47 @@ ESCAPE_TIE = 1e-9
 """Escapes (units) this close to the best count as tied (:attr:`BinnParams.escape_ties`)."""
 
 
-def _escape_end(
-    p: np.ndarray, velocities: np.ndarray, obstacles: Obstacles, params: BinnParams
-) -> np.ndarray:
-    """(n,) smallest distance (units) to any obstacle's surface at the end of the escape
-    window (2T) of the straight flights ``p + velocities[n] t``, obstacles at constant
+def _escape_end(ends: np.ndarray, obstacles: Obstacles, params: BinnParams) -> np.ndarray:
+    """(n,) smallest distance (units) from ``ends`` (n, 3), where the escape's flights are at
+    the end of its window (2T), to any obstacle's surface then, obstacles at constant
     velocity."""
     t = 2.0 * params.period_s
-    ends = p + velocities * t  # (n, 3)
     spheres = obstacles.positions + obstacles.velocities * t  # (K, 3)
     off = ends[:, None, :] - spheres[None]
     return np.minimum.reduce(np.sqrt((off * off).sum(-1)) - obstacles.radii, axis=1)
+
+
+ESCAPE_SAMPLES = 33
+"""Times (evenly over the escape window [0, 2T], both ends included; odd, so that T is one)
+at which turning escape flights are checked (:attr:`BinnParams.escape_accel`)."""
+
+
+def _turning_flights(
+    p: np.ndarray, velocity: np.ndarray, velocities: np.ndarray, params: BinnParams
+) -> np.ndarray:
+    """(ESCAPE_SAMPLES, n, 3) positions (units) over the escape window of a UAV at ``p`` flying
+    ``velocity`` (3,) that turns to each of ``velocities`` (n, 3) at ``params.escape_accel``
+    (units/s^2) and flies on straight: the velocity change ``dv`` takes ``tau = |dv| / a``, so the
+    position is ``p + velocity t + dv h(t)`` with ``h = t^2 / (2 tau)`` before ``tau`` and
+    ``t - tau / 2`` after."""
+    t = np.linspace(0.0, 2.0 * params.period_s, ESCAPE_SAMPLES)[:, None]  # (J, 1)
+    dv = velocities - velocity  # (n, 3)
+    tau = np.sqrt((dv * dv).sum(-1)) / params.escape_accel  # (n,)
+    turning = t < tau
+    h = np.where(turning, t * t / (2.0 * np.maximum(tau, 1e-12)), t - 0.5 * tau)  # (J, n)
+    return p + (velocity * t)[:, None, :] + h[:, :, None] * dv
+
+
+def _flight_clearance(flights: np.ndarray, obstacles: Obstacles, params: BinnParams) -> np.ndarray:
+    """(n,) smallest distance (units) of the sampled ``flights`` (J, n, 3) over the escape window
+    to any obstacle's surface (radius only), obstacles at constant velocity (inf without any)."""
+    if not len(obstacles.radii):
+        return np.full(flights.shape[1], np.inf)
+    t = np.linspace(0.0, 2.0 * params.period_s, flights.shape[0])[:, None, None]  # (J, 1, 1)
+    spheres = obstacles.positions + obstacles.velocities * t  # (J, K, 3)
+    off = flights[:, :, None, :] - spheres[:, None, :, :]  # (J, n, K, 3)
+    surface = np.sqrt((off * off).sum(-1)) - obstacles.radii  # (J, n, K)
+    return surface.min(axis=(0, 2))
 
 
 # ---------------------------------------------------------------------------------------------

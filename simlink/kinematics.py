@@ -54,6 +54,20 @@ class Limits:
     def __post_init__(self) -> None:
         _require_positive(self)
 
+    @classmethod
+    def default_envelope(cls, cruise: float) -> Limits:
+        """The default envelope for a cruise speed ``cruise`` (any length unit per second):
+        horizontal speed 2.5 times it, climb 0.75, descent 0.5, horizontal acceleration 1.5
+        cruise speeds per second, vertical 1.0, yaw rate 90 deg/s."""
+        return cls(
+            max_horizontal_speed=2.5 * cruise,
+            max_climb_rate=0.75 * cruise,
+            max_descent_rate=0.5 * cruise,
+            max_horizontal_accel=1.5 * cruise,
+            max_vertical_accel=1.0 * cruise,
+            max_yaw_rate=np.radians(90.0),
+        )
+
 
 @dataclass(frozen=True)
 class VehicleProfile:
@@ -97,14 +111,7 @@ class VehicleProfile:
         _, _, heights = terrain.sample_grid(size[0], size[1], max(min(size[0], size[1]) / 100, 0.5))
         rtl_units = float(heights.max()) - ground + scenario.constraints.min_clearance
         rtl_units = max(rtl_units, takeoff_units)
-        limits = Limits(
-            max_horizontal_speed=2.5 * v,
-            max_climb_rate=0.75 * v,
-            max_descent_rate=0.5 * v,
-            max_horizontal_accel=1.5 * v,
-            max_vertical_accel=1.0 * v,
-            max_yaw_rate=np.radians(90.0),
-        )
+        limits = Limits.default_envelope(v)
         return cls(
             limits=limits,
             cruise_speed_m_s=v,

@@ -1,0 +1,59 @@
+"""How the fleet forecasts a vehicle that avoids, without sockets: the others avoid it both where
+its setpoints take it (its intention for the next second) and where it is flying now (its
+reported velocity). In the demo a vehicle avoiding obstacle 0 turned its setpoints by up to a
+right angle every second while it lagged them by a second or more; judged on the setpoints
+alone it looked as if it would pass, while it flew straight at a neighbour for four seconds."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from companion.avoidance import Phase
+from companion.tracker import Observation
+from tests.companion.test_fleet_flight import heartbeat
+from tests.companion.test_fleet_landing import _flight, _position
+
+EAST = np.array([1.7, 0.0, 0.0])
+
+
+def test_a_vehicle_that_avoids_is_avoided_where_it_heads_and_where_it_flies() -> None:
+    routes = {
+        1: np.array([[0.0, 50.0, 10.0], [100.0, 50.0, 10.0]]),
+        2: np.array([[0.0, 60.0, 10.0], [100.0, 60.0, 10.0]]),
+    }
+
+    async def main() -> None:
+        flight = _flight(routes)
+        for s in routes:
+            flight.handle(heartbeat(s))
+        for k in range(10):  # 1 s of both cruising east, 10 units apart
+            t = 20.0 + 0.1 * k
+            for s, route in routes.items():
+                flight.handle(_position(s, t, route[0] + EAST * (0.1 * k), EAST))
+        flight.decide()
+        now = flight.clock.now()
+        source = flight._obstacle_source(1)
+        _, labels, _ = source(now)
+        assert labels == ["uav 2"]  # following its plan: once
+        ahead = Observation(
+            "adsb:ABCDEF", "mqtt", now, np.array([8.0, 60.0, 10.0]), np.array([-3.0, 0, 0]), 4.0
+        )
+        flight.add_observation(ahead)
+        sup = flight.supervisors[2]
+        assert sup.phase is Phase.AVOIDING
+        found, labels, futures = source(now)  # the same time: nothing cached from before
+        fleet = [i for i, label in enumerate(labels) if label == "uav 2"]
+        assert len(fleet) == 2 and all(i not in futures for i in fleet)
+        track = flight.tracks[2]
+        np.testing.assert_allclose(found.positions[fleet[0]], found.positions[fleet[1]])
+        np.testing.assert_allclose(found.velocities[fleet[0]], sup.setpoint_velocity(now))
+        np.testing.assert_allclose(found.velocities[fleet[1]], track.velocity)
+        assert not np.allclose(found.velocities[fleet[0]], found.velocities[fleet[1]])
+        # Vehicle 2 is not its own obstacle, in either form.
+        _, own, _ = flight._obstacle_source(2)(now)
+        assert "uav 2" not in own and own.count("uav 1") == 1
+        await flight.close()
+
+    asyncio.run(main())
