@@ -288,19 +288,19 @@ class FleetFlight:
                 # step may turn them by a right angle: it is avoided where its setpoints take
                 # it and where it is flying now, both at constant velocity.
                 lagging = [
-                    (s, t)
-                    for s, t in others
+                    k
+                    for k, (s, _) in enumerate(others)
                     if self.supervisors[s].phase in (Phase.AVOIDING, Phase.RESUMING)
                 ]
                 if lagging:
                     found = found.concat(
                         Obstacles(
-                            np.array([t.position_at(now_s) for _, t in lagging]),
-                            np.array([t.velocity for _, t in lagging]),
+                            pos[lagging],
+                            np.array([others[k][1].velocity for k in lagging]),
                             np.full(len(lagging), self.params.uav_radius),
                         )
                     )
-                    labels = labels + [f"uav {s}" for s, _ in lagging]
+                    labels = labels + [f"uav {others[k][0]}" for k in lagging]
             if self.remote:
                 found, labels = self._with_remote(sysid, now_s, found, labels, futures)
             return found, labels, futures
