@@ -305,8 +305,19 @@ def test_fleet_states_become_other_companions_tracks_and_own_vehicles_are_ignore
 def test_a_vehicle_no_longer_updated_is_not_published_frozen(broker: MosquittoBroker):
     async def main():
         async with telemetry(broker, "c1") as c1, telemetry(broker, "c2", fleet_ttl_s=0.3) as c2:
-            c2.fleet.update(vehicle("uav1", 50.0))
-            await wait_until(lambda: "fleet:c2:uav1" in c1.feed.tracks(), 5.0, "the vehicle")
+
+            async def updating() -> None:
+                while True:
+                    c2.fleet.update(vehicle("uav1", 50.0))
+                    await asyncio.sleep(0.05)
+
+            # Updated until c1 has it: a single update could go stale (0.3 s) before the first
+            # publish while the connections settle (seen once: 0.415 s old on arrival).
+            updates = asyncio.get_running_loop().create_task(updating())
+            try:
+                await wait_until(lambda: "fleet:c2:uav1" in c1.feed.tracks(), 5.0, "the vehicle")
+            finally:
+                updates.cancel()
             await wait_until(
                 lambda: "fleet:c2:uav1" not in c1.feed.tracks(), 3.0, "the vehicle to go stale"
             )
