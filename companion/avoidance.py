@@ -204,6 +204,8 @@ class Episode:
 
     ``steps``: rows ``[t, x, y, z, nx, ny, nz]``, the position at each BINN update and the
     step's next position; ``setpoints``: rows ``[t, x, y, z]`` of every setpoint sent.
+    ``takeover_s``: when the autopilot ACKed the switch to external control (confirmed by a
+    HEARTBEAT later); ``handback_s``: when it ACKed the mission mode.
     """
 
     index: int

@@ -52,7 +52,6 @@ from companion.protocols.modes import (
     ROLE_MODES,
     mode_name,
     mode_shown,
-    set_mode,
     set_mode_command,
 )
 from companion.setpoints import position_target
@@ -234,18 +233,24 @@ class VehicleAvoidance:
     async def _sleep_vehicle(self, seconds: float) -> None:
         await asyncio.sleep(self.clock.wall_delay(seconds))
 
-    async def _switch(self, mode: str, what: str) -> bool:
+    async def _switch(self, mode: str, what: str) -> float | None:
+        """Command ``mode`` and wait for a HEARTBEAT showing it. Returns the vehicle time of the
+        ACK (when the autopilot switched; the HEARTBEAT comes up to a second later), None when
+        the switch was refused or not confirmed (noted in the running episode)."""
         addr = self.conn.addressing(self.vehicle)
         try:
-            await self.conn.run(set_mode(self.vehicle.autopilot, mode, addr), self.vehicle)
-            return True
+            command = set_mode_command(self.vehicle.autopilot, mode)
+            await self.conn.run(CommandSender(command, addr), self.vehicle)
+            accepted_s = self.clock.now()
+            await self.conn.run(mode_shown(self.vehicle.autopilot, mode, addr), self.vehicle)
+            return accepted_s
         except (CommandRefused, ProtocolError, MissionTransferError) as exc:
             episode = self.supervisor.episodes[-1] if self.supervisor.episodes else None
             note = f"{what}: {mode} failed ({exc})"
             log.warning("vehicle %d: %s", self.sysid, note)
             if episode is not None:
                 episode.notes.append(note)
-            return False
+            return None
 
     async def _take_over(self, *, wait: bool = True) -> None:
         """Switch to external control, after ``prestream_s`` of setpoints when ``wait``."""
@@ -255,14 +260,14 @@ class VehicleAvoidance:
             for _ in range(self.mode_retries + 1):
                 if self.supervisor.phase is not Phase.AVOIDING:
                     return
-                if await self._switch(self.modes["takeover"], "take-over"):
+                accepted_s = await self._switch(self.modes["takeover"], "take-over")
+                if accepted_s is not None:
                     episode = self.supervisor.episodes[-1]
-                    now = self.clock.now()
                     if episode.takeover_s is None:  # a take-back keeps the first take-over
-                        episode.takeover_s = now
+                        episode.takeover_s = accepted_s
                     log.info(
                         "vehicle %d: in %s at t=%.2f s (episode %d)",
-                        self.sysid, self.modes["takeover"], now, episode.index,
+                        self.sysid, self.modes["takeover"], accepted_s, episode.index,
                     )  # fmt: skip
                     return
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.avoidance import AvoidanceParams, AvoidanceSupervisor, Decision, Phase
@@ -33,19 +34,24 @@ def set_modes(peer: VehiclePeer) -> list[tuple[float, float]]:
     ]
 
 
-async def avoiding(conn, peer, clock: VehicleClock, *, retakes: int = 5):
-    """A link whose vehicle was taken over (a HEARTBEAT shows OFFBOARD) for an episode, its
-    supervisor and the task that feeds it the vehicle's HEARTBEATs."""
+async def supervised(conn, clock: VehicleClock, *, retakes: int = 5):
+    """The link of vehicle 1, flying its route with ``AHEAD`` in the way, and its supervisor."""
     vehicle = await conn.wait_vehicle(1, timeout_s=5.0)
     sup = AvoidanceSupervisor(ROUTE, AvoidanceParams(speed=SPEED, separation=2.0), None)
-    now = clock.now()
-    sup.observe(now, ROUTE[0], np.array([SPEED, 0.0, 0.0]))
+    sup.observe(clock.now(), ROUTE[0], np.array([SPEED, 0.0, 0.0]))
     link = VehicleAvoidance(
         conn, vehicle, sup, clock, FRAME,
         obstacles=lambda t: (AHEAD, ["obstacle"], {}),
         resume_seq=lambda vertex: vertex + 1, retakes=retakes,
     )  # fmt: skip
-    assert link.check(now) is Decision.START
+    return link, sup
+
+
+async def avoiding(conn, peer, clock: VehicleClock, *, retakes: int = 5):
+    """A link whose vehicle was taken over (a HEARTBEAT shows OFFBOARD) for an episode, its
+    supervisor and the task that feeds it the vehicle's HEARTBEATs."""
+    link, sup = await supervised(conn, clock, retakes=retakes)
+    assert link.check(clock.now()) is Decision.START
     feeder = feed_heartbeats(conn, link, clock)
     offboard = custom_mode_for(PX4, "OFFBOARD")
     await wait_until(lambda: peer.state.custom_mode == offboard, 3.0, "OFFBOARD switched")
@@ -129,6 +135,29 @@ def test_a_mode_somebody_else_chose_ends_the_episode_until_the_mission_flies_aga
                     assert link.check(now) is Decision.START and len(sup.episodes) == 2
                 finally:
                     feeder.cancel()
+                await link.close()
+
+    asyncio.run(asyncio.wait_for(main(), timeout=20.0))
+
+
+def test_the_take_over_is_stamped_when_the_autopilot_acks_not_when_a_heartbeat_shows_it() -> None:
+    async def main() -> None:
+        async with MavlinkConnection("udpin://127.0.0.1:0", heartbeat_period_s=0.1) as conn:
+            with VehiclePeer(conn.local_address()[1], heartbeat_period_s=0.1) as peer:
+                peer.state.show_modes = True
+                clock = VehicleClock()
+                link, sup = await supervised(conn, clock)
+                peer.state.heartbeats = False  # the mode is shown only when the test says so
+                assert link.check(clock.now()) is Decision.START
+                await wait_until(lambda: set_modes(peer), 3.0, "OFFBOARD commanded")
+                acked_s = clock.now()  # the peer ACKs as it receives the command
+                await asyncio.sleep(0.6)
+                episode = sup.episodes[-1]
+                assert episode.takeover_s is None  # not confirmed yet
+                peer.heartbeat(1)  # shows OFFBOARD, 0.6 s after the ACK
+                await wait_until(lambda: episode.takeover_s is not None, 2.0, "take-over")
+                assert episode.takeover_s == pytest.approx(acked_s, abs=0.15)
+                assert clock.now() - episode.takeover_s > 0.5
                 await link.close()
 
     asyncio.run(asyncio.wait_for(main(), timeout=20.0))
