@@ -26,7 +26,9 @@ follows the planner's priorities (UAV 1 planned first): between two vehicles tha
 their plans, only the one with the higher system id starts an episode, so they never dodge each
 other at the same time; a vehicle taking off or landing is judged on its climb to its route or
 its way down to its goal (:meth:`FleetFlight.known_track`) and gives way to nobody; a vehicle
-off its plan (avoiding) is everybody's obstacle.
+off its plan (avoiding), or one somebody else took from us (a pilot, see
+:attr:`~companion.avoidance_link.VehicleAvoidance.released`), is everybody's obstacle at
+constant velocity.
 
 Other sources feed the same flight: :meth:`FleetFlight.add_observation` takes obstacle
 observations (an MQTT feed's tracks go into the same tracker as the MAVLink ones, so one id from
@@ -159,7 +161,7 @@ class FleetFlight:
             self.clock.observe(latest.time_boot_ms)
         self._dirty: set[int] = set()
         self._checked: dict[int, float] = {}
-        self._planned_cache: dict[tuple[int, float, Phase], np.ndarray | None] = {}
+        self._planned_cache: dict[tuple[int, float, Phase, bool], np.ndarray | None] = {}
         self._finished = asyncio.Event()
         self._decision_scheduled = False
         self._task: asyncio.Task | None = None
@@ -341,7 +343,7 @@ class FleetFlight:
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
         """:meth:`known_track` over the threat horizon, computed once per vehicle and time."""
         # With the phase: a vehicle that starts an episode at this very time is off its plan.
-        key = (sysid, now_s, self.supervisors[sysid].phase)
+        key = (sysid, now_s, self.supervisors[sysid].phase, self.links[sysid].released)
         if key not in self._planned_cache:
             if len(self._planned_cache) > 64:
                 self._planned_cache.clear()
@@ -353,9 +355,12 @@ class FleetFlight:
         """Where vehicle ``sysid`` will fly over ``horizon_s`` (vehicle s) if it follows its
         plan, takes off (up to the start of its route, then along it) or lands at its goal
         (:func:`landing_track`): rows ``[t, x, y, z]``, t from ``now_s``, scenario units.
-        None while it avoids or hands back (its future is then the setpoints we stream)."""
+        None while it avoids or hands back (its future is then the setpoints we stream), and
+        while somebody else flies it (a pilot took it during an episode): nobody knows its future."""
         sup = self.supervisors[sysid]
         track = self.tracks[sysid]
+        if self.links[sysid].released:
+            return None
         if sup.phase in (Phase.FOLLOW, Phase.WAITING) and sup.position is not None:
             planned = sup.planned_track(horizon_s)
             planned[:, 0] -= now_s - sup.state_time_s  # from its last report to now
@@ -365,7 +370,10 @@ class FleetFlight:
         return None
 
     def gives_way_to_nobody(self, sysid: int) -> bool:
-        """Does vehicle ``sysid`` take off or land (it then gives way to no other vehicle)?"""
+        """Does vehicle ``sysid`` take off or land, or fly under somebody else's control (it then
+        gives way to no other vehicle)?"""
+        if self.links[sysid].released:
+            return True
         return self.supervisors[sysid].phase in (Phase.WAITING, Phase.DONE)
 
     def _record_obstacle(self, track_id: str, source: str, now_s: float) -> None:
