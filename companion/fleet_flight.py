@@ -53,6 +53,7 @@ from companion.avoidance_link import VehicleAvoidance
 from companion.connection import MavlinkConnection
 from companion.dialect import Message
 from companion.fleet_setup import VehicleMission
+from companion.fleet_transponders import FleetTransponders, VehicleStates
 from companion.local_frame import LocalFrame
 from companion.obstacle_feeds import RangeScanTracks, adsb_observation
 from companion.prediction import with_reflections
@@ -155,6 +156,8 @@ class FleetFlight:
         self.messages_handled = 0
         self.remote: dict[str, RemoteVehicle] = {}
         """Other companions' vehicles by track id (:meth:`set_remote_vehicle`)."""
+        self.transponders = FleetTransponders(frame.unit_m)
+        """ADS-B reports of the fleet's own transponders, which are no obstacles."""
         self._last_obstacle_sample: dict[str, float] = {}
         latest = self.vehicles[self.reference_sysid].latest.get("GLOBAL_POSITION_INT")
         if latest is not None and not self.clock.synced:
@@ -429,12 +432,28 @@ class FleetFlight:
         burst of messages without yielding (a broker connection draining its queue) then costs
         one decision per burst, as a burst of MAVLink reports does, instead of one per message.
         Without a backlog the callback runs right after the message."""
-        if not self.clock.synced or not self.tracker.observe(obs):
+        if not self.clock.synced or self._is_transponder(obs) or not self.tracker.observe(obs):
             return False
         self._record_obstacle(obs.track_id, obs.source, self.clock.now())
         self._check_following()
         self._decide_now_or_soon(defer)
         return True
+
+    def _is_transponder(self, obs: Observation) -> bool:
+        """Is ``obs`` the ADS-B of one of the fleet's vehicles? Then it is no obstacle, and a
+        track the tracker had under its id goes."""
+        if self.transponders.owner(obs, self._vehicle_states(obs.time_s)) is None:
+            return False
+        self.tracker.remove(obs.track_id)
+        return True
+
+    def _vehicle_states(self, t_s: float) -> VehicleStates:
+        """Where every vehicle of the fleet is at ``t_s`` (as far as known), and its velocity."""
+        return {
+            s: (track.position_at(t_s), track.velocity)
+            for s, track in self.tracks.items()
+            if track.position is not None
+        }
 
     def _decide_now_or_soon(self, defer: bool) -> None:
         if not defer:
@@ -478,7 +497,7 @@ class FleetFlight:
                 return  # no time to put on it yet
             now = self.clock.now()
             obs = adsb_observation(msg, self.frame, radius=self.obstacle_radius, received_s=now)
-            if obs is not None and self.tracker.observe(obs):
+            if obs is not None and not self._is_transponder(obs) and self.tracker.observe(obs):
                 self._record_obstacle(obs.track_id, obs.source, now)
                 self._check_following()
             return

@@ -37,6 +37,7 @@ from companion.fleet_setup import (
     build_missions,
     discover_fleet,
     plan_fleet,
+    read_transponders,
     separation_margin_for,
     start_all,
     upload_all,
@@ -208,6 +209,8 @@ async def run_fleet(
         vehicles = await discover_fleet(conn, count=count, timeout_s=config.timeout_s)
         names = ", ".join(f"{v.sysid} ({v.autopilot_name})" for v in vehicles)
         say(f"companion: {len(vehicles)} vehicle(s): {names}")
+        transponders = asyncio.ensure_future(read_transponders(conn, vehicles))  # while planning
+        stack.callback(transponders.cancel)
         fleet_size = config.fleet_size or len(vehicles)
         flying = config.uavs or tuple(range(1, fleet_size + 1))
         if len(flying) != len(vehicles):
@@ -288,6 +291,14 @@ async def run_fleet(
             use_range_sensor=config.range_sensor,
             reflect_in=flown_scenario.space if reflect else None,
         )
+        addresses = await transponders
+        for sysid, address in addresses.items():
+            flight.transponders.set_address(sysid, address)
+        if addresses:
+            say(
+                "companion: ADS-B of the fleet's transponders ignored: "
+                + ", ".join(f"{s} {a:06X}" for s, a in sorted(addresses.items()))
+            )
         if mqtt is not None:
             mqtt.attach(flight)
         exit_code = EXIT_NOT_REACHED

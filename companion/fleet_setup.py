@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from companion.connection import MavlinkConnection, NoVehicleError
+from companion.dialect import mavlink
 from companion.items import GeoPoint, MissionItem, stores_home_as_item0, to_wire
 from companion.local_frame import LocalFrame
 from companion.mission_cli import fetch_home
@@ -38,8 +39,10 @@ from companion.plan_mission import (
     route_to_mission,
     validate_mission,
 )
+from companion.protocols.base import ProtocolError
 from companion.protocols.mission import MissionUpload
 from companion.protocols.modes import start_mission
+from companion.protocols.params import ParamRead
 from companion.vehicle import Vehicle
 from mission.fleet import landing_points, spawn_points
 from mission.planning import Plan, UavPlan, plan
@@ -284,6 +287,35 @@ def _vehicle_mission(
         trajectory=np.asarray(uav.trajectory, dtype=float),
         departure_s=float(uav.departure_s),
     )
+
+
+TRANSPONDER_PARAM = "ADSB_ICAO_ID"
+"""The parameter that holds a vehicle's ADS-B Out address, on PX4 and ArduPilot alike."""
+
+
+async def read_transponders(
+    conn: MavlinkConnection, vehicles: Sequence[Vehicle], *, timeout_s: float = 1.0
+) -> dict[int, int]:
+    """Every vehicle's ADS-B Out address (``ADSB_ICAO_ID``) by system id, all read at once.
+    A vehicle without the parameter (no answer to three requests ``timeout_s`` apart) or
+    with no valid address in it (0, -1, more than 24 bits) has none."""
+
+    async def address(vehicle: Vehicle) -> int | None:
+        read = ParamRead(
+            TRANSPONDER_PARAM,
+            conn.addressing(vehicle),
+            bytewise=vehicle.autopilot == mavlink.MAV_AUTOPILOT_PX4,
+            timeout_s=timeout_s,
+            retries=2,
+        )
+        try:
+            value = await conn.run(read, vehicle)
+        except ProtocolError:
+            return None
+        return int(value) if 0 < value <= 0xFFFFFF else None
+
+    found = await asyncio.gather(*(address(v) for v in vehicles))
+    return {v.sysid: a for v, a in zip(vehicles, found, strict=True) if a is not None}
 
 
 async def upload_all(

@@ -141,6 +141,7 @@ def fleet_report(
     report["vehicles"] = [vehicle_report(flight, s, goal_radius) for s in sorted(flight.tracks)]
     report["obstacles"] = obstacles
     report["tracker"] = asdict(flight.tracker.stats)
+    report["fleet_transponders"] = flight.transponders.report()
     report["link"] = asdict(flight.conn.stats)
     return report
 

@@ -27,6 +27,7 @@ from simlink.flight import Phase
 from simlink.mavlink_codec import MAVLinkMessage, mavlink
 from simlink.mission_protocol import TransferPolicy
 from simlink.params import INT32, REAL32, Param, ParamTable
+from simlink.sensors import FLEET_ICAO_BASE
 
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND = 0, 2, 3, 4, 5, 6, 9
 POSHOLD, BRAKE, SMART_RTL = 16, 17, 21
@@ -94,6 +95,7 @@ class ArduPilotAutopilot(Autopilot):
             Param("LAND_SPEED", prof.land_speed_m_s * 100, REAL32),
             Param("RTL_ALT", prof.rtl_altitude_m * 100, REAL32),
             Param("DISARM_DELAY", 10, INT32),
+            Param("ADSB_ICAO_ID", FLEET_ICAO_BASE + self.sysid, INT32),
             Param("COMPASS_OFS_X", 5.0, REAL32),
             Param("COMPASS_OFS_Y", 13.0, REAL32),
             Param("COMPASS_OFS_Z", -18.0, REAL32),

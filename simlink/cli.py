@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adsb-rate-hz", type=float, default=2.0)
     p.add_argument("--adsb-range-m", type=float, default=None)
     p.add_argument(
+        "--adsb-out",
+        action="store_true",
+        help="every vehicle transmits ADS-B: the others' receivers report it as ADSB_VEHICLE",
+    )
+    p.add_argument(
         "--obstacle-distance-rate-hz",
         type=float,
         default=5.0,
@@ -128,6 +133,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         endpoints=endpoints,
         adsb_rate_hz=args.adsb_rate_hz,
         adsb_range_m=args.adsb_range_m,
+        adsb_out=args.adsb_out,
         obstacle_distance_rate_hz=args.obstacle_distance_rate_hz,
         obstacle_distance_range_m=args.obstacle_distance_range_m,
         body_radius_m=args.body_radius_m,

@@ -74,6 +74,9 @@ class EmulatorConfig:
     max_wall_rate_hz: float = 30.0
     adsb_rate_hz: float = 2.0
     adsb_range_m: float | None = None
+    adsb_out: bool = False
+    """Every vehicle carries an ADS-B Out transponder: the others' receivers hear it (ICAO
+    ``simlink.sensors.FLEET_ICAO_BASE + sysid``), as a real fleet's would."""
     obstacle_distance_rate_hz: float = 5.0
     obstacle_distance_range_m: float | None = None
     body_radius_m: float = 0.5
@@ -168,6 +171,7 @@ class Emulator:
             else None,
             obstacle_distance_range_m=min(config.obstacle_distance_range_m or 10.0 * u, 655.34),
             body_radius_m=config.body_radius_m,
+            adsb_out=config.adsb_out,
         )
         goals = landing_points(self.world.scenario) * u
         self.referee = Referee(

@@ -23,6 +23,7 @@ from simlink.autopilot import (
 from simlink.mavlink_codec import mavlink
 from simlink.mission_protocol import TransferPolicy
 from simlink.params import INT32, REAL32, Param, ParamTable
+from simlink.sensors import FLEET_ICAO_BASE
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
 MAIN_STABILIZED, MAIN_RATTITUDE = 7, 8
@@ -85,6 +86,7 @@ class PX4Autopilot(Autopilot):
             Param("NAV_ACC_RAD", prof.acceptance_radius_m, REAL32),
             Param("RTL_RETURN_ALT", prof.rtl_altitude_m, REAL32),
             Param("COM_OF_LOSS_T", 1.0, REAL32),
+            Param("ADSB_ICAO_ID", FLEET_ICAO_BASE + self.sysid, INT32),
             Param("COM_OBL_ACT", 1, INT32),
             Param("COM_DISARM_LAND", 2.0, REAL32),
             Param("COM_DISARM_PRFLT", 10.0, REAL32),

@@ -1,7 +1,8 @@
 """Simulated obstacle sensors: an ADS-B receiver and a 360-degree horizontal range sensor.
 
 Positions are ENU metres, velocities m/s. ADS-B reports every dynamic obstacle within the
-receiver range of the vehicle. The range sensor casts ``SECTORS`` horizontal rays at the
+receiver range of the vehicle, and with ADS-B Out the fleet's other vehicles too (as their
+transponders would be heard). The range sensor casts ``SECTORS`` horizontal rays at the
 vehicle's altitude, clockwise from the nose (MAV_FRAME_BODY_FRD), and hits obstacle spheres
 (their circular cross-section at that altitude) and other vehicles (spheres of the body
 radius); terrain is not sensed.
@@ -17,6 +18,9 @@ SECTORS = 72
 INCREMENT_DEG = 360.0 / SECTORS
 ICAO_BASE = 0xC0FFE0
 """Obstacle k is reported with ICAO address ``ICAO_BASE + k``."""
+FLEET_ICAO_BASE = 0xF1EE00
+"""With ADS-B Out (``--adsb-out``) vehicle ``sysid`` transmits ICAO address
+``FLEET_ICAO_BASE + sysid``, call sign ``UAV<sysid>``."""
 
 ADSB_FLAGS = (
     mavlink.ADSB_FLAGS_VALID_COORDS
@@ -30,12 +34,21 @@ ADSB_FLAGS = (
 
 
 def adsb_messages(
-    obstacle_lla: np.ndarray, obstacle_vel: np.ndarray, in_range: np.ndarray
+    obstacle_lla: np.ndarray,
+    obstacle_vel: np.ndarray,
+    in_range: np.ndarray,
+    *,
+    numbers: np.ndarray | None = None,
+    icao_base: int = ICAO_BASE,
+    callsign: str = "OBST",
 ) -> list[MAVLinkMessage]:
-    """ADSB_VEHICLE for every obstacle with ``in_range``; ``obstacle_lla`` (M, 3) deg, deg, m
-    AMSL; ``obstacle_vel`` (M, 3) m/s ENU. Speeds beyond the fields' ranges are clamped."""
+    """ADSB_VEHICLE for every aircraft with ``in_range``; ``obstacle_lla`` (M, 3) deg, deg, m
+    AMSL; ``obstacle_vel`` (M, 3) m/s ENU. Aircraft ``k`` is number ``numbers[k]`` (default
+    ``k``): ICAO address ``icao_base`` plus its number, call sign ``callsign`` and its number.
+    Speeds beyond the fields' ranges are clamped."""
     out = []
     for k in np.flatnonzero(in_range):
+        number = int(numbers[k]) if numbers is not None else int(k)
         lat, lon, alt = obstacle_lla[k]
         ve, vn, vu = obstacle_vel[k]
         heading = (np.degrees(np.arctan2(ve, vn)) % 360.0) * 100
@@ -43,7 +56,7 @@ def adsb_messages(
         ver = int(np.clip(round(vu * 100), -32768, 32767))
         out.append(
             mavlink.MAVLink_adsb_vehicle_message(
-                ICAO_BASE + int(k),
+                icao_base + number,
                 _int(lat * 1e7),
                 _int(lon * 1e7),
                 mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC,
@@ -51,7 +64,7 @@ def adsb_messages(
                 int(heading) % 36000,
                 hor,
                 ver,
-                f"OBST{k}".encode(),
+                f"{callsign}{number}".encode(),
                 mavlink.ADSB_EMITTER_TYPE_UAV,
                 0,
                 ADSB_FLAGS,

@@ -87,18 +87,20 @@ class Telemetry:
         obstacle_distance_interval_s: float | None,
         obstacle_distance_range_m: float,
         body_radius_m: float,
+        adsb_out: bool = False,
     ) -> None:
         self.world = world
         self.aps = list(autopilots)
         n, s = len(self.aps), len(STREAM_IDS)
         self.min_wall_gap_s = 1.0 / max_wall_rate_hz
         self.adsb_range_m = adsb_range_m
+        self.adsb_out = adsb_out
         self.od_range_m = obstacle_distance_range_m
         self.body_radius_m = body_radius_m
         defaults = dict(STREAMS_DEFAULT_S)
         defaults[M.MAVLINK_MSG_ID_ADSB_VEHICLE] = adsb_interval_s if adsb_interval_s > 0 else -1.0
         defaults[M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE] = obstacle_distance_interval_s or -1.0
-        if world.obstacle_count == 0:
+        if world.obstacle_count == 0 and not (adsb_out and n > 1):
             defaults[M.MAVLINK_MSG_ID_ADSB_VEHICLE] = -1.0
         self.defaults = defaults
         self._default_row = np.array([defaults[m] for m in STREAM_IDS])
@@ -342,13 +344,25 @@ class Telemetry:
         )
 
     def adsb(self, k: int) -> list[MAVLinkMessage]:
-        from simlink.sensors import adsb_messages
+        """What vehicle ``k``'s ADS-B receiver hears: the obstacles in range and, with ADS-B
+        Out, the transponders of the other vehicles in range (not its own)."""
+        from simlink.sensors import FLEET_ICAO_BASE, adsb_messages
 
+        here = self.world.state.position[k]
+        out: list[MAVLinkMessage] = []
         pos, vel, lla = self.obstacles()
-        if len(pos) == 0:
-            return []
-        d = np.linalg.norm(pos - self.world.state.position[k], axis=1)
-        return adsb_messages(lla, vel, d <= self.adsb_range_m)
+        if len(pos):
+            out += adsb_messages(lla, vel, np.linalg.norm(pos - here, axis=1) <= self.adsb_range_m)
+        if self.adsb_out:
+            fleet = self.world.state.position
+            heard = np.linalg.norm(fleet - here, axis=1) <= self.adsb_range_m
+            heard[k] = False
+            sysids = np.array([ap.sysid for ap in self.aps])
+            out += adsb_messages(
+                self.lla(), self.world.state.velocity, heard,
+                numbers=sysids, icao_base=FLEET_ICAO_BASE, callsign="UAV",
+            )  # fmt: skip
+        return out
 
     def obstacle_distance(self, k: int) -> list[MAVLinkMessage]:
         from simlink.sensors import obstacle_distance_message, range_scan

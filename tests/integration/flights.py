@@ -95,17 +95,19 @@ def fly(
     speedup: float,
     avoidance: bool = True,
     extra: tuple[str, ...] = (),
+    vehicles: int = 1,
+    simlink_extra: tuple[str, ...] = (),
 ) -> Flight:
-    """One vehicle flies ``scenario`` from start to landing."""
+    """``vehicles`` vehicles (one link each) fly ``scenario`` from start to landing; ``extra``
+    goes to ``companion run``, ``simlink_extra`` to the emulator."""
     out.mkdir(parents=True, exist_ok=True)
-    endpoint, url = link(autopilot)
+    endpoints, urls = zip(*(link(autopilot) for _ in range(vehicles)), strict=True)
     referee_path = out / "simlink-report.json"
     flags = extra if avoidance else ("--no-avoidance", *extra)
-    with SimlinkProcess(
-        simlink_args(scenario, autopilot, speedup, referee_path, [endpoint]), cwd=str(ROOT)
-    ):
+    args = simlink_args(scenario, autopilot, speedup, referee_path, list(endpoints))
+    with SimlinkProcess([*args, *simlink_extra], cwd=str(ROOT)):
         proc = subprocess.run(
-            companion_args(scenario, [url], out, *flags),
+            companion_args(scenario, list(urls), out, *flags),
             capture_output=True,
             text=True,
             timeout=FLIGHT_TIMEOUT_S,

@@ -220,6 +220,52 @@ def test_adsb_and_obstacle_distance_report_the_obstacles() -> None:
     assert od.distances.count(od.max_distance + 1) > 36  # most of the circle is free
 
 
+def is_fleet(msg) -> bool:
+    """An ADSB_VEHICLE from a vehicle's transponder (not an obstacle)."""
+    return msg.get_type() == "ADSB_VEHICLE" and msg.ICAO_address & 0xFFFF00 == 0xF1EE00
+
+
+def test_with_adsb_out_each_receiver_hears_the_other_vehicles_not_itself() -> None:
+    emu = Emulator(
+        EmulatorConfig(
+            vehicles=3, unit_m=1.0, adsb_range_m=500.0, adsb_out=True,
+            endpoints={k: [f"udpout://127.0.0.1:{9 + k}"] for k in range(3)},
+        )
+    )  # fmt: skip
+    w = emu.world
+    pos = w.state.position.copy()
+    pos[1] = pos[0] + [40.0, 30.0, 5.0]  # 50 m from vehicle 1, in range
+    pos[2] = pos[0] + [600.0, 0.0, 0.0]  # out of vehicle 1's range
+    vel = np.zeros_like(pos)
+    vel[1] = [3.0, 4.0, -0.5]
+    w.state = State(pos, vel, w.state.heading.copy())
+    heard: dict[int, list] = {1: [], 2: [], 3: []}
+    for k, ms in emu.telemetry.due(wall_s=1e9):
+        heard[k + 1] += [m for m in ms if m.get_type() == "ADSB_VEHICLE" and is_fleet(m)]
+    assert [m.ICAO_address for m in heard[1]] == [0xF1EE02]
+    (uav2,) = heard[1]
+    lat, lon, alt = w.to_geodetic(pos[1:2])[0]
+    assert uav2.lat == round(lat * 1e7) and uav2.lon == round(lon * 1e7)
+    assert uav2.altitude == pytest.approx(alt * 1000, abs=1)
+    assert uav2.hor_velocity == 500 and uav2.ver_velocity == -50
+    assert uav2.heading == pytest.approx(np.degrees(np.arctan2(3.0, 4.0)) * 100, abs=1)
+    assert uav2.callsign == "UAV2" and uav2.emitter_type == mavlink.ADSB_EMITTER_TYPE_UAV
+    assert sorted(m.ICAO_address for m in heard[2]) == [0xF1EE01]
+    assert heard[3] == []
+    # Without ADS-B Out no receiver hears a vehicle.
+    quiet = Emulator(
+        EmulatorConfig(
+            vehicles=3,
+            unit_m=1.0,
+            adsb_range_m=500.0,
+            endpoints={k: [f"udpout://127.0.0.1:{9 + k}"] for k in range(3)},
+        )
+    )
+    quiet.world.state = State(pos, vel, w.state.heading.copy())
+    msgs = [m for _, ms in quiet.telemetry.due(wall_s=1e9) for m in ms]
+    assert [m for m in msgs if m.get_type() == "ADSB_VEHICLE"] and not any(map(is_fleet, msgs))
+
+
 def test_a_leg_is_flown_along_the_straight_line_in_3d() -> None:
     """With a leg start, climb and horizontal motion stay in proportion (PX4 and ArduPilot fly
     the line between waypoints); without one, the channels are independent."""
