@@ -44,7 +44,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 
 import numpy as np
 
@@ -292,11 +292,7 @@ class FleetFlight:
                 # Off its plan a vehicle lags its setpoints by a second or more, and a BINN
                 # step may turn them by a right angle: it is avoided where its setpoints take
                 # it and where it is flying now, both at constant velocity.
-                lagging = [
-                    k
-                    for k, (s, _) in enumerate(others)
-                    if self.supervisors[s].phase in (Phase.AVOIDING, Phase.RESUMING)
-                ]
+                lagging = [k for k, (s, _) in enumerate(others) if self.off_plan(s)]
                 if lagging:
                     found = found.concat(
                         Obstacles(
@@ -328,19 +324,26 @@ class FleetFlight:
         for k, rv in enumerate(remote):
             if rv.on_plan:
                 futures[base + k] = None if rv.gives_way_to(ours) else rv.future(now_s)
+        # One that avoids is avoided where its setpoints take it and where it flies (see the
+        # lagging twins in _obstacle_source), when its companion sends both.
+        spheres = [(rv, rv.velocity) for rv in remote]
+        spheres += [(rv, rv.flown_velocity) for rv in remote if rv.flown_velocity is not None]
         extra = Obstacles(
-            np.array([rv.position_at(now_s) for rv in remote]),
-            np.array([rv.velocity for rv in remote]),
-            np.array([max(rv.radius, self.params.uav_radius) for rv in remote]),
+            np.array([rv.position_at(now_s) for rv, _ in spheres]),
+            np.array([velocity for _, velocity in spheres]),
+            np.array([max(rv.radius, self.params.uav_radius) for rv, _ in spheres]),
         )
-        return found.concat(extra), labels + [rv.track_id for rv in remote]
+        return found.concat(extra), labels + [rv.track_id for rv, _ in spheres]
+
+    def off_plan(self, sysid: int) -> bool:
+        """Does vehicle ``sysid`` fly our setpoints (it avoids, or hands back)?"""
+        return self.supervisors[sysid].phase in (Phase.AVOIDING, Phase.RESUMING)
 
     def intended_velocity(self, sysid: int, track: VehicleTrack, now_s: float) -> np.ndarray:
         """Where a vehicle is going: the velocity of the setpoints we stream to it while it
         avoids (its next second), else the velocity it reports."""
-        sup = self.supervisors[sysid]
-        if sup.phase in (Phase.AVOIDING, Phase.RESUMING):
-            return sup.setpoint_velocity(now_s)
+        if self.off_plan(sysid):
+            return self.supervisors[sysid].setpoint_velocity(now_s)
         return track.velocity
 
     def _planned_track(self, sysid: int, now_s: float) -> np.ndarray | None:
@@ -403,6 +406,10 @@ class FleetFlight:
         if old is not None and vehicle.time_s < old.time_s:
             return
         self.remote[vehicle.track_id] = vehicle
+        if vehicle.icao is None:
+            self.transponders.forget(vehicle.track_id)
+        else:
+            self.transponders.set_address(vehicle.track_id, vehicle.icao)
         if self.clock.synced:
             now = self.clock.now()
             self.obstacle_sources.setdefault(vehicle.track_id, set()).add(REMOTE_SOURCE)
@@ -413,6 +420,7 @@ class FleetFlight:
 
     def remove_remote_vehicle(self, track_id: str) -> bool:
         """Forget another companion's vehicle (its updates stopped, or its companion left)."""
+        self.transponders.forget(track_id)
         return self.remote.pop(track_id, None) is not None
 
     def drop_observation(self, track_id: str, source: str) -> bool:
@@ -449,11 +457,15 @@ class FleetFlight:
 
     def _vehicle_states(self, t_s: float) -> VehicleStates:
         """Where every vehicle of the fleet is at ``t_s`` (as far as known), and its velocity."""
-        return {
+        states: dict[Hashable, tuple[np.ndarray, np.ndarray]] = {
             s: (track.position_at(t_s), track.velocity)
             for s, track in self.tracks.items()
             if track.position is not None
         }
+        for track_id, rv in self.remote.items():
+            flown = rv.velocity if rv.flown_velocity is None else rv.flown_velocity
+            states[track_id] = (rv.position_at(t_s), flown)
+        return states
 
     def _decide_now_or_soon(self, defer: bool) -> None:
         if not defer:

@@ -222,6 +222,10 @@ class FleetMqtt:
                 keep_out,
                 plan,
                 priority=None if flight.gives_way_to_nobody(sysid) else uav_id,
+                flown_velocity=tuple(float(c) for c in track.velocity)
+                if flight.off_plan(sysid)
+                else None,
+                icao=flight.transponders.addresses.get(sysid),
             )
 
     # -- the report ----------------------------------------------------------------------------
@@ -275,4 +279,6 @@ def _remote(track: ObstacleTrack) -> RemoteVehicle:
         radius=float(track.radius),
         trajectory=np.array(track.trajectory, dtype=float).reshape(-1, 4),
         priority=track.priority,
+        flown_velocity=None if track.flown_velocity is None else np.array(track.flown_velocity),
+        icao=track.icao,
     )

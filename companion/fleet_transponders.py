@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -62,8 +62,9 @@ class TransponderStats:
     """Reports under the address of a vehicle whose position is not known yet (dropped)."""
 
 
-VehicleStates = Mapping[int, tuple[np.ndarray, np.ndarray]]
-"""Fleet system id -> (position (3,) units, velocity (3,) units/s) at a report's time."""
+VehicleStates = Mapping[Hashable, tuple[np.ndarray, np.ndarray]]
+"""Fleet vehicle (a system id; another companion's: its track id) -> (position (3,) units,
+velocity (3,) units/s) at a report's time."""
 
 
 class FleetTransponders:
@@ -79,34 +80,38 @@ class FleetTransponders:
         self._gate_xy = self.gates.gate_m / unit_m
         self._gate_z = self.gates.gate_z_m / unit_m
         self._speed_gate = self.gates.speed_gate_m_s / unit_m
-        self.track_ids: dict[int, str] = {}
-        """System id -> the tracker id its transponder reports under (``adsb:XXXXXX``)."""
-        self._sysids: dict[str, list[int]] = {}
+        self.addresses: dict[Hashable, int] = {}
+        """Fleet vehicle -> its transponder's ICAO address."""
+        self._vehicles: dict[str, list[Hashable]] = {}
         self._warned: set[str] = set()
         self.stats = TransponderStats()
 
-    def set_address(self, sysid: int, icao_address: int) -> None:
-        """Vehicle ``sysid``'s transponder transmits ``icao_address`` (24 bits)."""
+    def set_address(self, vehicle: Hashable, icao_address: int) -> None:
+        """``vehicle``'s transponder transmits ``icao_address`` (24 bits)."""
         if not 0 < icao_address <= 0xFFFFFF:
             raise ValueError(f"an ICAO address has 24 bits and is not 0, got {icao_address!r}")
-        old = self.track_ids.pop(sysid, None)
-        if old is not None:
-            self._sysids[old].remove(sysid)
-        track_id = adsb_track_id(icao_address)
-        self.track_ids[sysid] = track_id
-        self._sysids.setdefault(track_id, []).append(sysid)
+        if self.addresses.get(vehicle) == icao_address:
+            return
+        self.forget(vehicle)
+        self.addresses[vehicle] = icao_address
+        self._vehicles.setdefault(adsb_track_id(icao_address), []).append(vehicle)
 
-    def owner(self, obs: Observation, fleet: VehicleStates) -> int | None:
-        """The system id of the fleet vehicle whose transponder sent ``obs``, or None: an
-        obstacle."""
-        sysids = self._sysids.get(obs.track_id)
-        if not sysids:
+    def forget(self, vehicle: Hashable) -> None:
+        """``vehicle`` has no known transponder (any more)."""
+        old = self.addresses.pop(vehicle, None)
+        if old is not None:
+            self._vehicles[adsb_track_id(old)].remove(vehicle)
+
+    def owner(self, obs: Observation, fleet: VehicleStates) -> Hashable | None:
+        """The fleet vehicle whose transponder sent ``obs``, or None: an obstacle."""
+        vehicles = self._vehicles.get(obs.track_id)
+        if not vehicles:
             return None
-        for sysid in sysids:
-            if sysid in fleet and self._fits(obs, *fleet[sysid]):
+        for vehicle in vehicles:
+            if vehicle in fleet and self._fits(obs, *fleet[vehicle]):
                 self.stats.dropped += 1
-                return sysid
-        unplaced = [s for s in sysids if s not in fleet]
+                return vehicle
+        unplaced = [v for v in vehicles if v not in fleet]
         if unplaced:
             self.stats.unplaced += 1
             return unplaced[0]
@@ -114,8 +119,8 @@ class FleetTransponders:
         if obs.track_id not in self._warned:
             self._warned.add(obs.track_id)
             log.warning(
-                "%s has the address of vehicle %s's transponder but is not where that vehicle"
-                " is: taken for an obstacle", obs.track_id, " or ".join(map(str, sysids)),
+                "%s has the address of the transponder of %s but is not where it is: taken"
+                " for an obstacle", obs.track_id, " or ".join(map(str, vehicles)),
             )  # fmt: skip
         return None
 
@@ -130,6 +135,8 @@ class FleetTransponders:
     def report(self) -> dict:
         """The ``fleet_transponders`` section of the flight report."""
         return {
-            "addresses": {str(s): tid for s, tid in sorted(self.track_ids.items())},
+            "addresses": {
+                str(v): adsb_track_id(a) for v, a in sorted(self.addresses.items(), key=str)
+            },
             **asdict(self.stats),
         }

@@ -2,7 +2,8 @@
 
 Another companion publishes each of its vehicles (over MQTT, :mod:`companion.fleet_mqtt`): the
 position and velocity, the keep-out radius, where it will fly while it flies its plan, takes off
-or lands (empty while it avoids; its velocity is then the intended one), and a right-of-way
+or lands (empty while it avoids; its velocity is then the intended one, and the one it flies
+comes too), its transponder's address, and a right-of-way
 rank, its planned UAV number (none while it takes off or lands: it gives way to nobody). :class:`RemoteVehicle` is that state on
 this companion's clock and frame (scenario ENU units, vehicle seconds).
 
@@ -31,7 +32,9 @@ class RemoteVehicle:
     ``position`` (3,) units, ``velocity`` (3,) units/s, ``radius`` units (the keep-out radius
     its companion asks for), ``trajectory`` ``(N, 4)`` rows ``[t_s, x, y, z]`` on this clock
     (empty when it is off its plan), ``priority`` its right-of-way rank (lower goes first) or
-    None. ``companion`` names who flies it.
+    None. ``companion`` names who flies it. ``flown_velocity`` (units/s): the velocity it
+    reports, when ``velocity`` is its intention (while it avoids); ``icao`` its ADS-B Out
+    address; both None when not sent.
     """
 
     track_id: str
@@ -42,6 +45,8 @@ class RemoteVehicle:
     radius: float
     trajectory: np.ndarray = field(default_factory=lambda: _EMPTY)
     priority: int | None = None
+    flown_velocity: np.ndarray | None = None
+    icao: int | None = None
 
     def __post_init__(self) -> None:
         p = np.asarray(self.position, dtype=float).reshape(-1)
@@ -57,6 +62,11 @@ class RemoteVehicle:
         t = np.asarray(self.trajectory, dtype=float)
         if t.ndim != 2 or t.shape[1] != 4:
             raise ValueError(f"{self.track_id}: trajectory must be (N, 4), got {t.shape}")
+        if self.flown_velocity is not None:
+            flown = np.asarray(self.flown_velocity, dtype=float).reshape(-1)
+            if flown.shape != (3,) or not np.isfinite(flown).all():
+                raise ValueError(f"{self.track_id}: flown_velocity must be 3 finite numbers")
+            object.__setattr__(self, "flown_velocity", flown)
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "velocity", v)
         object.__setattr__(self, "trajectory", t)

@@ -45,7 +45,9 @@ class VehicleState:
     ``radius``: the keep-out radius others must respect (units). ``trajectory``: ``(N, 4)``
     rows ``[dt_s, x, y, z]``, the remaining planned path, ``dt_s`` seconds from now (>= 0,
     increasing). ``priority``: optional right-of-way rank (lower goes first; the companion
-    sends its planned UAV number).
+    sends its planned UAV number). ``flown_velocity`` (units/s): the velocity the vehicle
+    reports, given while ``velocity`` is its intention (it avoids). ``icao``: its ADS-B Out
+    address, when known.
     """
 
     vehicle_id: str
@@ -54,18 +56,24 @@ class VehicleState:
     radius: float
     trajectory: np.ndarray = field(default_factory=lambda: _NO_PLAN, compare=False, repr=False)
     priority: int | None = None
+    flown_velocity: Vec3 | None = None
+    icao: int | None = None
 
     def __post_init__(self) -> None:
         if not NAME.fullmatch(self.vehicle_id):
             raise ValueError(
                 f"VehicleState.vehicle_id must be 1-32 of [A-Za-z0-9_.-], got {self.vehicle_id!r}"
             )
-        for name in ("position", "velocity"):
+        for name in ("position", "velocity", "flown_velocity"):
             v = getattr(self, name)
+            if v is None and name == "flown_velocity":
+                continue
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
                 raise ValueError(f"VehicleState.{name} must be 3 finite numbers, got {v!r}")
         if not (math.isfinite(self.radius) and self.radius > 0):
             raise ValueError(f"VehicleState.radius must be positive, got {self.radius!r}")
+        if self.icao is not None and not 0 < self.icao <= 0xFFFFFF:
+            raise ValueError(f"VehicleState.icao must be a 24-bit address, got {self.icao!r}")
         t = np.asarray(self.trajectory, dtype=float)
         if t.ndim != 2 or t.shape[1] != 4 or not np.isfinite(t).all():
             raise ValueError(
@@ -181,6 +189,10 @@ class FleetPublisher:
             ttl_s=self.ttl_s,
             trajectory=rows.tolist(),
             priority=state.priority,
+            flown_velocity_m_s=None
+            if state.flown_velocity is None
+            else np.asarray(state.flown_velocity, dtype=float) * f.unit_m,
+            icao=state.icao,
         )
 
     async def publish_once(self) -> int:

@@ -128,6 +128,11 @@ class TrackReport:
     vehicle: str | None = None
     priority: int | None = None
     """Fleet messages: the vehicle's right-of-way rank (lower goes first), when given."""
+    flown_velocity_m_s: Vec3 | None = None
+    """Fleet messages: the velocity the vehicle reports, when it differs from ``velocity_m_s``
+    (which is then where its companion's setpoints take it)."""
+    icao: int | None = None
+    """Fleet messages: the vehicle's ADS-B Out address (24 bits), when known."""
 
 
 @dataclass(frozen=True)
@@ -278,10 +283,13 @@ def encode_fleet(
     ttl_s: float | None,
     trajectory: Sequence[Sequence[float]],
     priority: int | None = None,
+    flown_velocity_m_s: Sequence[float] | None = None,
+    icao: int | None = None,
 ) -> bytes:
     """The JSON payload of a fleet state (for ``TopicLayout.fleet(companion, vehicle)``);
-    ``trajectory`` rows are ``[dt_s, p0, p1, p2]`` in ``frame``; ``priority`` the optional
-    right-of-way rank (lower goes first)."""
+    ``trajectory`` rows are ``[dt_s, p0, p1, p2]`` in ``frame``; optional: ``priority`` the
+    right-of-way rank (lower goes first), ``flown_velocity_m_s`` the velocity the vehicle
+    reports when ``velocity_m_s`` is its intention, ``icao`` its ADS-B Out address."""
     body: dict[str, Any] = {
         "v": SCHEMA_VERSION,
         "companion": companion,
@@ -297,6 +305,10 @@ def encode_fleet(
         body["ttl_s"] = float(ttl_s)
     if priority is not None:
         body["priority"] = int(priority)
+    if flown_velocity_m_s is not None:
+        body["flown_velocity_m_s"] = [float(x) for x in flown_velocity_m_s]
+    if icao is not None:
+        body["icao"] = int(icao)
     return _dumps(body)
 
 
@@ -437,9 +449,7 @@ def _kinematics(
             RejectKind.OUT_OF_RANGE, f"frame {frame[:20]!r} is not one of {FRAMES}"
         )
     position = _position(frame, _vector(_field(obj, "position"), 3, "position"), "position", limits)
-    vx, vy, vz = _vector(_field(obj, "velocity_m_s"), 3, "velocity_m_s")
-    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-    _in_range(speed, 0.0, limits.max_speed_m_s, "speed |velocity_m_s|")
+    velocity = _velocity(_field(obj, "velocity_m_s"), "velocity_m_s", limits)
     radius_m = _in_range(
         _number(_field(obj, "radius_m"), "radius_m"), 0.0, limits.max_radius_m, "radius_m"
     )
@@ -455,7 +465,14 @@ def _kinematics(
             RejectKind.FUTURE,
             f"time is {time_unix - now_unix:.3g} s ahead of this clock (> {limits.max_clock_skew_s:g} s skew allowed)",
         )
-    return time_unix, frame, position, (vx, vy, vz), radius_m, ttl_s
+    return time_unix, frame, position, velocity, radius_m, ttl_s
+
+
+def _velocity(value: Any, what: str, limits: Limits) -> Vec3:
+    """An ENU velocity (m/s) no faster than ``limits.max_speed_m_s``."""
+    vx, vy, vz = _vector(value, 3, what)
+    _in_range(math.sqrt(vx * vx + vy * vy + vz * vz), 0.0, limits.max_speed_m_s, f"speed |{what}|")
+    return vx, vy, vz
 
 
 def check_fresh(report: TrackReport, now_unix: float, ttl_s: float) -> None:
@@ -503,6 +520,8 @@ def decode_fleet(
     time_unix, frame, position, velocity, radius_m, ttl_s = _kinematics(obj, now_unix, limits)
     trajectory = _trajectory(_field(obj, "trajectory"), frame, limits)
     priority = _priority(obj.get("priority"))
+    flown = obj.get("flown_velocity_m_s")
+    flown_velocity = None if flown is None else _velocity(flown, "flown_velocity_m_s", limits)
     return TrackReport(
         fleet_track_id(companion, vehicle),
         companion,
@@ -516,6 +535,8 @@ def decode_fleet(
         companion,
         vehicle,
         priority,
+        flown_velocity,
+        _icao(obj.get("icao")),
     )
 
 
@@ -534,6 +555,19 @@ def _priority(value: Any) -> int | None:
         raise PayloadRejected(
             RejectKind.OUT_OF_RANGE, f"priority {value} is outside [0, {MAX_PRIORITY}]"
         )
+    return value
+
+
+def _icao(value: Any) -> int | None:
+    """The optional ``icao``: a 24-bit ADS-B address other than 0 (absent or null: none)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PayloadRejected(
+            RejectKind.WRONG_TYPE, f"icao must be an integer, got {type(value).__name__}"
+        )
+    if not 0 < value <= 0xFFFFFF:
+        raise PayloadRejected(RejectKind.OUT_OF_RANGE, f"icao {value} is not a 24-bit address")
     return value
 
 

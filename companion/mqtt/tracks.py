@@ -80,6 +80,11 @@ class ObstacleTrack:
     trajectory: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False, repr=False)
     priority: int | None = None
     """Fleet tracks: the vehicle's right-of-way rank (lower goes first), if its companion sent one."""
+    flown_velocity: Vec3 | None = None
+    """Fleet tracks: the velocity the vehicle reports (units/s) when ``velocity`` is where its
+    companion's setpoints take it, if sent."""
+    icao: int | None = None
+    """Fleet tracks: the vehicle's ADS-B Out address, if sent."""
 
     def __post_init__(self) -> None:
         if not self.track_id:
@@ -152,6 +157,10 @@ def track_from_report(
         ttl_s=ttl_s,
         trajectory=trajectory,
         priority=report.priority,
+        flown_velocity=None
+        if report.flown_velocity_m_s is None
+        else tuple(float(c) / frame.unit_m for c in report.flown_velocity_m_s),
+        icao=report.icao,
     )
 
 

@@ -183,3 +183,62 @@ def test_deferred_observations_cost_one_decision_per_burst() -> None:
         await flight.close()
 
     asyncio.run(main())
+
+
+def test_another_companions_avoiding_vehicle_is_avoided_where_it_heads_and_where_it_flies() -> None:
+    """Its companion sends both velocities while it avoids (``flown_velocity``), and its
+    transponder's address: its ADS-B, where it flies, is no obstacle."""
+
+    async def main() -> None:
+        flight = _flight(uav_id=2)
+        now = flight.clock.now()
+        heading = np.array([0.0, -1.7, 0.0])  # its setpoints turn it south
+        flying = np.array([-1.7, 0.0, 0.0])  # while it still flies west
+        start = np.array([30.0, 60.0, 10.0])
+        flight.set_remote_vehicle(
+            RemoteVehicle(
+                "fleet:c2:uav7", "c2", now, start, heading, 2.0,
+                flown_velocity=flying, icao=0xF1EE07,
+            )
+        )  # fmt: skip
+        found, labels, futures = flight._obstacle_source(1)(now)
+        twins = [i for i, label in enumerate(labels) if label == "fleet:c2:uav7"]
+        assert len(twins) == 2 and not any(i in futures for i in twins)
+        np.testing.assert_allclose(found.velocities[twins[0]], heading)
+        np.testing.assert_allclose(found.velocities[twins[1]], flying)
+        # Its transponder, heard where it flies: no obstacle. Another address there: one.
+        for address, obstacle in ((0xF1EE07, False), (0xABCDEF, True)):
+            flight.add_observation(
+                Observation(f"adsb:{address:06X}", "adsb", now, start + np.array([0.5, 0.0, 0.0]),
+                            flying, 8.0)
+            )  # fmt: skip
+            assert (f"adsb:{address:06X}" in flight.tracker) is obstacle
+        assert flight.transponders.report()["addresses"] == {"fleet:c2:uav7": "adsb:F1EE07"}
+        flight.remove_remote_vehicle("fleet:c2:uav7")
+        assert flight.transponders.addresses == {}
+        await flight.close()
+
+    asyncio.run(main())
+
+
+def test_the_bridge_publishes_both_velocities_of_an_avoiding_vehicle_and_its_address() -> None:
+    async def main() -> None:
+        flight = _flight(uav_id=2)
+        bridge = offline_bridge(flight)
+        flight.transponders.set_address(1, 0xF1EE01)
+        (state,) = bridge.vehicle_states()
+        assert state.flown_velocity is None and state.icao == 0xF1EE01  # on its plan
+        now = flight.clock.now()
+        ahead = Observation(
+            "adsb:ABCDEF", "adsb", now, ROUTE[0] + np.array([6.0, 0.0, 0.0]),
+            np.array([-3.0, 0.0, 0.0]), 4.0,
+        )  # fmt: skip
+        flight.add_observation(ahead)
+        assert flight.supervisors[1].phase is Phase.AVOIDING
+        (state,) = bridge.vehicle_states()
+        np.testing.assert_allclose(state.flown_velocity, flight.tracks[1].velocity)
+        np.testing.assert_allclose(state.velocity, flight.supervisors[1].setpoint_velocity(now))
+        assert len(state.trajectory) == 0  # off its plan
+        await flight.close()
+
+    asyncio.run(main())

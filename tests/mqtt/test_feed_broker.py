@@ -386,7 +386,10 @@ def test_a_states_provider_is_asked_every_tick_and_what_it_leaves_out_goes_stale
     broker: MosquittoBroker,
 ):
     given = [vehicle("uav1", 10.0), vehicle("uav2", 30.0)]
-    ranked = VehicleState("uav3", (5.0, 5.0, 5.0), (0.0, 0.0, 0.0), 0.5, priority=3)
+    ranked = VehicleState(
+        "uav3", (5.0, 5.0, 5.0), (0.0, 0.0, 0.0), 0.5, priority=3,
+        flown_velocity=(1.0, -2.0, 0.5), icao=0xF1EE03,
+    )  # fmt: skip
 
     async def main():
         async with (
@@ -395,7 +398,10 @@ def test_a_states_provider_is_asked_every_tick_and_what_it_leaves_out_goes_stale
         ):
             names = {"fleet:c2:uav1", "fleet:c2:uav2", "fleet:c2:uav3"}
             await wait_until(lambda: names <= set(c1.feed.tracks()), 5.0, "three vehicles")
-            assert c1.feed.tracks()["fleet:c2:uav3"].priority == 3
+            uav3 = c1.feed.tracks()["fleet:c2:uav3"]
+            assert uav3.priority == 3 and uav3.icao == 0xF1EE03
+            assert uav3.flown_velocity == pytest.approx((1.0, -2.0, 0.5))
+            assert c1.feed.tracks()["fleet:c2:uav1"].flown_velocity is None
             given.pop()  # uav2 is no longer given: not published again, stale within its ttl
             await wait_until(
                 lambda: "fleet:c2:uav2" not in c1.feed.tracks(), 4.0, "uav2 to go stale"

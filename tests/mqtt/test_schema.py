@@ -146,17 +146,22 @@ def test_encoders_refuse_non_finite_values():
         )
 
 
+def fleet_payload(extra: dict, **optional) -> bytes:
+    """A fleet state of c2's uav1 (encoded with ``optional``), then ``extra`` set in its JSON."""
+    body = json.loads(
+        encode_fleet(
+            companion="c2", vehicle="uav1", time_unix=NOW, frame="enu",
+            position=[1.0, 2.0, 3.0], velocity_m_s=[5.0, 0.0, 0.0], radius_m=10.0,
+            ttl_s=2.0, trajectory=[], **optional,
+        )
+    )  # fmt: skip
+    body.update(extra)
+    return json.dumps(body).encode()
+
+
 def test_fleet_priority_is_optional_and_validated():
     def fleet(**extra):
-        body = json.loads(
-            encode_fleet(
-                companion="c2", vehicle="uav1", time_unix=NOW, frame="enu",
-                position=[1.0, 2.0, 3.0], velocity_m_s=[0.0, 0.0, 0.0], radius_m=10.0,
-                ttl_s=2.0, trajectory=[], priority=4,
-            )
-        )  # fmt: skip
-        body.update(extra)
-        return json.dumps(body).encode()
+        return fleet_payload(extra, priority=4)
 
     assert decode_fleet("c2", "uav1", fleet(), NOW).priority == 4
     assert decode_fleet("c2", "uav1", fleet(priority=None), NOW).priority is None
@@ -170,3 +175,26 @@ def test_fleet_priority_is_optional_and_validated():
         with pytest.raises(PayloadRejected) as info:
             decode_fleet("c2", "uav1", fleet(priority=bad), NOW)
         assert info.value.kind is kind, bad
+
+
+def test_fleet_flown_velocity_and_icao_are_optional_and_validated():
+    def fleet(**extra):
+        return fleet_payload(extra, flown_velocity_m_s=[3.0, 4.0, -0.5], icao=0xF1EE02)
+
+    report = decode_fleet("c2", "uav1", fleet(), NOW)
+    assert report.flown_velocity_m_s == (3.0, 4.0, -0.5) and report.icao == 0xF1EE02
+    assert report.velocity_m_s == (5.0, 0.0, 0.0)
+    bare = decode_fleet("c2", "uav1", fleet(flown_velocity_m_s=None, icao=None), NOW)
+    assert bare.flown_velocity_m_s is None and bare.icao is None
+    for field, bad, kind in (
+        ("flown_velocity_m_s", [1.0, 2.0], RejectKind.WRONG_TYPE),
+        ("flown_velocity_m_s", [1e6, 0.0, 0.0], RejectKind.OUT_OF_RANGE),
+        ("flown_velocity_m_s", "fast", RejectKind.WRONG_TYPE),
+        ("icao", 0, RejectKind.OUT_OF_RANGE),
+        ("icao", 0x1000000, RejectKind.OUT_OF_RANGE),
+        ("icao", True, RejectKind.WRONG_TYPE),
+        ("icao", "F1EE02", RejectKind.WRONG_TYPE),
+    ):
+        with pytest.raises(PayloadRejected) as info:
+            decode_fleet("c2", "uav1", fleet(**{field: bad}), NOW)
+        assert info.value.kind is kind, (field, bad)
