@@ -118,8 +118,10 @@ class AvoidanceParams:
     Multirotors have the margin -- PX4's MPC_XY_VEL_MAX is 2.4 times its MPC_XY_CRUISE by
     default, the emulator's limit 2.5 times. ``accel_per_speed``: the horizontal acceleration
     the vehicles are assumed to change their velocity with, in cruise speeds per second (1.5:
-    the emulator's default envelope; PX4's MPC_ACC_HOR and ArduPilot's WPNAV_ACCEL hold a real
-    vehicle's), for the escape when every candidate is blocked
+    the emulator's default envelope; ``companion run`` reads ArduPilot's WPNAV_ACCEL, the
+    limit GUIDED flies position targets with; PX4 sends OFFBOARD position setpoints straight
+    to its position controller, limited by its tilt rather than a parameter of this kind),
+    for the escape when every candidate is blocked
     (:attr:`mission.binn.BinnParams.escape_accel`; 0: turns taken at once). ``enabled``
     False only watches (threats are counted, never acted on: ``--no-avoidance``).
     """

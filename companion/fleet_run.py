@@ -37,6 +37,7 @@ from companion.fleet_setup import (
     build_missions,
     discover_fleet,
     plan_fleet,
+    read_guided_accels,
     read_transponders,
     separation_margin_for,
     start_all,
@@ -209,8 +210,11 @@ async def run_fleet(
         vehicles = await discover_fleet(conn, count=count, timeout_s=config.timeout_s)
         names = ", ".join(f"{v.sysid} ({v.autopilot_name})" for v in vehicles)
         say(f"companion: {len(vehicles)} vehicle(s): {names}")
-        transponders = asyncio.ensure_future(read_transponders(conn, vehicles))  # while planning
+        # Read while the fleet is planned.
+        transponders = asyncio.ensure_future(read_transponders(conn, vehicles))
+        accels = asyncio.ensure_future(read_guided_accels(conn, vehicles))
         stack.callback(transponders.cancel)
+        stack.callback(accels.cancel)
         fleet_size = config.fleet_size or len(vehicles)
         flying = config.uavs or tuple(range(1, fleet_size + 1))
         if len(flying) != len(vehicles):
@@ -291,6 +295,7 @@ async def run_fleet(
             use_range_sensor=config.range_sensor,
             reflect_in=flown_scenario.space if reflect else None,
         )
+        params = _with_vehicle_accel(params, await accels, unit_m, meta, say)
         addresses = await transponders
         for sysid, address in addresses.items():
             flight.transponders.set_address(sysid, address)
@@ -405,6 +410,27 @@ async def _connect_mqtt(
         f"{mqtt.telemetry.companion_id}"
     )
     return mqtt
+
+
+def _with_vehicle_accel(
+    params: AvoidanceParams,
+    accels_m_s2: dict[int, float],
+    unit_m: float,
+    meta: dict[str, Any],
+    say: Callable[[str], None],
+) -> AvoidanceParams:
+    """``params`` with ``accel_per_speed`` from the slowest-turning vehicle's acceleration
+    (m/s^2, :func:`~companion.fleet_setup.read_guided_accels`), if any was read; the report's
+    ``accel_per_speed`` {``value``, ``source``} says which."""
+    if not accels_m_s2:
+        meta["accel_per_speed"] = {"value": params.accel_per_speed, "source": "default"}
+        return params
+    sysid = min(accels_m_s2, key=accels_m_s2.__getitem__)
+    value = accels_m_s2[sysid] / (params.speed * unit_m)
+    source = f"WPNAV_ACCEL of vehicle {sysid} ({accels_m_s2[sysid]:g} m/s^2)"
+    meta["accel_per_speed"] = {"value": round(value, 4), "source": source}
+    say(f"companion: escapes judged at {value:.2f} cruise speeds per second ({source})")
+    return replace(params, accel_per_speed=value)
 
 
 def _time_limit(missions, speed: float) -> float:

@@ -291,31 +291,54 @@ def _vehicle_mission(
 
 TRANSPONDER_PARAM = "ADSB_ICAO_ID"
 """The parameter that holds a vehicle's ADS-B Out address, on PX4 and ArduPilot alike."""
+GUIDED_ACCEL_PARAM = "WPNAV_ACCEL"
+"""ArduPilot Copter: the horizontal acceleration (cm/s^2) GUIDED flies position targets with."""
+
+
+async def read_param(
+    conn: MavlinkConnection, vehicle: Vehicle, name: str, *, timeout_s: float = 1.0
+) -> float | None:
+    """Parameter ``name`` of ``vehicle``, or None when it does not answer three requests
+    ``timeout_s`` apart (PX4 and ArduPilot do not answer for a parameter they lack)."""
+    read = ParamRead(
+        name,
+        conn.addressing(vehicle),
+        bytewise=vehicle.autopilot == mavlink.MAV_AUTOPILOT_PX4,
+        timeout_s=timeout_s,
+        retries=2,
+    )
+    try:
+        return await conn.run(read, vehicle)
+    except ProtocolError:
+        return None
 
 
 async def read_transponders(
     conn: MavlinkConnection, vehicles: Sequence[Vehicle], *, timeout_s: float = 1.0
 ) -> dict[int, int]:
     """Every vehicle's ADS-B Out address (``ADSB_ICAO_ID``) by system id, all read at once.
-    A vehicle without the parameter (no answer to three requests ``timeout_s`` apart) or
-    with no valid address in it (0, -1, more than 24 bits) has none."""
+    A vehicle without the parameter, or with no valid address in it (0, -1, more than 24
+    bits), has none."""
+    found = await asyncio.gather(
+        *(read_param(conn, v, TRANSPONDER_PARAM, timeout_s=timeout_s) for v in vehicles)
+    )
+    return {
+        v.sysid: int(a) for v, a in zip(vehicles, found, strict=True) if a and 0 < a <= 0xFFFFFF
+    }
 
-    async def address(vehicle: Vehicle) -> int | None:
-        read = ParamRead(
-            TRANSPONDER_PARAM,
-            conn.addressing(vehicle),
-            bytewise=vehicle.autopilot == mavlink.MAV_AUTOPILOT_PX4,
-            timeout_s=timeout_s,
-            retries=2,
-        )
-        try:
-            value = await conn.run(read, vehicle)
-        except ProtocolError:
-            return None
-        return int(value) if 0 < value <= 0xFFFFFF else None
 
-    found = await asyncio.gather(*(address(v) for v in vehicles))
-    return {v.sysid: a for v, a in zip(vehicles, found, strict=True) if a is not None}
+async def read_guided_accels(
+    conn: MavlinkConnection, vehicles: Sequence[Vehicle], *, timeout_s: float = 1.0
+) -> dict[int, float]:
+    """The horizontal acceleration (m/s^2) of every ArduPilot vehicle in GUIDED
+    (``WPNAV_ACCEL``) by system id. PX4 has no such limit for OFFBOARD position setpoints (its
+    MPC_ACC_HOR shapes the trajectories of its own modes; offboard setpoints go straight to
+    the position controller), so PX4 vehicles are not asked."""
+    ardupilot = [v for v in vehicles if v.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA]
+    found = await asyncio.gather(
+        *(read_param(conn, v, GUIDED_ACCEL_PARAM, timeout_s=timeout_s) for v in ardupilot)
+    )
+    return {v.sysid: a / 100.0 for v, a in zip(ardupilot, found, strict=True) if a and a > 0}
 
 
 async def upload_all(

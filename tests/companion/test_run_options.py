@@ -7,8 +7,9 @@ import argparse
 
 import pytest
 
+from companion.avoidance import AvoidanceParams
 from companion.cli import build_parser
-from companion.fleet_run import RunConfig
+from companion.fleet_run import RunConfig, _with_vehicle_accel
 from companion.mqtt import parse_broker_url
 from companion.run_cli import uav_list
 
@@ -62,3 +63,18 @@ def test_plan_apart_is_an_option_off_by_default():
         RunConfig(connect=("udpin://0.0.0.0:14540",), scenario="paper:dynamic-1").plan_apart
         is False
     )
+
+
+def test_the_slowest_turning_vehicle_sets_the_escapes_acceleration() -> None:
+    params = AvoidanceParams(speed=1.7, separation=2.0)
+    meta: dict = {}
+    said: list[str] = []
+    read = _with_vehicle_accel(params, {1: 4.0, 2: 2.5}, 5.0, meta, said.append)
+    # 2.5 m/s^2 at a cruise of 1.7 units/s x 5 m: 0.294 cruise speeds per second
+    assert read.accel_per_speed == pytest.approx(2.5 / 8.5)
+    assert read.step_binn.escape_accel == pytest.approx(2.5 / 5.0)  # units/s^2
+    assert meta["accel_per_speed"]["source"] == "WPNAV_ACCEL of vehicle 2 (2.5 m/s^2)"
+    assert said == ["companion: escapes judged at 0.29 cruise speeds per second "
+                    "(WPNAV_ACCEL of vehicle 2 (2.5 m/s^2))"]  # fmt: skip
+    unread = _with_vehicle_accel(params, {}, 5.0, meta, said.append)
+    assert unread is params and meta["accel_per_speed"] == {"value": 1.5, "source": "default"}

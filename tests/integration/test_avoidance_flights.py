@@ -68,6 +68,14 @@ def test_blind_flight_hits_the_obstacle_that_avoidance_misses(flights, scenario,
         assert e["resume_seq"] is not None
     texts = [t for _, _, t in safe.vehicle["statustexts"]]
     assert not any(t.startswith(("Failsafe", "Collision", "Crash")) for t in texts), texts
+    # ArduPilot's GUIDED acceleration is read (the emulator's: 1.5 cruise speeds per second,
+    # the default); PX4's offboard setpoints have no such parameter.
+    accel = safe.report["accel_per_speed"]
+    if autopilot == "ardupilot":
+        assert accel["value"] == pytest.approx(1.5, rel=1e-3), accel
+        assert accel["source"].startswith("WPNAV_ACCEL of vehicle 1"), accel
+    else:
+        assert accel == {"value": 1.5, "source": "default"}
 
 
 def test_setpoints_go_out_at_twenty_hertz_or_more_of_vehicle_time(flights):
