@@ -19,13 +19,19 @@ Arms (the companion's settings, :mod:`companion.avoidance` and :mod:`companion.f
   other vehicle forecast at its intention (the velocity of its setpoints);
 - ``turning``: the escape judged with turns at the vehicle's acceleration;
 - ``both-forecasts``: the other vehicle avoided both at its intention and at its velocity;
-- ``turning+both``: the two together.
+- ``turning+both``: the two together;
+- ``aligned``: ``turning+both`` with the updates aligned (the companion's default,
+  :meth:`companion.fleet_flight.FleetFlight.align_updates`): when one vehicle chooses a step,
+  the other, if out of step, chooses its next one at once, and from then on they decide in
+  the same instants (the first vehicle in index order acting on the other's previous step).
 
 Every arm flies the same encounters (paired); printed per arm: encounters in which the
 separation broke, the closest distance (median, 5th percentile), blocked steps; and against
-``paper``: encounters fixed and broken, with the exact McNemar p.
+``paper`` (``aligned`` also against ``turning+both``): encounters fixed and broken, with the
+exact McNemar p.
 
-Run from the repository root: ``python -m bench.pair_encounters [--encounters 800] [--seed 7]``.
+Run from the repository root: ``python -m bench.pair_encounters [--encounters 800] [--seed 7]
+[--arms paper,aligned]`` (``paper`` is always flown: the others are compared with it).
 """
 
 from __future__ import annotations
@@ -57,6 +63,9 @@ class Arm:
     name: str
     escape_accel: float
     both_forecasts: bool
+    aligned: bool = False
+    compare_with: str | None = None
+    """Another arm this one is compared with (besides ``paper``), when flown before it."""
 
     @property
     def params(self) -> BinnParams:
@@ -68,7 +77,10 @@ ARMS = (
     Arm("turning", 1.5 * CRUISE, False),
     Arm("both-forecasts", 0.0, True),
     Arm("turning+both", 1.5 * CRUISE, True),
+    Arm("aligned", 1.5 * CRUISE, True, aligned=True, compare_with="turning+both"),
 )
+ALIGN_TOLERANCE_S = 0.1
+"""As :data:`companion.fleet_flight.ALIGN_TOLERANCE_S` (the bench does not import the companion)."""
 
 
 @dataclass(frozen=True)
@@ -107,8 +119,10 @@ def fly(enc: Encounter, arm: Arm) -> tuple[float, int]:
         for i in range(2):
             if t < next_update[i] - 1e-9:
                 continue
-            next_update[i] += 1.0
+            next_update[i] = t + 1.0 if arm.aligned else next_update[i] + 1.0
             j = 1 - i
+            if arm.aligned and abs(next_update[j] - next_update[i]) > ALIGN_TOLERANCE_S:
+                next_update[j] = t  # the other chooses its next step now (or at the next tick)
             if arm.both_forecasts:
                 others = Obstacles(
                     np.stack([pos[j], pos[j]]),
@@ -148,7 +162,14 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--encounters", type=int, default=800)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument(
+        "--arms", default=",".join(a.name for a in ARMS), help="comma-separated arm names"
+    )
     args = ap.parse_args(argv)
+    wanted = {"paper", *args.arms.split(",")}
+    unknown = wanted - {a.name for a in ARMS}
+    if unknown:
+        ap.error(f"unknown arm(s) {sorted(unknown)}; the arms are {[a.name for a in ARMS]}")
     encounters: list[Encounter] = []
     k = 0
     while len(encounters) < args.encounters:
@@ -158,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
             encounters.append(enc)
     print(f"{len(encounters)} encounters (seed {args.seed}), separation {SEPARATION:g} units")
     results: dict[str, np.ndarray] = {}
-    for arm in ARMS:
+    for arm in (a for a in ARMS if a.name in wanted):
         t0 = time.perf_counter()
         flown = np.array([fly(enc, arm) for enc in encounters])
         results[arm.name] = flown
@@ -168,12 +189,14 @@ def main(argv: list[str] | None = None) -> None:
             f"  closest median {np.median(closest):.2f} q05 {np.quantile(closest, 0.05):.2f}"
             f"  blocked steps {blocked.mean():.2f}/encounter"
         )
-        if arm.name != "paper":
-            base = results["paper"][:, 0] < SEPARATION
+        for other in [n for n in ("paper", arm.compare_with) if n and n in results][:2]:
+            if other == arm.name:
+                continue
+            base = results[other][:, 0] < SEPARATION
             this = closest < SEPARATION
             fixed, broken = int((base & ~this).sum()), int((this & ~base).sum())
             p = binomtest(fixed, fixed + broken).pvalue if fixed + broken else 1.0
-            line += f"  vs paper: fixed {fixed}, broken {broken} (McNemar p = {p:.3g})"
+            line += f"  vs {other}: fixed {fixed}, broken {broken} (McNemar p = {p:.3g})"
         print(line + f"  [{time.perf_counter() - t0:.0f} s]", flush=True)
 
 

@@ -122,8 +122,11 @@ class AvoidanceParams:
     limit GUIDED flies position targets with; PX4 sends OFFBOARD position setpoints straight
     to its position controller, limited by its tilt rather than a parameter of this kind),
     for the escape when every candidate is blocked
-    (:attr:`mission.binn.BinnParams.escape_accel`; 0: turns taken at once). ``enabled``
-    False only watches (threats are counted, never acted on: ``--no-avoidance``).
+    (:attr:`mission.binn.BinnParams.escape_accel`; 0: turns taken at once).
+    ``align_updates``: when a vehicle of the fleet chooses a local step, every other one that
+    avoids out of step with it chooses its next step at once
+    (:meth:`companion.fleet_flight.FleetFlight.align_updates`). ``enabled`` False only watches
+    (threats are counted, never acted on: ``--no-avoidance``).
     """
 
     speed: float
@@ -142,6 +145,7 @@ class AvoidanceParams:
     outrun_speed_factor: float = 2.0
     goal_approach_cells: float = 3.0
     accel_per_speed: float = 1.5
+    align_updates: bool = True
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -267,6 +271,8 @@ class AvoidanceSupervisor:
         self.first_threat: tuple[float, str] | None = None
         self._segment: tuple[float, np.ndarray, np.ndarray] | None = None  # t_k, p_k, v_k
         self._next_update_s = math.inf
+        self.last_step_s = -math.inf
+        """When the last local step was chosen (vehicle s)."""
         self._resume_start: tuple[float, float] | None = None  # (t, s) when the episode ended
         self._threat_active = False
 
@@ -424,10 +430,17 @@ class AvoidanceSupervisor:
             onward_speed=p.speed,
         )
         self._segment = (float(now_s), self.position.copy(), step.velocity.copy())
+        self.last_step_s = float(now_s)
         episode.steps.append([float(now_s), *self.position.tolist(), *step.next_position.tolist()])
         if step.blocked:
             episode.notes.append(f"t={now_s:.2f}: every candidate blocked")
         return Decision.NONE
+
+    def bring_update_forward(self, now_s: float) -> None:
+        """Make the next BINN update due at ``now_s`` (avoiding only; it runs when the stream
+        next looks, within a setpoint period)."""
+        if self.phase is Phase.AVOIDING:
+            self._next_update_s = min(self._next_update_s, float(now_s))
 
     def local_speed(self, obstacles: Obstacles, threats: np.ndarray) -> float:
         """The speed (units/s) of the next local step: ``avoid_speed_factor`` times the cruise

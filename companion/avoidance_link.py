@@ -73,7 +73,8 @@ class VehicleAvoidance:
     """Runs ``supervisor``'s decisions against ``vehicle`` on ``conn`` (module docstring).
 
     ``resume_seq(vertex)`` maps a route vertex to its mission sequence number on the wire;
-    ``obstacles(now_s)`` gives the obstacles to avoid (tracks and the other vehicles).
+    ``obstacles(now_s)`` gives the obstacles to avoid (tracks and the other vehicles);
+    ``on_step(sysid, now_s)`` is called after every local step the supervisor chose.
     """
 
     def __init__(
@@ -88,6 +89,7 @@ class VehicleAvoidance:
         resume_seq: Callable[[int], int],
         mode_retries: int = 3,
         retakes: int = 5,
+        on_step: Callable[[int, float], None] | None = None,
     ) -> None:
         self.conn = conn
         self.vehicle = vehicle
@@ -98,6 +100,7 @@ class VehicleAvoidance:
         self.resume_seq = resume_seq
         self.mode_retries = mode_retries
         self.retakes = retakes
+        self.on_step = on_step
         self.modes = ROLE_MODES[vehicle.autopilot]
         self._controlled = False
         """A HEARTBEAT has shown the external-control mode in the running episode."""
@@ -124,9 +127,18 @@ class VehicleAvoidance:
         if self.supervisor.phase not in (Phase.FOLLOW, Phase.AVOIDING) or self.released:
             return Decision.NONE
         obstacles, labels, futures = self.obstacles(now_s)
+        stepped = self.supervisor.last_step_s
         decision = self.supervisor.check(now_s, obstacles, labels, futures)
         self._act(decision, now_s)
+        self._stepped(stepped, now_s)
         return decision
+
+    def _stepped(self, before_s: float, now_s: float) -> None:
+        """Tell ``on_step`` when the supervisor chose a step since ``last_step_s`` was
+        ``before_s``."""
+        sup = self.supervisor
+        if self.on_step is not None and sup.last_step_s != before_s and sup.phase is Phase.AVOIDING:
+            self.on_step(self.sysid, now_s)
 
     def _act(self, decision: Decision, now_s: float) -> None:
         if decision is Decision.START:
@@ -187,7 +199,9 @@ class VehicleAvoidance:
             now = self.clock.now()
             if self.supervisor.phase is Phase.AVOIDING and now >= self.supervisor.next_update_s:
                 obstacles, _, futures = self.obstacles(now)
+                stepped = self.supervisor.last_step_s
                 self._act(self.supervisor.update(now, obstacles, futures=futures), now)
+                self._stepped(stepped, now)
             if self.supervisor.phase not in (Phase.AVOIDING, Phase.RESUMING):
                 break
             self._send_setpoint(now)

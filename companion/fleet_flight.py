@@ -67,6 +67,10 @@ from mission.scenario import Space
 
 log = logging.getLogger(__name__)
 
+ALIGN_TOLERANCE_S = 0.1
+"""Vehicle seconds within which two vehicles' BINN updates count as aligned (a setpoint period
+is 0.04 s: a pulled update runs within one)."""
+
 MESSAGE_TYPES = (
     "GLOBAL_POSITION_INT",
     "ATTITUDE",
@@ -145,6 +149,7 @@ class FleetFlight:
                 frame,
                 obstacles=self._obstacle_source(s),
                 resume_seq=self.missions[s].resume_seq,
+                on_step=self.align_updates if params.align_updates else None,
             )
             for s in self.vehicles
         }
@@ -334,6 +339,21 @@ class FleetFlight:
             np.array([max(rv.radius, self.params.uav_radius) for rv, _ in spheres]),
         )
         return found.concat(extra), labels + [rv.track_id for rv, _ in spheres]
+
+    def align_updates(self, sysid: int, now_s: float) -> None:
+        """Vehicle ``sysid`` chose a local step at ``now_s``: every other vehicle that avoids
+        and is out of step with it (its next update more than ``ALIGN_TOLERANCE_S`` from
+        ``sysid``'s) chooses its next step at once, on ``sysid``'s newest intention, and from
+        then on both decide in the same instants. With their own phases, one of two vehicles
+        avoiding each other acts on the other's intention of up to a period ago: on
+        ``bench/pair_encounters.py`` the separation broke in 28 of 800 encounters that way,
+        11 with the updates aligned (17 fixed, none broken)."""
+        due = now_s + self.params.binn.period_s
+        for s, sup in self.supervisors.items():
+            if s == sysid or sup.phase is not Phase.AVOIDING:
+                continue
+            if abs(sup.next_update_s - due) > ALIGN_TOLERANCE_S:
+                sup.bring_update_forward(now_s)
 
     def off_plan(self, sysid: int) -> bool:
         """Does vehicle ``sysid`` fly our setpoints (it avoids, or hands back)?"""
