@@ -470,6 +470,8 @@ class FleetFlight:
     def _is_transponder(self, obs: Observation) -> bool:
         """Is ``obs`` the ADS-B of one of the fleet's vehicles? Then it is no obstacle, and a
         track the tracker had under its id goes."""
+        if not self.transponders.claims(obs.track_id):
+            return False
         if self.transponders.owner(obs, self._vehicle_states(obs.time_s)) is None:
             return False
         self.tracker.remove(obs.track_id)

@@ -283,6 +283,7 @@ async def run_fleet(
             else any(o.motion == "sweep" for o in flown_scenario.obstacles)
         )
         meta["reflections"] = reflect
+        params = _with_vehicle_accel(params, await accels, unit_m, meta, say)
         flight = FleetFlight(
             conn,
             vehicles,
@@ -295,7 +296,7 @@ async def run_fleet(
             use_range_sensor=config.range_sensor,
             reflect_in=flown_scenario.space if reflect else None,
         )
-        params = _with_vehicle_accel(params, await accels, unit_m, meta, say)
+        meta["accel_per_speed"]["value"] = round(flight.params.accel_per_speed, 4)  # as flown
         addresses = await transponders
         for sysid, address in addresses.items():
             flight.transponders.set_address(sysid, address)
@@ -428,7 +429,7 @@ def _with_vehicle_accel(
     sysid = min(accels_m_s2, key=accels_m_s2.__getitem__)
     value = accels_m_s2[sysid] / (params.speed * unit_m)
     source = f"WPNAV_ACCEL of vehicle {sysid} ({accels_m_s2[sysid]:g} m/s^2)"
-    meta["accel_per_speed"] = {"value": round(value, 4), "source": source}
+    meta["accel_per_speed"] = {"value": value, "source": source}
     say(f"companion: escapes judged at {value:.2f} cruise speeds per second ({source})")
     return replace(params, accel_per_speed=value)
 

@@ -102,6 +102,10 @@ class FleetTransponders:
         if old is not None:
             self._vehicles[adsb_track_id(old)].remove(vehicle)
 
+    def claims(self, track_id: str) -> bool:
+        """Is ``track_id`` the ADS-B id of a transponder of the fleet (wherever it is)?"""
+        return bool(self._vehicles.get(track_id))
+
     def owner(self, obs: Observation, fleet: VehicleStates) -> Hashable | None:
         """The fleet vehicle whose transponder sent ``obs``, or None: an obstacle."""
         vehicles = self._vehicles.get(obs.track_id)
