@@ -189,8 +189,8 @@ def main(argv: list[str] | None = None) -> None:
             f"  closest median {np.median(closest):.2f} q05 {np.quantile(closest, 0.05):.2f}"
             f"  blocked steps {blocked.mean():.2f}/encounter"
         )
-        for other in [n for n in ("paper", arm.compare_with) if n and n in results][:2]:
-            if other == arm.name:
+        for other in ("paper", arm.compare_with):
+            if other is None or other == arm.name or other not in results:
                 continue
             base = results[other][:, 0] < SEPARATION
             this = closest < SEPARATION

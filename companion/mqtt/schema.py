@@ -543,32 +543,27 @@ def decode_fleet(
 MAX_PRIORITY = 1_000_000
 
 
-def _priority(value: Any) -> int | None:
-    """The optional ``priority``: an integer in ``[0, MAX_PRIORITY]`` (absent or null: none)."""
+def _optional_int(value: Any, name: str, lo: int, hi: int) -> int | None:
+    """An optional integer field ``name`` in ``[lo, hi]`` (absent or null: None)."""
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int):
         raise PayloadRejected(
-            RejectKind.WRONG_TYPE, f"priority must be an integer, got {type(value).__name__}"
+            RejectKind.WRONG_TYPE, f"{name} must be an integer, got {type(value).__name__}"
         )
-    if not 0 <= value <= MAX_PRIORITY:
-        raise PayloadRejected(
-            RejectKind.OUT_OF_RANGE, f"priority {value} is outside [0, {MAX_PRIORITY}]"
-        )
+    if not lo <= value <= hi:
+        raise PayloadRejected(RejectKind.OUT_OF_RANGE, f"{name} {value} is outside [{lo}, {hi}]")
     return value
+
+
+def _priority(value: Any) -> int | None:
+    """The optional ``priority``: an integer in ``[0, MAX_PRIORITY]``."""
+    return _optional_int(value, "priority", 0, MAX_PRIORITY)
 
 
 def _icao(value: Any) -> int | None:
-    """The optional ``icao``: a 24-bit ADS-B address other than 0 (absent or null: none)."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise PayloadRejected(
-            RejectKind.WRONG_TYPE, f"icao must be an integer, got {type(value).__name__}"
-        )
-    if not 0 < value <= 0xFFFFFF:
-        raise PayloadRejected(RejectKind.OUT_OF_RANGE, f"icao {value} is not a 24-bit address")
-    return value
+    """The optional ``icao``: a 24-bit ADS-B address other than 0."""
+    return _optional_int(value, "icao", 1, 0xFFFFFF)
 
 
 def _trajectory(rows: Any, frame: str, limits: Limits) -> np.ndarray:
